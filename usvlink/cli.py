@@ -1,0 +1,98 @@
+"""`usvlink ...` subcommands.
+
+Each subcommand's module is imported only when it runs, so `usvlink fleet` on a
+Raspberry Pi does not pay for matplotlib. A :class:`ConfigError` anywhere
+becomes one line on stderr and exit status 2, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from usvlink.config import ConfigError
+
+# subcommand -> "module:function"; the function takes the parsed args and returns an exit status
+COMMANDS = {
+    "sim": "usvlink.simulate:main",
+    "campaign": "usvlink.campaign:main",
+    "emulate": "sim.cli:main",
+    "fleet": "usvlink.service:main",
+    "demo": "usvlink.demo:main",
+    "report": "usvlink.report:main",
+    "obstacle": "usvlink.bus.inject:main",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="usvlink", description="Formation control for ArduPilot boats")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("sim", help="run the paper's kinematic experiment offline (default: the obstacle run)")
+    p.add_argument("--config", help="scenario YAML (default: the embedded configs/paper-obstacles.yaml)")
+    p.add_argument("--out", default="runs/sim", help="output folder (default: runs/sim)")
+    p.add_argument("--compare", metavar="FIELD=V1,V2",
+                   help="run once per value and compare, e.g. follower_max_speed_mps=0.1,0.2")
+    p.add_argument("--no-figures", action="store_true", help="write metrics and log only")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+
+    p = sub.add_parser("campaign", help="run planners on seeded random scenarios, in parallel")
+    p.add_argument("--seeds", type=int, default=100, help="number of scenarios (default 100)")
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--planners", default="paper,safe", help="comma-separated planners (default paper,safe)")
+    p.add_argument("--jobs", type=int, default=0, help="worker processes (default: all cores)")
+    p.add_argument("--out", default="runs/campaign")
+    p.add_argument("--quiet", action="store_true")
+
+    p = sub.add_parser("emulate", help="serve emulated ArduRover boats over MAVLink")
+    p.add_argument("--config", help="fleet YAML: one boat per vessel, served where its link points")
+    p.add_argument("--boats", type=int, help="without --config: number of boats")
+    p.add_argument("--base-port", type=int, default=14551, help="boat i on UDP/TCP port P + i (default 14551)")
+    p.add_argument("--home", default="-35.363261,149.165230", help="LAT,LON of boat 1 (default: ArduPilot SITL home)")
+    p.add_argument("--tcp", action="store_true", help="serve TCP instead of UDP")
+    p.add_argument("--speedup", type=float, help="sim seconds per wall second (overrides the config)")
+    p.add_argument("--out", help="folder for the contact log and exit summary")
+    p.add_argument("--quiet", action="store_true")
+
+    p = sub.add_parser("fleet", help="drive a fleet of boats in formation (the service)")
+    p.add_argument("--config", required=True, help="fleet YAML")
+    p.add_argument("--vessels", help="comma-separated vessel ids this process drives (default: all)")
+    p.add_argument("--out", help="run folder for the run log and tlogs (default runs/fleet-<time>)")
+    p.add_argument("--quiet", action="store_true")
+
+    p = sub.add_parser("demo", help="emulated boats + the service on configs/fleet.yaml, to the goal, with a report")
+    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--speedup", type=float, default=10.0)
+    p.add_argument("--quiet", action="store_true")
+
+    p = sub.add_parser("report", help="figures and metrics.json from a run folder")
+    p.add_argument("run_dir")
+
+    p = sub.add_parser("obstacle", help="publish obstacles on the fleet's Zenoh bus")
+    osub = p.add_subparsers(dest="obstacle_command", required=True, metavar="ACTION")
+    a = osub.add_parser("add", help="publish one obstacle with a time to live")
+    a.add_argument("--config", required=True, help="fleet YAML (for the fleet name and Zenoh settings)")
+    a.add_argument("--lat", type=float, required=True)
+    a.add_argument("--lon", type=float, required=True)
+    a.add_argument("--radius-m", type=float, required=True)
+    a.add_argument("--ttl-s", type=float, default=60.0)
+    a.add_argument("--id", default=None, help="obstacle id (default: a random one)")
+    a.add_argument("--source", default="cli", help="publisher name in the key (default cli)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    module_name, func_name = COMMANDS[args.command].split(":")
+    try:
+        func = getattr(importlib.import_module(module_name), func_name)
+        return int(func(args) or 0)
+    except ConfigError as e:
+        print(f"usvlink {args.command}: config error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
