@@ -58,6 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", required=True, help="fleet YAML")
     p.add_argument("--vessels", help="comma-separated vessel ids this process drives (default: all)")
     p.add_argument("--out", help="run folder for the run log and tlogs (default runs/fleet-<time>)")
+    p.add_argument("--speedup", type=float, default=1.0,
+                   help="the boats run this many times faster than real time (paced by their time_boot_ms)")
+    p.add_argument("--zenoh-listen", action="append", help="override zenoh.listen (repeatable)")
+    p.add_argument("--zenoh-connect", action="append", help="override zenoh.connect (repeatable)")
     p.add_argument("--quiet", action="store_true")
 
     p = sub.add_parser("demo", help="emulated boats + the service on configs/fleet.yaml, to the goal, with a report")
