@@ -383,6 +383,14 @@ class VesselConfig:
     sysid: int = checked(check=in_range(1, 254), doc="the autopilot's MAVLink system id")
     start: Optional[PoseConfig] = checked(None, doc="emulator only: start pose in the local frame (default: its slot)")
 
+    def _validate(self, path: str) -> None:
+        from usvlink.mavlink.wire import parse_link_url
+
+        try:
+            parse_link_url(self.link)
+        except ValueError as e:
+            raise ConfigError(f"{path}.link" if path else "link", str(e)) from None
+
 
 @dataclass(frozen=True)
 class MissionConfig:

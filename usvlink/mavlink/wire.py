@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 mavutil.set_dialect("ardupilotmega")
 
-__all__ = ["mavlink", "mavutil", "FrameParser", "new_mav"]
+__all__ = ["mavlink", "mavutil", "FrameParser", "new_mav", "LinkAddress", "parse_link_url"]
 
 
 def new_mav(src_system: int, src_component: int) -> "mavlink.MAVLink":
@@ -86,3 +86,75 @@ class FrameParser:
                 self.good_frames += 1
                 out.append(m)
         return out
+
+
+# ---------------------------------------------------------------- link URLs (shared by the service and the emulator)
+
+from dataclasses import dataclass as _dataclass  # noqa: E402
+
+
+@_dataclass(frozen=True)
+class LinkAddress:
+    """A parsed pymavlink-style link URL.
+
+    kind is "udpout" (send to host:port, accept its answers), "udpin" (bind
+    host:port, answer the last sender), "tcp" (connect to host:port), "tcpin"
+    (listen on host:port) or "serial" (device at baud).
+    """
+
+    kind: str
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 0
+
+    def __str__(self) -> str:
+        if self.kind == "serial":
+            return f"{self.device},{self.baud}"
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+def parse_link_url(url: str) -> LinkAddress:
+    """Parse udpout:H:P, udpin:H:P (udp: is udpin, as in pymavlink), tcp:H:P,
+    tcpin:H:P, or a serial device as /dev/ttyX,BAUD or serial:/dev/ttyX:BAUD
+    (default baud 57600). Raises ValueError with a one-line reason."""
+    if not isinstance(url, str) or not url.strip():
+        raise ValueError("empty link URL")
+    url = url.strip()
+    if url.startswith("serial:"):
+        rest = url[len("serial:"):]
+        dev, _, baud = rest.rpartition(":") if rest.count(":") else (rest, "", "")
+        return _serial(dev or rest, baud or "57600")
+    if url.startswith("/") or url.upper().startswith("COM"):
+        dev, _, baud = url.partition(",")
+        return _serial(dev, baud or "57600")
+    scheme, sep, rest = url.partition(":")
+    if not sep:
+        raise ValueError(f"not a link URL: {url!r} (udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, /dev/ttyX,BAUD)")
+    scheme = scheme.lower()
+    if scheme == "udp":
+        scheme = "udpin"
+    if scheme not in ("udpout", "udpin", "tcp", "tcpin"):
+        raise ValueError(f"unknown link scheme {scheme!r} (udpout, udpin, tcp, tcpin, or a serial device)")
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"{scheme} link needs HOST:PORT, got {rest!r}")
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"port must be an integer, got {port!r}") from None
+    if not 0 < p < 65536:
+        raise ValueError(f"port must be 1..65535, got {p}")
+    return LinkAddress(scheme, host=host, port=p)
+
+
+def _serial(device: str, baud: str) -> LinkAddress:
+    try:
+        b = int(baud)
+    except ValueError:
+        raise ValueError(f"baud must be an integer, got {baud!r}") from None
+    if b <= 0:
+        raise ValueError(f"baud must be > 0, got {b}")
+    if not device:
+        raise ValueError("serial link needs a device")
+    return LinkAddress("serial", device=device, baud=b)
