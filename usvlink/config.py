@@ -433,11 +433,81 @@ class ZenohConfig:
 
 
 @dataclass(frozen=True)
+class MotionConfig:
+    """`usvlink emulate`: the surface-vessel model of each emulated boat."""
+
+    max_speed_mps: float = checked(3.0, check=positive, doc="hull speed limit through the water")
+    accel_mps2: float = checked(1.0, check=positive, doc="surge acceleration")
+    decel_mps2: float = checked(1.5, check=positive, doc="surge deceleration (throttle off / reverse)")
+    max_turn_rate_dps: float = checked(60.0, check=positive, doc="turn-rate limit")
+    yaw_time_constant_s: float = checked(0.4, check=positive, doc="first-order lag of the yaw rate")
+    heading_gain: float = checked(2.0, check=positive, doc="turn rate demanded per radian of heading error, 1/s")
+
+
+@dataclass(frozen=True)
+class DriftConfig:
+    """`usvlink emulate`: water current and wind that push every boat."""
+
+    current_east_mps: float = checked(0.0)
+    current_north_mps: float = checked(0.0)
+    wind_east_mps: float = checked(0.0)
+    wind_north_mps: float = checked(0.0)
+    windage: float = checked(0.03, check=in_range(0.0, 1.0), doc="drift speed per wind speed")
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """`usvlink emulate`: one scheduled fault (times in sim seconds after start)."""
+
+    kind: Literal["link-drop", "packet-loss", "latency", "gps-jump", "dead-autopilot", "takeover"] = checked()
+    at_s: float = checked(0.0, check=non_negative, doc="when it starts")
+    duration_s: Optional[float] = checked(None, check=positive, doc="how long; null: until the end")
+    vessels: tuple[str, ...] = checked((), doc="vessel ids it hits; empty: every boat")
+    probability: float = checked(0.5, check=in_range(0.0, 1.0), doc="packet-loss: chance each packet is lost")
+    latency_s: float = checked(0.2, check=non_negative, doc="latency: extra delay each way (sim seconds)")
+    north_m: float = checked(0.0, doc="gps-jump: reported position offset north")
+    east_m: float = checked(0.0, doc="gps-jump: reported position offset east")
+    mode: Literal["MANUAL", "HOLD"] = checked("HOLD", doc="takeover: the mode the operator switches to")
+
+
+@dataclass(frozen=True)
 class EmulatorConfig:
-    """`usvlink emulate` only: how the bundled boats behave."""
+    """`usvlink emulate` only: how the bundled boats behave. Times are sim seconds."""
 
     speedup: float = checked(1.0, check=positive, doc="sim seconds per wall second")
-    gps_fix_delay_s: float = checked(3.0, check=non_negative, doc="no GPS fix for this long after boot")
+    boot_delay_s: float = checked(0.5, check=non_negative, doc="first HEARTBEAT after this long")
+    gps_fix_delay_s: float = checked(2.0, check=non_negative, doc="no GPS fix (lat = lon = 0) for this long after boot")
+    ekf_origin_delay_s: float = checked(1.0, check=non_negative, doc="EKF origin (and home) set this long after the fix; a normal arm waits for it")
+    motion: MotionConfig = checked(default_factory=MotionConfig)
+    drift: DriftConfig = checked(default_factory=DriftConfig)
+    gps_noise_m: float = checked(0.0, check=non_negative, doc="std dev of the reported position noise")
+    seed: int = checked(0, doc="random seed for noise and packet loss")
+    params: Any = checked(None, doc="parameter overrides for every boat, e.g. {WP_SPEED: 1.5, FS_GCS_ENABLE: 1}")
+    outputs: tuple[str, ...] = checked((), doc="fixed outputs every boat also sends to, e.g. udpout:127.0.0.1:14550")
+    signing_key_file: Optional[str] = checked(None, doc="32-byte key (raw or 64 hex digits); null: mavlink.signing_key_file")
+    signing: bool = checked(True, doc="false: start unsigned even if a key file is set (SETUP_SIGNING still works)")
+    contact_check_hz: float = checked(20.0, check=positive, doc="hull contact checks per sim second")
+    faults: tuple[FaultConfig, ...] = checked(())
+
+    def _validate(self, path: str) -> None:
+        p = f"{path}." if path else ""
+        if self.params is not None:
+            if not isinstance(self.params, dict):
+                raise ConfigError(f"{p}params", "expected a mapping of parameter name to number")
+            for k, v in self.params.items():
+                if not isinstance(k, str):
+                    raise ConfigError(f"{p}params", f"parameter names are strings, got {k!r}")
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise ConfigError(f"{p}params.{k}", f"expected a number, got {v!r}")
+        for i, url in enumerate(self.outputs):
+            from usvlink.mavlink.wire import parse_link_url
+
+            try:
+                a = parse_link_url(url)
+            except ValueError as e:
+                raise ConfigError(f"{p}outputs[{i}]", str(e)) from None
+            if a.kind != "udpout":
+                raise ConfigError(f"{p}outputs[{i}]", "fixed outputs are udpout:HOST:PORT")
 
 
 @dataclass(frozen=True)
