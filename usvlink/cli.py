@@ -52,6 +52,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tcp", action="store_true", help="serve TCP instead of UDP")
     p.add_argument("--speedup", type=float, help="sim seconds per wall second (overrides the config)")
     p.add_argument("--out", help="folder for the contact log and exit summary")
+    p.add_argument("--output", action="append", metavar="URL",
+                   help="fixed output every boat also sends to, e.g. udpout:127.0.0.1:14550 (repeatable)")
+    p.add_argument("--control-port", type=int, metavar="PORT",
+                   help="JSON-over-UDP control port on 127.0.0.1 for runtime faults and status")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after S sim seconds (default: until Ctrl-C)")
     p.add_argument("--quiet", action="store_true")
 
     p = sub.add_parser("fleet", help="drive a fleet of boats in formation (the service)")
