@@ -307,6 +307,35 @@ class PaperReadingsConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """`planner: safe` only: the production planner's margins, ranges and stall handling.
+    Every distance the safe planner uses is measured between hull rectangles
+    (boat.length_m x boat.width_m) and obstacle edges, plus these margins."""
+
+    margin_m: float = checked(0.3, check=non_negative,
+                              doc="clearance the planner keeps from obstacles and other hulls (soft, by repulsion)")
+    hard_margin_m: float = checked(0.05, check=non_negative,
+                                   doc="clearance the last-line filter never lets a swept hull go below")
+    influence_m: Optional[float] = checked(None, check=positive,
+                                           doc="repulsion range beyond the margin; null: derived from speed, turn rate and stopping distance")
+    full_speed_heading_error_deg: float = checked(20.0, check=in_range(0, 180),
+                                                  doc="above this heading error the speed falls off (no orbiting)")
+    stop_heading_error_deg: float = checked(90.0, check=in_range(1, 180),
+                                            doc="at or above this heading error a boat turns on the spot")
+    prediction_horizon_s: float = checked(10.0, check=non_negative,
+                                          doc="moving obstacles repel from where they will be within this time")
+    stall_window_s: float = checked(60.0, check=positive,
+                                    doc="the leader must gain progress_m towards the goal within this time")
+    stall_progress_m: float = checked(1.0, check=positive, doc="progress expected per stall window")
+    escape: Literal["subgoal", "none"] = checked(
+        "subgoal", doc="local-minimum escape: sub-goals from a coarse grid path search, or none (report stalled)")
+    grid_cell_m: float = checked(0.5, check=positive, doc="cell size of the escape path search")
+    give_up_s: float = checked(600.0, check=positive,
+                               doc="stalled (with reason) when no progress for this long despite escaping")
+    safety_filter: bool = checked(True, doc="the last-line filter; off only to measure what it does")
+
+
+@dataclass(frozen=True)
 class ScenarioConfig:
     """A kinematic experiment: `usvlink sim` and the campaign generator write and read these."""
 
@@ -322,6 +351,7 @@ class ScenarioConfig:
     obstacles: tuple[ObstacleConfig, ...] = checked(())
     max_iterations: int = checked(3000, check=positive)
     readings: PaperReadingsConfig = checked(default_factory=PaperReadingsConfig)
+    safety: SafetyConfig = checked(default_factory=SafetyConfig, doc="planner: safe only")
 
     def _validate(self, path: str) -> None:
         p = f"{path}." if path else ""
@@ -527,6 +557,7 @@ class FleetConfig:
     startup: StartupConfig = checked(default_factory=StartupConfig)
     zenoh: ZenohConfig = checked(default_factory=ZenohConfig)
     emulator: EmulatorConfig = checked(default_factory=EmulatorConfig)
+    safety: SafetyConfig = checked(default_factory=SafetyConfig, doc="planner: safe only")
 
     def _validate(self, path: str) -> None:
         p = f"{path}." if path else ""
