@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -455,11 +456,25 @@ class StartupConfig:
 
 @dataclass(frozen=True)
 class ZenohConfig:
+    """The fleet bus (usvlink/bus/session.py). Endpoints are Zenoh locators, e.g. tcp/127.0.0.1:7447."""
+
     enabled: bool = checked(True)
-    mode: Literal["peer", "client", "router"] = checked("peer")
+    mode: Literal["peer", "client", "router"] = checked(
+        "peer", doc="peer: mesh with other peers; client: through a router; router: relay for others")
     listen: tuple[str, ...] = checked(("tcp/127.0.0.1:0",), doc="always explicit: the peer default is every interface")
-    connect: tuple[str, ...] = checked(())
-    multicast_scouting: bool = checked(False)
+    connect: tuple[str, ...] = checked((), doc="peers or routers to connect to (retried until they appear)")
+    multicast_scouting: bool = checked(False, doc="find peers by UDP multicast; off: only listen/connect")
+
+    def _validate(self, path: str) -> None:
+        p = f"{path}." if path else ""
+        for name in ("listen", "connect"):
+            for i, ep in enumerate(getattr(self, name)):
+                if not re.fullmatch(r"[a-z0-9]+/[^/\s]+", ep):
+                    raise ConfigError(f"{p}{name}[{i}]", f"expected <protocol>/<address>, e.g. tcp/127.0.0.1:7447, got {ep!r}")
+        if self.mode != "client" and not self.listen:
+            raise ConfigError(f"{p}listen", f"must not be empty in {self.mode} mode (give tcp/127.0.0.1:0 for any port)")
+        if self.mode == "client" and not self.connect and not self.multicast_scouting:
+            raise ConfigError(f"{p}connect", "a client needs a router to connect to (or multicast_scouting: true)")
 
 
 @dataclass(frozen=True)
