@@ -1,0 +1,98 @@
+"""Formation slots: (bearing, distance) pairs in the paper's convention (Eq 6),
+named shapes for any number of boats, and slots in the world frame (Eq 15).
+
+The paper's convention (ERRATA 7): a follower's bearing alpha is measured so
+that alpha = 270 deg is dead astern, 240 port-astern, 300 starboard-astern,
+180 abeam to port, 0 abeam to starboard, 90 ahead. Its effective bearing in the
+leader's body frame (x ahead, y to port) is alpha - 90 deg. The literal reading
+uses alpha itself, which puts the paper's followers beside the leader.
+"""
+from __future__ import annotations
+
+import math
+from typing import Literal, Sequence
+
+import numpy as np
+
+from usvlink.config import ConfigError, FormationConfig
+
+SlotBearingReading = Literal["astern", "literal"]
+SHAPES = ("paper-triangle", "line-abreast", "column", "wedge", "diamond")
+
+
+def slot_offsets_from_pairs(bearings_deg: Sequence[float], distances_m: Sequence[float],
+                            reading: SlotBearingReading = "astern") -> np.ndarray:
+    """Eq 6: x_i = l_i cos(alpha_i), y_i = l_i sin(alpha_i) in the leader body frame,
+    with alpha_i - 90 deg under the 'astern' reading (ERRATA 7). Returns (K, 2)."""
+    a = np.radians(np.asarray(bearings_deg, dtype=float))
+    if reading == "astern":
+        a = a - math.pi / 2
+    elif reading != "literal":
+        raise ValueError(f"unknown slot_bearing reading {reading!r}")
+    l = np.asarray(distances_m, dtype=float)
+    return np.stack([l * np.cos(a), l * np.sin(a)], axis=-1).reshape(-1, 2)
+
+
+def world_slots(leader_position: np.ndarray, formation_heading: float, offsets: np.ndarray) -> np.ndarray:
+    """Eq 15: p_Ii = p_I0 + R(theta_yaw) (x_i, y_i). Returns (K, 2)."""
+    c, s = math.cos(formation_heading), math.sin(formation_heading)
+    ox, oy = offsets[:, 0], offsets[:, 1]
+    out = np.empty_like(offsets)
+    out[:, 0] = leader_position[0] + c * ox - s * oy
+    out[:, 1] = leader_position[1] + s * ox + c * oy
+    return out
+
+
+def _pair(x: float, y: float) -> tuple[float, float]:
+    """A paper-convention (bearing_deg, distance_m) from a vector in the paper's frame."""
+    return math.degrees(math.atan2(y, x)) % 360.0, math.hypot(x, y)
+
+
+def shape_pairs(shape: str, n_boats: int, spacing_m: float = 3.0) -> list[tuple[float, float]]:
+    """The followers' (bearing_deg, distance_m) pairs of a named shape for n_boats (leader included).
+
+    paper-triangle: Table 1 with ERRATA 8 (six boats, side 2 x spacing);
+    line-abreast: alternately port and starboard; column: in line astern;
+    wedge: a V opening astern at +-45 deg; diamond: a square lattice turned 45 deg, leader at the front.
+    """
+    if n_boats < 1:
+        raise ValueError("a formation needs at least the leader")
+    k = n_boats - 1
+    s = spacing_m
+    if shape == "paper-triangle":
+        if n_boats != 6:
+            raise ValueError(f"paper-triangle has 6 boats, not {n_boats}")
+        return [(240.0, s), (300.0, s), (240.0, 2 * s), (270.0, math.sqrt(3) * s), (300.0, 2 * s)]
+    if shape == "line-abreast":
+        return [(180.0 if i % 2 else 0.0, s * math.ceil(i / 2)) for i in range(1, k + 1)]
+    if shape == "column":
+        return [(270.0, s * i) for i in range(1, k + 1)]
+    if shape == "wedge":
+        return [(225.0 if i % 2 else 315.0, s * math.ceil(i / 2)) for i in range(1, k + 1)]
+    if shape == "diamond":
+        n = max(2, math.ceil(math.sqrt(n_boats)))
+        u = (math.cos(math.radians(225)), math.sin(math.radians(225)))
+        v = (math.cos(math.radians(315)), math.sin(math.radians(315)))
+        pts = sorted(((a, b) for a in range(n) for b in range(n) if (a, b) != (0, 0)),
+                     key=lambda ab: (ab[0] + ab[1], abs(ab[0] - ab[1]), -ab[0]))
+        return [_pair(s * (a * u[0] + b * v[0]), s * (a * u[1] + b * v[1])) for a, b in pts[:k]]
+    raise ValueError(f"unknown formation shape {shape!r} (known: {', '.join(SHAPES)})")
+
+
+def formation_pairs(cfg: FormationConfig, n_boats: int) -> list[tuple[float, float]]:
+    """The followers' (bearing_deg, distance_m) pairs a formation config asks for."""
+    if cfg.slots is not None:
+        return [(sl.bearing_deg, sl.distance_m) for sl in cfg.slots]
+    try:
+        return shape_pairs(cfg.shape, n_boats, cfg.spacing_m)
+    except ValueError as e:
+        raise ConfigError("formation", str(e)) from None
+
+
+def formation_offsets(cfg: FormationConfig, n_boats: int, reading: SlotBearingReading = "astern") -> np.ndarray:
+    """(K, 2) follower slot offsets in the leader body frame for a formation config."""
+    pairs = formation_pairs(cfg, n_boats)
+    if not pairs:
+        return np.zeros((0, 2))
+    b, d = zip(*pairs)
+    return slot_offsets_from_pairs(b, d, reading)
