@@ -39,6 +39,7 @@ class FrameParser:
         self.mav.robust_parsing = True
         self.bad_frames = 0  # BAD_DATA, bad CRC, bad signature, undecodable
         self.good_frames = 0
+        self.truncated_datagrams = 0  # datagrams that ended inside a frame (parse_datagram only)
 
     def reset(self) -> None:
         m = self.mav
@@ -50,6 +51,8 @@ class FrameParser:
     def parse_datagram(self, data: bytes) -> list:
         self.reset()
         msgs = self._parse(data)
+        if len(self.mav.buf) - self.mav.buf_index > 0:
+            self.truncated_datagrams += 1  # ended inside a frame: the rest is dropped
         self.reset()  # a datagram's unfinished frame never continues into the next
         return msgs
 

@@ -1,0 +1,408 @@
+"""One vessel's MAVLink link: telemetry in (local ENU), guided commands out.
+
+A :class:`VesselLink` owns one transport, one MAVLink 2 encoder and a parser
+that is reset per datagram. It is driven by the service's event loop:
+``on_readable(now)`` when its socket has data, ``poll(now)`` every loop turn
+(heartbeat, command retries, reconnects). It never blocks and never raises on
+bad bytes: BAD_DATA (and bad signatures) are dropped and counted, messages from
+any other system or component than the configured autopilot (sysid, comp 1)
+are ignored and counted.
+
+Time: the vessel's own clock (time_boot_ms) paces the heartbeat and decides
+freshness, so a vessel running ``--speedup N`` sees a 1 Hz heartbeat in *its*
+seconds; between messages the clock is extrapolated with the speed-up.
+Acknowledgement timeouts are round trips through the network and the
+autopilot's message handling, so they run on the wall clock.
+
+Positions are converted to the local ENU frame here, once (``usvlink.geo``).
+"""
+from __future__ import annotations
+
+import math
+import struct
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+from usvlink.config import MavlinkConfig, VesselConfig
+from usvlink.geo import LocalFrame, compass_to_enu_rad, hdg_cdeg_to_enu_rad, ned_to_enu
+from usvlink.mavlink.transport import Transport, open_transport
+from usvlink.mavlink.wire import FrameParser, mavlink, new_mav
+
+# ArduRover custom modes (mode_table in Rover/mode.h)
+ROVER_MODES = {
+    "MANUAL": 0, "ACRO": 1, "STEERING": 3, "HOLD": 4, "LOITER": 5, "FOLLOW": 6, "SIMPLE": 7,
+    "DOCK": 8, "CIRCLE": 9, "AUTO": 10, "RTL": 11, "SMART_RTL": 12, "GUIDED": 15, "INITIALISING": 16,
+}
+MODE_NAMES = {v: k for k, v in ROVER_MODES.items()}
+GUIDED = ROVER_MODES["GUIDED"]
+HOLD = ROVER_MODES["HOLD"]
+LOITER = ROVER_MODES["LOITER"]
+
+AUTOPILOT_COMPONENT = 1
+# SET_POSITION_TARGET_GLOBAL_INT type_masks (acceleration-ignore bits set, or ArduRover refuses them)
+TYPE_MASK_VELOCITY = 3559  # vx, vy only: course atan2(vy, vx), speed |v|; times out after GUID_TIMEOUT
+TYPE_MASK_POSITION = 3580  # lat, lon only: drive there at WP_SPEED, then hold; never times out
+FORCE_ARM_MAGIC = 21196
+SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01, the MAVLink 2 signing epoch
+
+MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+MAV_RESULT_IN_PROGRESS = getattr(mavlink, "MAV_RESULT_IN_PROGRESS", 5)
+
+
+def signing_timestamp(unix_s: float) -> int:
+    """The 48-bit signing timestamp: 10 microsecond units since 2015-01-01."""
+    return int(max(unix_s - SIGNING_EPOCH_UNIX, 0) * 100_000) & ((1 << 48) - 1)
+
+
+def read_signing_key(path: str | Path) -> bytes:
+    """A 32-byte key from a file: raw bytes, or 64 hex digits (whitespace ignored)."""
+    data = Path(path).read_bytes()
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(data) == 32:
+        return data
+    raise ValueError("a signing key file holds 32 raw bytes or 64 hex digits")
+
+
+@dataclass
+class Telemetry:
+    """The newest position report, in the local frame (None until the frame is known)."""
+
+    time_boot_ms: int
+    lat_e7: int
+    lon_e7: int
+    x_m: Optional[float]
+    y_m: Optional[float]
+    vx_mps: float  # east
+    vy_mps: float  # north
+    course_rad: Optional[float]  # ENU, from GLOBAL_POSITION_INT.hdg (None: unknown)
+    rx_monotonic: float  # when the datagram carrying it arrived (wall, monotonic)
+
+    @property
+    def speed_mps(self) -> float:
+        return math.hypot(self.vx_mps, self.vy_mps)
+
+
+@dataclass
+class PendingCommand:
+    """A COMMAND_LONG waiting for its COMMAND_ACK; retried on timeout."""
+
+    command: int
+    params: tuple
+    deadline: float
+    retries_left: int
+    attempts: int = 1
+    result: str = "pending"  # "accepted", "rejected", "timeout"
+    mav_result: Optional[int] = None
+
+    @property
+    def done(self) -> bool:
+        return self.result != "pending"
+
+
+@dataclass
+class LinkCounters:
+    rx_bytes: int = 0
+    rx_datagrams: int = 0
+    rx_messages: int = 0
+    foreign_messages: int = 0  # other sysids or components: ignored
+    tx_messages: int = 0
+    heartbeats_sent: int = 0
+    velocity_targets: int = 0
+    position_targets: int = 0
+
+
+class VesselLink:
+    """The service's end of one vessel's MAVLink connection."""
+
+    def __init__(self, vessel: VesselConfig, mav_cfg: MavlinkConfig, *, speedup: float = 1.0,
+                 frame: LocalFrame | None = None, tlog_path: str | Path | None = None,
+                 signing_key: bytes | None = None, transport: Transport | None = None,
+                 clock: Callable[[], float] = time.monotonic, unix_clock: Callable[[], float] = time.time):
+        self.vessel = vessel
+        self.id = vessel.id
+        self.sysid = vessel.sysid
+        self.cfg = mav_cfg
+        self.speedup = speedup
+        self.frame = frame
+        self.clock = clock
+        self.unix_clock = unix_clock
+        self.transport = transport or open_transport(vessel.link)
+        self.mav = new_mav(mav_cfg.sysid, mav_cfg.compid)
+        self.parser = FrameParser(self.mav)
+        self.counters = LinkCounters()
+        self._tlog = open(tlog_path, "ab") if tlog_path else None
+        self._tlog_flushed = 0.0
+        # what we know about the vessel
+        self.heartbeat: Optional[object] = None  # the last HEARTBEAT message
+        self.heartbeat_rx: Optional[float] = None  # monotonic
+        self.custom_mode: Optional[int] = None
+        self.armed = False
+        self.gps_fix_type: Optional[int] = None
+        self.telemetry: Optional[Telemetry] = None
+        self.yaw_rad: Optional[float] = None  # ENU, from ATTITUDE
+        self.statustexts: list[str] = []
+        self._clock_ref: Optional[tuple[float, float]] = None  # (vehicle s, monotonic) of the newest time_boot_ms
+        self._next_heartbeat_vt: Optional[float] = None
+        self.pending: list[PendingCommand] = []
+        self.listeners: list[Callable[[object, float], None]] = []  # called with every accepted message
+        if signing_key is not None:
+            self.setup_signing(signing_key)
+
+    # ------------------------------------------------------------ signing
+
+    def setup_signing(self, key: bytes, sign_outgoing: bool = True,
+                      allow_unsigned_callback: Callable | None = None, link_id: int = 0) -> None:
+        """MAVLink 2 signing with a 32-byte key; unsigned or badly signed input then counts as bad."""
+        if len(key) != 32:
+            raise ValueError("a MAVLink 2 signing key is 32 bytes")
+        s = self.mav.signing
+        s.secret_key = key
+        s.sign_outgoing = sign_outgoing
+        s.allow_unsigned_callback = allow_unsigned_callback
+        s.link_id = link_id
+        s.timestamp = signing_timestamp(self.unix_clock())
+
+    # ------------------------------------------------------------ clocks
+
+    def vehicle_time_s(self, now: float) -> float:
+        """The vessel's clock (time_boot_ms, s), extrapolated with the speed-up between messages."""
+        if self._clock_ref is None:
+            return now * self.speedup
+        vt, at = self._clock_ref
+        return vt + (now - at) * self.speedup
+
+    def telemetry_age_s(self, now: float) -> float:
+        """Age of the newest position in the vessel's seconds (inf before the first)."""
+        if self.telemetry is None:
+            return math.inf
+        return self.vehicle_time_s(now) - self.telemetry.time_boot_ms / 1000.0
+
+    def is_fresh(self, now: float) -> bool:
+        t = self.telemetry
+        return t is not None and t.x_m is not None and self.telemetry_age_s(now) <= self.cfg.telemetry_timeout_s
+
+    @property
+    def has_gps_fix(self) -> bool:
+        if self.gps_fix_type is not None:
+            return self.gps_fix_type >= 3
+        t = self.telemetry
+        return t is not None and (t.lat_e7 != 0 or t.lon_e7 != 0)  # ArduPilot reports 0,0 before a fix
+
+    @property
+    def in_guided(self) -> bool:
+        return self.custom_mode == GUIDED
+
+    @property
+    def mode_name(self) -> str:
+        return "none" if self.custom_mode is None else MODE_NAMES.get(self.custom_mode, str(self.custom_mode))
+
+    # ------------------------------------------------------------ input
+
+    def fileno(self) -> int:
+        return self.transport.fileno()
+
+    def on_readable(self, now: float | None = None) -> list:
+        """Read everything waiting; return the accepted messages (from our vessel's autopilot)."""
+        now = self.clock() if now is None else now
+        out = []
+        for chunk in self.transport.recv():
+            self.counters.rx_bytes += len(chunk)
+            if self.transport.datagram:
+                self.counters.rx_datagrams += 1
+                msgs = self.parser.parse_datagram(chunk)
+            else:
+                msgs = self.parser.parse_stream(chunk)
+            for m in msgs:
+                self._tlog_write(m.get_msgbuf())
+                if m.get_srcSystem() != self.sysid or m.get_srcComponent() != AUTOPILOT_COMPONENT:
+                    self.counters.foreign_messages += 1
+                    continue
+                self.counters.rx_messages += 1
+                self._handle(m, now)
+                out.append(m)
+                for cb in self.listeners:
+                    cb(m, now)
+        return out
+
+    @property
+    def bad_frames(self) -> int:
+        """Dropped input: BAD_DATA, bad CRC or signature, and datagrams cut inside a frame."""
+        return self.parser.bad_frames + self.parser.truncated_datagrams
+
+    def _set_clock(self, time_boot_ms: int, now: float) -> None:
+        self._clock_ref = (time_boot_ms / 1000.0, now)
+
+    def _handle(self, m, now: float) -> None:
+        t = m.get_type()
+        if t == "GLOBAL_POSITION_INT":
+            if self.telemetry is not None and m.time_boot_ms < self.telemetry.time_boot_ms:
+                if self.telemetry.time_boot_ms - m.time_boot_ms < 1000:
+                    return  # reordered datagram: keep the newer one
+                # the vessel rebooted: its clock starts again
+            self._set_clock(m.time_boot_ms, now)
+            x = y = None
+            if self.frame is not None and (m.lat != 0 or m.lon != 0):
+                x, y = self.frame.to_local(m.lat, m.lon)
+            ve, vn = ned_to_enu(m.vx / 100.0, m.vy / 100.0)
+            course = None if m.hdg == 65535 else hdg_cdeg_to_enu_rad(m.hdg)
+            self.telemetry = Telemetry(m.time_boot_ms, m.lat, m.lon, x, y, ve, vn, course, now)
+        elif t == "ATTITUDE":
+            self._set_clock(m.time_boot_ms, now)
+            self.yaw_rad = compass_to_enu_rad(m.yaw)
+        elif t == "HEARTBEAT":
+            self.heartbeat = m
+            self.heartbeat_rx = now
+            self.custom_mode = m.custom_mode
+            self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif t == "GPS_RAW_INT":
+            self.gps_fix_type = m.fix_type
+        elif t == "COMMAND_ACK":
+            for p in self.pending:
+                if not p.done and p.command == m.command:
+                    if m.result == MAV_RESULT_IN_PROGRESS:
+                        p.deadline = now + self.cfg.command_timeout_s
+                        break
+                    p.mav_result = m.result
+                    p.result = "accepted" if m.result == MAV_RESULT_ACCEPTED else "rejected"
+                    break
+            self.pending = [p for p in self.pending if not p.done]
+        elif t == "STATUSTEXT":
+            text = m.text if isinstance(m.text, str) else m.text.decode("utf-8", "replace")
+            self.statustexts.append(text.rstrip("\x00"))
+            del self.statustexts[:-20]
+
+    def relocalise(self, frame: LocalFrame) -> None:
+        """Set the local frame (e.g. from the leader's first fix) and convert the newest fix."""
+        self.frame = frame
+        t = self.telemetry
+        if t is not None and (t.lat_e7 != 0 or t.lon_e7 != 0):
+            t.x_m, t.y_m = frame.to_local(t.lat_e7, t.lon_e7)
+
+    # ------------------------------------------------------------ periodic
+
+    def poll(self, now: float | None = None) -> None:
+        """Heartbeat when due by the vessel's clock; retry or time out commands; reconnect."""
+        now = self.clock() if now is None else now
+        self.transport.poll(now)
+        vt = self.vehicle_time_s(now)
+        period = 1.0 / self.cfg.heartbeat_hz
+        nxt = self._next_heartbeat_vt
+        if nxt is None or vt >= nxt or nxt - vt > 2 * period:  # > 2 periods ahead: the vessel rebooted
+            self.send_heartbeat()
+            self._next_heartbeat_vt = vt + period
+        for p in self.pending:
+            if not p.done and now >= p.deadline:
+                if p.retries_left > 0:
+                    p.retries_left -= 1
+                    p.attempts += 1
+                    p.deadline = now + self.cfg.command_timeout_s
+                    self._send_command_long(p.command, p.params, confirmation=p.attempts - 1)
+                else:
+                    p.result = "timeout"
+        self.pending = [p for p in self.pending if not p.done]
+        if self._tlog is not None and now - self._tlog_flushed > 1.0:
+            self._tlog.flush()
+            self._tlog_flushed = now
+
+    def next_deadline(self, now: float) -> float:
+        """When poll() next has something to do (monotonic)."""
+        t = now + 0.5
+        if self._next_heartbeat_vt is not None:
+            t = min(t, now + max(self._next_heartbeat_vt - self.vehicle_time_s(now), 0.0) / self.speedup)
+        for p in self.pending:
+            t = min(t, p.deadline)
+        return t
+
+    # ------------------------------------------------------------ output
+
+    def send(self, msg) -> bool:
+        s = self.mav.signing
+        if s.sign_outgoing:  # keep the 48-bit timestamp near the wall clock and strictly increasing
+            s.timestamp = max(s.timestamp, signing_timestamp(self.unix_clock()))
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.counters.tx_messages += 1
+        self._tlog_write(buf)
+        return self.transport.send(buf)
+
+    def send_heartbeat(self) -> None:
+        self.counters.heartbeats_sent += 1
+        self.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                            mavlink.MAV_STATE_ACTIVE))
+
+    def _send_command_long(self, command: int, params: tuple, confirmation: int = 0) -> None:
+        p = tuple(params) + (0.0,) * (7 - len(params))
+        self.send(self.mav.command_long_encode(self.sysid, AUTOPILOT_COMPONENT, command, confirmation, *p))
+
+    def command_long(self, command: int, *params: float, now: float | None = None,
+                     retries: int | None = None) -> PendingCommand:
+        """Send a COMMAND_LONG and track its acknowledgement (retried on timeout)."""
+        now = self.clock() if now is None else now
+        for p in self.pending:  # a newer request for the same command replaces the old one
+            if p.command == command:
+                p.result = "superseded"
+        self.pending = [p for p in self.pending if not p.done]
+        pc = PendingCommand(command, tuple(params), now + self.cfg.command_timeout_s,
+                            self.cfg.command_retries if retries is None else retries)
+        self.pending.append(pc)
+        self._send_command_long(command, pc.params)
+        return pc
+
+    def set_mode(self, mode: int, now: float | None = None) -> PendingCommand:
+        """MAV_CMD_DO_SET_MODE; confirm from the heartbeat's custom_mode, not only the ack."""
+        return self.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                 mode, now=now)
+
+    def arm(self, force: bool = False, now: float | None = None) -> PendingCommand:
+        return self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, FORCE_ARM_MAGIC if force else 0,
+                                 now=now)
+
+    def request_telemetry(self, rate_hz: float, now: float | None = None) -> list[PendingCommand]:
+        """GLOBAL_POSITION_INT and ATTITUDE at rate_hz (vessel seconds), MAV_CMD_SET_MESSAGE_INTERVAL."""
+        interval_us = 1e6 / rate_hz
+        out = []
+        for msg_id in (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE):
+            # one pending per message id: COMMAND_ACK names only the command, so send them one by one
+            out.append(self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us, now=now))
+        return out
+
+    def _time_boot_ms(self, now: float) -> int:
+        return int(self.vehicle_time_s(now) * 1000) & 0xFFFFFFFF
+
+    def send_velocity(self, vx_east_mps: float, vy_north_mps: float, now: float | None = None) -> None:
+        """A velocity-only guided target (type_mask 3559): course atan2, speed |v|; expires after GUID_TIMEOUT."""
+        now = self.clock() if now is None else now
+        self.counters.velocity_targets += 1
+        self.send(self.mav.set_position_target_global_int_encode(
+            self._time_boot_ms(now), self.sysid, AUTOPILOT_COMPONENT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            TYPE_MASK_VELOCITY, 0, 0, 0.0, vy_north_mps, vx_east_mps, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+    def send_position(self, x_m: float, y_m: float, now: float | None = None) -> None:
+        """A position-only guided target (type_mask 3580) at a local point; held, never expires."""
+        if self.frame is None:
+            raise RuntimeError("no local frame yet")
+        now = self.clock() if now is None else now
+        lat, lon = self.frame.to_global(x_m, y_m)
+        self.counters.position_targets += 1
+        self.send(self.mav.set_position_target_global_int_encode(
+            self._time_boot_ms(now), self.sysid, AUTOPILOT_COMPONENT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            TYPE_MASK_POSITION, int(round(lat)), int(round(lon)), 0.0, 0, 0, 0, 0, 0, 0, 0, 0))
+
+    # ------------------------------------------------------------ tlog
+
+    def _tlog_write(self, buf: bytes) -> None:
+        if self._tlog is not None:  # pymavlink tlog: big-endian uint64 unix microseconds, then the frame
+            self._tlog.write(struct.pack(">Q", int(self.unix_clock() * 1e6)) + bytes(buf))
+
+    def close(self) -> None:
+        if self._tlog is not None:
+            self._tlog.close()
+            self._tlog = None
+        self.transport.close()
