@@ -1,0 +1,160 @@
+"""What one process knows from the bus: pure logic, no Zenoh, no clock.
+
+:class:`BusView` takes raw samples (key, payload, put/delete) and liveliness
+changes, each with the caller's time ``now_s``, and answers :meth:`snapshot`:
+the peers' latest states with their liveliness, the current formation and the
+obstacle set with expired obstacles removed. Times are whatever clock the
+caller uses (wall or vehicle time under a speed-up); an obstacle lives
+``ttl_s`` of that clock after its last sample. Malformed samples are dropped and
+counted under a reason; nothing here raises on bad input.
+"""
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Mapping
+
+from usvlink.bus import keys
+from usvlink.bus.schema import Formation, Obstacle, SchemaError, VesselState, decode
+
+MAX_OBSTACLES = 1000  # a flood of obstacle ids must not grow memory or planner cost without bound
+
+
+@dataclass(frozen=True)
+class PeerState:
+    """A vessel driven by another process: its last state, when it arrived, whether its token is up."""
+
+    state: VesselState
+    received_s: float
+    alive: bool
+
+    def age_s(self, now_s: float) -> float:
+        return now_s - self.received_s
+
+
+@dataclass(frozen=True)
+class ActiveObstacle:
+    obstacle: Obstacle
+    received_s: float
+    expires_s: float
+
+    @property
+    def key(self) -> tuple[str, str]:
+        return (self.obstacle.source, self.obstacle.id)
+
+    def to_local(self, frame, now_s: float | None = None) -> tuple[float, float, float, float, float]:
+        """(x_m, y_m, radius_m, vx_mps, vy_mps) in ``frame`` (a usvlink.geo.LocalFrame); with ``now_s``
+        a moving obstacle is carried forward from when it was received."""
+        o = self.obstacle
+        x, y = frame.to_local(o.lat_deg * 1e7, o.lon_deg * 1e7)
+        if now_s is not None:
+            dt = max(0.0, now_s - self.received_s)
+            x += o.ve_mps * dt
+            y += o.vn_mps * dt
+        return x, y, o.radius_m, o.ve_mps, o.vn_mps
+
+
+@dataclass(frozen=True)
+class BusSnapshot:
+    peers: Mapping[str, PeerState]            # vessel id -> state, other processes' vessels only
+    obstacles: tuple[ActiveObstacle, ...]     # unexpired, sorted by (source, id)
+    formation: Formation | None
+    formation_received_s: float | None
+    alive: frozenset[str]                     # every vessel id with a liveliness token (own ones included)
+    counters: Mapping[str, int] = field(default_factory=dict)
+
+
+class BusView:
+    """The bus as seen from one process. ``own_ids``: vessels this process drives (their states are not peers)."""
+
+    def __init__(self, fleet: str, own_ids=(), max_obstacles: int = MAX_OBSTACLES):
+        keys.fleet_prefix(fleet)  # validates the name
+        self.fleet = fleet
+        self.own_ids = frozenset(own_ids)
+        self.max_obstacles = max_obstacles
+        self.counters: Counter[str] = Counter()
+        self._peers: dict[str, tuple[VesselState, float]] = {}
+        self._alive: set[str] = set()
+        self._obstacles: dict[tuple[str, str], ActiveObstacle] = {}
+        self._formation: tuple[Formation, float] | None = None
+
+    def _drop(self, reason: str) -> None:
+        self.counters["dropped"] += 1
+        self.counters[f"dropped.{reason}"] += 1
+
+    def apply_sample(self, key: str, payload: bytes, deleted: bool, now_s: float) -> None:
+        """One data sample from the fleet's key space."""
+        try:
+            self._apply(key, payload, deleted, now_s)
+        except SchemaError as e:
+            self._drop(e.reason)
+        except Exception:  # a bug in validation must not take the control loop down with it
+            self._drop("internal")
+
+    def _apply(self, key: str, payload: bytes, deleted: bool, now_s: float) -> None:
+        parsed = keys.parse_key(self.fleet, key)
+        if parsed is None or parsed.kind == "alive":
+            raise SchemaError("unknown_key")
+        if parsed.kind == "obstacle":
+            k = (parsed.source, parsed.obstacle_id)
+            if deleted:
+                self._obstacles.pop(k, None)
+                self.counters["obstacles.withdrawn"] += 1
+                return
+            o = decode(Obstacle, payload)
+            if (o.source, o.id) != k:
+                raise SchemaError("key_mismatch")
+            if k not in self._obstacles and len(self._obstacles) >= self.max_obstacles:
+                self._expire(now_s)
+                if len(self._obstacles) >= self.max_obstacles:
+                    raise SchemaError("obstacle_limit")
+            self._obstacles[k] = ActiveObstacle(o, now_s, now_s + o.ttl_s)
+            self.counters["obstacles.received"] += 1
+            return
+        if deleted:  # states and the formation are never withdrawn; liveliness says who is gone
+            raise SchemaError("unexpected_delete")
+        if parsed.kind == "state":
+            s = decode(VesselState, payload)
+            if s.id != parsed.vessel_id:
+                raise SchemaError("key_mismatch")
+            if s.id in self.own_ids:  # our own publication, echoed by the session
+                self.counters["states.own"] += 1
+                return
+            self._peers[s.id] = (s, now_s)
+            self.counters["states.received"] += 1
+            return
+        f = decode(Formation, payload)
+        self._formation = (f, now_s)
+        self.counters["formation.received"] += 1
+
+    def apply_liveliness(self, key: str, alive: bool) -> None:
+        parsed = keys.parse_key(self.fleet, key)
+        if parsed is None or parsed.kind != "alive":
+            self._drop("unknown_key")
+            return
+        if alive:
+            self._alive.add(parsed.vessel_id)
+        else:
+            self._alive.discard(parsed.vessel_id)
+        self.counters["liveliness.changes"] += 1
+
+    def _expire(self, now_s: float) -> None:
+        gone = [k for k, a in self._obstacles.items() if not a.expires_s > now_s]
+        for k in gone:
+            del self._obstacles[k]
+        self.counters["obstacles.expired"] += len(gone)
+
+    def snapshot(self, now_s: float) -> BusSnapshot:
+        if math.isfinite(now_s):
+            self._expire(now_s)
+        peers = {vid: PeerState(s, t, vid in self._alive) for vid, (s, t) in sorted(self._peers.items())}
+        return BusSnapshot(
+            peers=MappingProxyType(peers),
+            obstacles=tuple(self._obstacles[k] for k in sorted(self._obstacles)),
+            formation=self._formation[0] if self._formation else None,
+            formation_received_s=self._formation[1] if self._formation else None,
+            alive=frozenset(self._alive),
+            counters=MappingProxyType(dict(self.counters)),
+        )
