@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from usvlink.config import ObstacleConfig, PaperReadingsConfig
+from usvlink.config import ObstacleConfig, PaperReadingsConfig, SafetyConfig
 
 
 @dataclass(frozen=True)
@@ -94,6 +94,7 @@ class PlannerParams:
     boat_length_m: float = 1.0
     boat_width_m: float = 0.8
     readings: PaperReadingsConfig = field(default_factory=PaperReadingsConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)  # planner 'safe' only (usvlink/planner/safe.py)
     stall_window_steps: int = 400  # no progress for this many steps = stalled (see params.py)
     grid_min_pairs: int = 4096     # use the neighbour grid above this many boat x (obstacle + boat) pairs
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import math
 
 from usvlink.config import (BoatConfig, FleetConfig, FormationConfig, GainsConfig, LimitsConfig,
-                            PaperReadingsConfig, ScenarioConfig)
+                            PaperReadingsConfig, SafetyConfig, ScenarioConfig)
 from usvlink.planner.formation import formation_offsets
 from usvlink.planner.model import PlannerParams
 
@@ -15,7 +15,8 @@ STALL_PATH_M = 40.0
 
 def build_params(*, dt_s: float, limits: LimitsConfig, gains: GainsConfig, boat: BoatConfig,
                  formation: FormationConfig, n_boats: int,
-                 readings: PaperReadingsConfig | None = None) -> PlannerParams:
+                 readings: PaperReadingsConfig | None = None,
+                 safety: SafetyConfig | None = None) -> PlannerParams:
     readings = readings or PaperReadingsConfig()
     offsets = formation_offsets(formation, n_boats, readings.slot_bearing)
     step_m = limits.leader_speed_mps * dt_s
@@ -32,6 +33,7 @@ def build_params(*, dt_s: float, limits: LimitsConfig, gains: GainsConfig, boat:
         slot_offsets=offsets,
         boat_length_m=boat.length_m, boat_width_m=boat.width_m,
         readings=readings,
+        safety=safety or SafetyConfig(),
         stall_window_steps=window,
     )
 
@@ -46,10 +48,11 @@ def scenario_boats(cfg: ScenarioConfig) -> int:
 
 def params_from_scenario(cfg: ScenarioConfig) -> PlannerParams:
     return build_params(dt_s=cfg.dt_s, limits=cfg.limits, gains=cfg.gains, boat=cfg.boat,
-                        formation=cfg.formation, n_boats=scenario_boats(cfg), readings=cfg.readings)
+                        formation=cfg.formation, n_boats=scenario_boats(cfg), readings=cfg.readings,
+                        safety=cfg.safety)
 
 
 def params_from_fleet(cfg: FleetConfig, dt_s: float) -> PlannerParams:
     """The fleet service's params: one slot per follower vessel, paper readings at their defaults."""
     return build_params(dt_s=dt_s, limits=cfg.limits, gains=cfg.gains, boat=cfg.boat,
-                        formation=cfg.formation, n_boats=len(cfg.vessels))
+                        formation=cfg.formation, n_boats=len(cfg.vessels), safety=cfg.safety)
