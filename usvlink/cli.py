@@ -67,6 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the boats run this many times faster than real time (paced by their time_boot_ms)")
     p.add_argument("--zenoh-listen", action="append", help="override zenoh.listen (repeatable)")
     p.add_argument("--zenoh-connect", action="append", help="override zenoh.connect (repeatable)")
+    p.add_argument("--exit-at-goal", action="store_true",
+                   help="exit (boats to HOLD) once the formation keeps station at the final goal")
+    p.add_argument("--max-duration-s", type=float, help="stop after this many vessel seconds")
+    p.add_argument("--status-file", help="write a health status JSON here every second (Docker healthcheck)")
     p.add_argument("--quiet", action="store_true")
 
     p = sub.add_parser("demo", help="emulated boats + the service on configs/fleet.yaml, to the goal, with a report")
