@@ -88,9 +88,22 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--lat", type=float, required=True)
     a.add_argument("--lon", type=float, required=True)
     a.add_argument("--radius-m", type=float, required=True)
-    a.add_argument("--ttl-s", type=float, default=60.0)
-    a.add_argument("--id", default=None, help="obstacle id (default: a random one)")
+    a.add_argument("--ttl-s", type=float, default=60.0, help="receivers forget it this long after (default 60)")
+    a.add_argument("--id", default=None, help="obstacle id (default: a random one); the same id replaces it")
     a.add_argument("--source", default="cli", help="publisher name in the key (default cli)")
+    a.add_argument("--vn-mps", type=float, default=0.0, help="velocity north, for a moving obstacle")
+    a.add_argument("--ve-mps", type=float, default=0.0, help="velocity east, for a moving obstacle")
+    r = osub.add_parser("remove", help="withdraw an obstacle before its TTL")
+    r.add_argument("--config", required=True, help="fleet YAML (for the fleet name and Zenoh settings)")
+    r.add_argument("--id", required=True)
+    r.add_argument("--source", default="cli")
+    for x in (a, r):
+        x.add_argument("--wait-s", type=float, default=5.0,
+                       help="wait this long for a fleet subscriber, else exit 1 (default 5)")
+        x.add_argument("--repeat-s", type=float, default=1.0,
+                       help="re-send for this long, for late-discovered peers (default 1)")
+        x.add_argument("--zenoh-connect", action="append", help="fleet endpoint (default: from the config)")
+        x.add_argument("--zenoh-listen", action="append", help="own endpoint (default tcp/127.0.0.1:0)")
     return parser
 
 
