@@ -1,0 +1,207 @@
+"""The last-line safety filter of `planner: safe`: no boat's hull enters an
+obstacle or another boat's hull; a boat slows or stops rather than collide.
+
+Motion model (the planner's kinematic model, Eqs 22 and 26 with ERRATA 5-6):
+in one step of dt a boat turns from h0 to h1 (|wrap(h1 - h0)| <= omega_m dt),
+then goes straight at speed v along h1. In continuous time, over the step's
+parameter tau in [0, 1] the turn happens at constant rate first, then the
+straight leg at constant speed; every boat uses the same tau grid, so the poses
+of two boats at the same tau are simultaneous. Obstacles move at their
+constant velocity over the step.
+
+Check (sampled, but conservative): the path is sampled at S poses; between two
+samples any point of a hull moves at most delta = |dp| + R |dh| (R: the hull's
+circumradius), and a circle at most |v| dt dtau. A clearance is 1-Lipschitz in
+such displacements, so on a segment whose end clearances are c_k, c_k+1 and
+whose combined displacement bound is delta, the clearance never falls below
+(c_k + c_k+1 - delta) / 2. A motion is admissible when that bound stays at or
+above ``min(hard_margin, clearance now)`` for every obstacle and boat.
+
+Order: boats are filtered one at a time (leader first, then followers in row
+order). Boat i is checked against the committed (already filtered) motions of
+boats before it, and against the boats after it standing still at their
+current pose. Each boat can always fall back to standing still: that fallback
+was part of every earlier boat's check, and standing still keeps every clearance
+to a static obstacle as it is. So, by induction over the order, the filter
+always finds an admissible motion for every boat, against static obstacles and
+boats, from any state without contact; and an admissible motion has no contact
+at any time in the step. Against a moving obstacle standing still may not be
+enough (the obstacle may run into the boat): then the filter also tries
+evasive turns at full speed, takes the best, and flags the boat ``unsafe``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from usvlink.hull import hull_circumradius, rect_circle_clearance, rect_rect_clearance
+from usvlink.planner.paper import wrap_angle
+
+# Sampling tolerance: path samples are at most this far apart (m of hull-point travel).
+SAMPLE_TOLERANCE_M = 0.05
+# Speed fractions tried, in order, after the proposed speed (then a stop after the turn, then a plain stop).
+SLOW_FRACTIONS = (0.5, 0.25)
+# Evasive turns (fractions of the turn limit) tried against moving obstacles when standing still is unsafe.
+EVASIVE_TURNS = (-1.0, -0.5, 0.0, 0.5, 1.0)
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    headings: np.ndarray   # (N,) headings after the step (h1)
+    speeds: np.ndarray     # (N,) speeds over the straight leg
+    limited: np.ndarray    # (N,) bool: the filter changed the proposed motion
+    unsafe: np.ndarray     # (N,) bool: no admissible motion was found (moving obstacle): best effort taken
+    min_bound_m: np.ndarray  # (N,) the guaranteed lower bound on clearance over the step (inf: nothing near)
+
+
+def sample_counts(max_turn_rad: float, max_step_m: float, length_m: float, width_m: float) -> tuple[int, int]:
+    """Number of path segments for the turn and for the straight leg, for every boat (so samples are simultaneous)."""
+    r = hull_circumradius(length_m, width_m)
+    n_turn = max(1, int(math.ceil(r * abs(max_turn_rad) / SAMPLE_TOLERANCE_M - 1e-9)))
+    n_straight = max(1, int(math.ceil(abs(max_step_m) / SAMPLE_TOLERANCE_M - 1e-9)))
+    return n_turn, n_straight
+
+
+def path_samples(p0: np.ndarray, h0: np.ndarray, h1: np.ndarray, v: np.ndarray, dt_s: float,
+                 n_turn: int, n_straight: int) -> tuple[np.ndarray, np.ndarray]:
+    """Poses along turn-then-straight motions: positions (..., S, 2), headings (..., S), S = n_turn + n_straight + 1.
+
+    p0 (..., 2), h0, h1, v (...) broadcast together."""
+    p0 = np.asarray(p0, float)
+    h0 = np.asarray(h0, float)
+    dh = wrap_angle(np.asarray(h1, float) - h0)
+    v = np.asarray(v, float)
+    shape = np.broadcast_shapes(p0.shape[:-1], h0.shape, dh.shape, v.shape)
+    p0 = np.broadcast_to(p0, shape + (2,))
+    h0, dh, v = (np.broadcast_to(x, shape) for x in (h0, dh, v))
+    turn = np.concatenate([np.linspace(0.0, 1.0, n_turn + 1), np.ones(n_straight)])
+    go = np.concatenate([np.zeros(n_turn + 1), np.linspace(0.0, 1.0, n_straight + 1)[1:]])
+    heads = h0[..., None] + dh[..., None] * turn
+    h_end = h0 + dh
+    step = (v * dt_s)[..., None] * np.stack([np.cos(h_end), np.sin(h_end)], axis=-1)   # (..., 2)
+    pos = p0[..., None, :] + go[:, None] * step[..., None, :]
+    return pos, heads
+
+
+def _segment_moves(pos: np.ndarray, heads: np.ndarray, radius: float) -> np.ndarray:
+    """Largest travel of any hull point on each path segment: (..., S-1)."""
+    dp = np.linalg.norm(np.diff(pos, axis=-2), axis=-1)
+    return dp + radius * np.abs(np.diff(heads, axis=-1))
+
+
+def _segment_bound(c: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """Lower bound of the clearance on each segment, given clearances at the samples (axis -2 = samples)."""
+    return 0.5 * (c[..., :-1, :] + c[..., 1:, :] - delta)
+
+
+def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np.ndarray, speeds: np.ndarray,
+                   *, dt_s: float, length_m: float, width_m: float,
+                   obstacle_centres: np.ndarray, obstacle_radii: np.ndarray, obstacle_velocities: np.ndarray,
+                   hard_margin_m: float, max_turn_rad: float, max_speeds: np.ndarray,
+                   order: np.ndarray | None = None) -> FilterResult:
+    """Make every boat's proposed motion (turn to new_headings[i], then go at speeds[i]) contact-free.
+
+    Returns the motions actually to be taken. Proposals must respect the turn limit
+    and max_speeds (the planner's own limits); the filter never exceeds them either.
+    """
+    pos = np.asarray(positions, float).reshape(-1, 2)
+    h0 = np.asarray(headings, float).reshape(-1)
+    h1 = np.asarray(new_headings, float).reshape(-1).copy()
+    v = np.asarray(speeds, float).reshape(-1).copy()
+    vmax = np.broadcast_to(np.asarray(max_speeds, float), h0.shape)
+    n = len(pos)
+    centres = np.asarray(obstacle_centres, float).reshape(-1, 2)
+    radii = np.asarray(obstacle_radii, float).reshape(-1)
+    ovel = np.asarray(obstacle_velocities, float).reshape(-1, 2)
+    order = np.arange(n) if order is None else np.asarray(order)
+    rad = hull_circumradius(length_m, width_m)
+    n_turn, n_straight = sample_counts(max_turn_rad, float(vmax.max(initial=0.0)) * dt_s, length_m, width_m)
+    n_samples = n_turn + n_straight + 1
+    tau = np.linspace(0.0, 1.0, n_samples)
+
+    # committed paths: boats not yet filtered stand still at their current pose
+    path_pos = np.repeat(pos[:, None, :], n_samples, axis=1)
+    path_head = np.repeat(h0[:, None], n_samples, axis=1)
+    moves = np.zeros((n, n_samples - 1))
+
+    # broad phase: what could come within the hard margin of whom during this step
+    reach = vmax * dt_s
+    obs_speed = np.linalg.norm(ovel, axis=1) * dt_s
+    if len(radii):
+        gap_obs = np.linalg.norm(pos[:, None, :] - centres[None, :, :], axis=-1) - radii[None, :] - rad
+        near_obs = gap_obs <= reach[:, None] + obs_speed[None, :] + hard_margin_m + 1e-9
+    else:
+        near_obs = np.zeros((n, 0), bool)
+    gap_boat = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1) - 2 * rad
+    near_boat = gap_boat <= reach[:, None] + reach[None, :] + hard_margin_m + 1e-9
+    np.fill_diagonal(near_boat, False)
+
+    limited = np.zeros(n, bool)
+    unsafe = np.zeros(n, bool)
+    min_bound = np.full(n, np.inf)
+    obs_path = centres[None, :, :] + (tau[:, None, None] * dt_s) * ovel[None, :, :]     # (S, M, 2)
+    obs_moves = np.broadcast_to(obs_speed[None, :] / (n_samples - 1), (n_samples - 1, len(radii)))
+
+    for i in order:
+        jo = np.nonzero(near_obs[i])[0]
+        jb = np.nonzero(near_boat[i])[0]
+        if len(jo) == 0 and len(jb) == 0:
+            p_i, hd_i = path_samples(pos[i], h0[i], h1[i], v[i], dt_s, n_turn, n_straight)
+            path_pos[i], path_head[i] = p_i, hd_i
+            moves[i] = _segment_moves(p_i, hd_i, rad)
+            continue
+
+        def evaluate(cand_h: np.ndarray, cand_v: np.ndarray):
+            """Score (C,) = smallest (bound - required) over segments and objects; and the paths."""
+            cp, ch = path_samples(pos[i], h0[i], cand_h, cand_v, dt_s, n_turn, n_straight)   # (C, S, 2), (C, S)
+            cm = _segment_moves(cp, ch, rad)                                                  # (C, S-1)
+            score = np.full(len(cand_h), np.inf)
+            bound_min = np.full(len(cand_h), np.inf)
+            if len(jo):
+                c = rect_circle_clearance(cp[:, :, None, :], ch[:, :, None], length_m, width_m,
+                                          obs_path[None, :, jo, :], radii[None, None, jo])    # (C, S, m)
+                b = _segment_bound(c, cm[:, :, None] + obs_moves[None, :, jo])                # (C, S-1, m)
+                need = np.minimum(hard_margin_m, c[:, 0, :])                                 # (C, m)
+                score = np.minimum(score, (b - need[:, None, :]).min(axis=(1, 2)))
+                bound_min = np.minimum(bound_min, b.min(axis=(1, 2)))
+            if len(jb):
+                c = rect_rect_clearance(cp[:, :, None, :], ch[:, :, None],
+                                        path_pos[None, jb].transpose(0, 2, 1, 3), path_head[None, jb].transpose(0, 2, 1),
+                                        length_m, width_m)                                   # (C, S, k)
+                b = _segment_bound(c, cm[:, :, None] + moves[jb].T[None, :, :])
+                need = np.minimum(hard_margin_m, c[:, 0, :])
+                score = np.minimum(score, (b - need[:, None, :]).min(axis=(1, 2)))
+                bound_min = np.minimum(bound_min, b.min(axis=(1, 2)))
+            return score, bound_min, cp, ch, cm
+
+        # 1. the proposal itself
+        cand_h = np.array([h1[i]])
+        cand_v = np.array([v[i]])
+        score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
+        k = 0
+        if not score[0] >= -1e-12:
+            # 2. slower, then stop after the turn, then stop without turning
+            fr = np.array(SLOW_FRACTIONS)
+            cand_h = np.concatenate([np.full(len(fr) + 1, h1[i]), [h0[i]]])
+            cand_v = np.concatenate([v[i] * fr, [0.0, 0.0]])
+            score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
+            ok = np.nonzero(score >= -1e-12)[0]
+            if len(ok):
+                k = int(ok[0])
+            else:
+                # 3. a moving obstacle: evasive turns at full and half speed, best score wins
+                turns = wrap_angle(h0[i] + max_turn_rad * np.array(EVASIVE_TURNS))
+                eh = np.concatenate([cand_h, np.repeat(turns, 2)])
+                ev = np.concatenate([cand_v, np.tile([vmax[i], 0.5 * vmax[i]], len(turns))])
+                score, bmin, cp, ch, cm = evaluate(eh, ev)
+                ok = np.nonzero(score >= -1e-12)[0]
+                k = int(ok[0]) if len(ok) else int(np.argmax(score))
+                unsafe[i] = len(ok) == 0
+                cand_h, cand_v = eh, ev
+            limited[i] = True
+            h1[i], v[i] = cand_h[k], cand_v[k]
+        path_pos[i], path_head[i], moves[i] = cp[k], ch[k], cm[k]
+        min_bound[i] = bmin[k]
+    return FilterResult(headings=h1, speeds=v, limited=limited, unsafe=unsafe, min_bound_m=min_bound)
