@@ -50,17 +50,13 @@ def repulsion_potential(p: np.ndarray, centres: np.ndarray, radii: np.ndarray, k
     return np.where(rho <= influence_m, u, 0.0).sum(axis=-1)
 
 
-def _repulsion_terms(diff: np.ndarray, radii: np.ndarray, k_rep: float, influence_m: float,
-                     distance: DistanceReading) -> tuple[np.ndarray, np.ndarray]:
-    """Eq 4 for each (point, obstacle) pair given diff = p - p_O (..., 2): force (..., 2), near (...)."""
-    d = np.sqrt(diff[..., 0] ** 2 + diff[..., 1] ** 2)
-    rho = d - radii if distance == "edge" else d
-    near = rho <= influence_m
+def _pair_forces(dx: np.ndarray, dy: np.ndarray, d: np.ndarray, rho: np.ndarray, k_rep: float,
+                 influence_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Eq 4 for pairs within rho_0: k (1/rho - 1/rho0) / rho^2 times grad rho = (p - p_O) / ||p - p_O||."""
     rho_c = np.maximum(rho, RHO_MIN_M)
-    # k (1/rho - 1/rho0) / rho^2 times grad rho = (p - p_O) / ||p - p_O||
-    mag = np.where(near, k_rep * (1.0 / rho_c - 1.0 / influence_m) / (rho_c * rho_c), 0.0)
+    mag = k_rep * (1.0 / rho_c - 1.0 / influence_m) / (rho_c * rho_c)
     scale = np.divide(mag, d, out=np.zeros_like(d), where=d > 0)
-    return diff * scale[..., None], near
+    return dx * scale, dy * scale
 
 
 def repulsion(p: np.ndarray, centres: np.ndarray, radii: np.ndarray, k_rep: float, influence_m: float,
@@ -70,31 +66,49 @@ def repulsion(p: np.ndarray, centres: np.ndarray, radii: np.ndarray, k_rep: floa
 
     Returns (force (n, 2), near (n,) bool: some circle within rho_0). ``self_index[i]``
     names the circle that is point i itself (boat-boat repulsion), or -1.
-    Above ``grid_min_pairs`` pairs only neighbours found by a uniform grid are visited.
+    Below ``grid_min_pairs`` pairs all pairs are tested; above, only the neighbours
+    a uniform grid finds (the same pairs within rho_0, in O(n + m)).
     """
-    p = np.asarray(p, float)
     n, m = len(p), len(radii)
     force = np.zeros((n, 2))
     if n == 0 or m == 0:
         return force, np.zeros(n, bool)
+    edge = distance == "edge"
     if n * m < grid_min_pairs:
-        diff = p[:, None, :] - centres[None, :, :]
-        f, near = _repulsion_terms(diff, radii[None, :], k_rep, influence_m, distance)
+        dx = p[:, 0, None] - centres[None, :, 0]
+        dy = p[:, 1, None] - centres[None, :, 1]
+        d = np.sqrt(dx * dx + dy * dy)
+        rho = d - radii if edge else d
         if self_index is not None:
             own = self_index >= 0
-            rows = np.nonzero(own)[0]
-            f[rows, self_index[own]] = 0.0
-            near[rows, self_index[own]] = False
-        return f.sum(axis=1), near.any(axis=1)
-    reach = influence_m + (float(radii.max()) if distance == "edge" else 0.0)
-    qi, cj = pairs_within(p, centres, reach)
-    if self_index is not None:
-        keep = self_index[qi] != cj
-        qi, cj = qi[keep], cj[keep]
-    f, near = _repulsion_terms(p[qi] - centres[cj], radii[cj], k_rep, influence_m, distance)
-    force[:, 0] = np.bincount(qi, weights=f[:, 0], minlength=n)
-    force[:, 1] = np.bincount(qi, weights=f[:, 1], minlength=n)
-    near_any = np.bincount(qi, weights=near, minlength=n) > 0
+            if own.all():
+                rho[np.arange(n), self_index] = np.inf
+            else:
+                rho[own, self_index[own]] = np.inf
+        near = rho <= influence_m
+        if not near.any():
+            return force, np.zeros(n, bool)
+        qi, cj = np.nonzero(near)
+        fx, fy = _pair_forces(dx[qi, cj], dy[qi, cj], d[qi, cj], rho[qi, cj], k_rep, influence_m)
+        near_any = near.any(axis=1)
+    else:
+        reach = influence_m + (float(radii.max()) if edge else 0.0)
+        qi, cj = pairs_within(p, centres, reach)
+        if self_index is not None:
+            keep = self_index[qi] != cj
+            qi, cj = qi[keep], cj[keep]
+        dx = p[qi, 0] - centres[cj, 0]
+        dy = p[qi, 1] - centres[cj, 1]
+        d = np.sqrt(dx * dx + dy * dy)
+        rho = d - radii[cj] if edge else d
+        near = rho <= influence_m
+        qi = qi[near]
+        if len(qi) == 0:
+            return force, np.zeros(n, bool)
+        fx, fy = _pair_forces(dx[near], dy[near], d[near], rho[near], k_rep, influence_m)
+        near_any = np.bincount(qi, minlength=n) > 0
+    force[:, 0] = np.bincount(qi, weights=fx, minlength=n)
+    force[:, 1] = np.bincount(qi, weights=fy, minlength=n)
     return force, near_any
 
 
@@ -111,8 +125,10 @@ def capped_attraction(f_att: np.ndarray, f_rep: np.ndarray, cap_weight: float,
     'when-repelled' caps only while ||sum F_rep|| > 0; 'literal' caps always, so with no
     repulsion the attraction becomes zero and the boat has no direction (ERRATA 1).
     """
-    na = np.linalg.norm(f_att, axis=-1)
-    nr = np.linalg.norm(f_rep, axis=-1)
+    if reading == "when-repelled" and not f_rep.any():
+        return f_att
+    na = np.hypot(f_att[..., 0], f_att[..., 1])
+    nr = np.hypot(f_rep[..., 0], f_rep[..., 1])
     cap = na > nr
     if reading == "when-repelled":
         cap &= nr > 0

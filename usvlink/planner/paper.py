@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from usvlink.geo import wrap_pi
 from usvlink.planner.forces import attraction, boat_repulsion, capped_attraction, repulsion
 from usvlink.planner.formation import world_slots
 from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult
@@ -22,12 +23,24 @@ TWO_PI = 2.0 * math.pi
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     """Wrap angles into (-pi, pi] (vectorised; geo.wrap_pi is the scalar one)."""
     w = np.mod(np.asarray(a, float) + math.pi, TWO_PI) - math.pi
-    return np.where(w == -math.pi, math.pi, w)
+    if np.ndim(w) == 0:
+        return np.float64(math.pi) if w == -math.pi else w
+    w[w == -math.pi] = math.pi
+    return w
 
 
-def desired_heading(force: np.ndarray, current: np.ndarray, reading: str = "atan2") -> np.ndarray:
+def desired_heading(force: np.ndarray, current: np.ndarray | float, reading: str = "atan2") -> np.ndarray | float:
     """Eqs 10-11, 19-20: the heading of the combined force; ERRATA 4 atan2, literal arctan(Im/Re).
     A zero force keeps the current heading (ERRATA 14)."""
+    if isinstance(current, float):  # one boat (the leader): the same formulas on Python floats
+        fx, fy = float(force[0]), float(force[1])
+        if fx == 0 and fy == 0:
+            return current
+        if reading == "atan2":
+            return math.atan2(fy, fx)
+        if reading == "arctan":
+            return math.atan(fy / fx) if fx != 0 else math.copysign(math.pi / 2, fy)
+        raise ValueError(f"unknown heading reading {reading!r}")
     fx, fy = force[..., 0], force[..., 1]
     zero = (fx == 0) & (fy == 0)
     if reading == "atan2":
@@ -40,18 +53,26 @@ def desired_heading(force: np.ndarray, current: np.ndarray, reading: str = "atan
     return np.where(zero, current, h)
 
 
-def limit_turn(current: np.ndarray, desired: np.ndarray, max_turn_rad: float, reading: str = "wrapped") -> np.ndarray:
+def limit_turn(current: np.ndarray | float, desired: np.ndarray | float, max_turn_rad: float,
+               reading: str = "wrapped") -> np.ndarray | float:
     """Eqs 12-13, 21-22: turn towards ``desired`` by at most omega_m.
 
     'wrapped' (ERRATA 5): delta = wrap(desired - current), new = current + clamp(delta, +-omega_m),
     wrapped into (-pi, pi]. 'literal': if |current - desired| <= omega_m take desired, else
     always turn +omega_m (no sign, no wrap), which makes followers orbit.
     """
+    if isinstance(current, float):  # one boat (the leader): the same formulas on Python floats
+        if reading == "wrapped":
+            delta = wrap_pi(desired - current)
+            return wrap_pi(current + min(max(delta, -max_turn_rad), max_turn_rad))
+        if reading == "literal":
+            return desired if abs(current - desired) <= max_turn_rad else current + max_turn_rad
+        raise ValueError(f"unknown turn_limit reading {reading!r}")
     current = np.asarray(current, float)
     desired = np.asarray(desired, float)
     if reading == "wrapped":
         delta = wrap_angle(desired - current)
-        return wrap_angle(current + np.clip(delta, -max_turn_rad, max_turn_rad))
+        return wrap_angle(current + np.minimum(np.maximum(delta, -max_turn_rad), max_turn_rad))
     if reading == "literal":
         delta = current - desired  # Eq 12 as printed
         return np.where(np.abs(delta) <= max_turn_rad, desired, current + max_turn_rad)
@@ -71,7 +92,11 @@ def follower_speed(distance_m: np.ndarray, max_speed_mps: float, dt_s: float, re
 
 def advance(positions: np.ndarray, headings: np.ndarray, speeds: np.ndarray, dt_s: float) -> np.ndarray:
     """Eqs 14, 26 (ERRATA 6): p_A <- p_A + v (cos beta, sin beta) dt."""
-    return positions + (speeds * dt_s)[..., None] * np.stack([np.cos(headings), np.sin(headings)], axis=-1)
+    out = np.empty(np.shape(positions))
+    dist = speeds * dt_s
+    out[..., 0] = positions[..., 0] + dist * np.cos(headings)
+    out[..., 1] = positions[..., 1] + dist * np.sin(headings)
+    return out
 
 
 @dataclass(frozen=True)
@@ -107,8 +132,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     goal = np.asarray(goal, float)
     pos = state.positions
     n = len(pos)
-    ids = np.arange(n - 1) if slot_ids is None else np.asarray(slot_ids, dtype=np.int64)
-    offsets = params.slot_offsets[ids]
+    offsets = params.slot_offsets[:n - 1] if slot_ids is None else params.slot_offsets[np.asarray(slot_ids, np.int64)]
     mem = state.memory if isinstance(state.memory, PaperMemory) else PaperMemory()
     dt = params.dt_s
     centres, radii = obstacles.centres, obstacles.radii
@@ -121,23 +145,26 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     new_head = state.headings.copy()
     speeds = np.zeros(n)
 
+    # obstacle repulsion on every boat where it stands (Eqs 7, 16, first sums)
+    r_obs_all, near_obs_all = repulsion(pos, centres, radii, distance=rd.obstacle_distance, **kw)
+
     # ---- leader (Eqs 7-14): moves first, at constant speed v_f, until it is at the goal
     theta = state.formation_heading
     p0 = pos[0]
     tol = params.leader_goal_tolerance_m
     if math.hypot(goal[0] - p0[0], goal[1] - p0[1]) > tol:
         lead = pos[:1]
-        r_obs, near0 = repulsion(lead, centres, radii, distance=rd.obstacle_distance, **kw)
         r_boat, _ = boat_repulsion(lead, pos[1:], **kw)
-        f_rep[0] = r_obs[0] + r_boat[0]                                  # Eq 7
-        repelled[0] = near0[0]
-        f_att[0] = capped_attraction(attraction(lead, goal, params.k_goal), f_rep[:1],
-                                     params.cap_weight, rd.cap)[0]       # Eq 8
+        f_rep[0] = r_obs_all[0] + r_boat[0]                              # Eq 7
+        repelled[0] = near_obs_all[0]
+        f_att[:1] = capped_attraction(attraction(lead, goal, params.k_goal), f_rep[:1],
+                                      params.cap_weight, rd.cap)         # Eq 8
         total0 = f_att[:1] + f_rep[:1]                                   # Eq 9
-        want = desired_heading(total0, np.array([theta]), rd.heading)    # Eqs 10-11
-        theta = float(limit_turn(np.array([theta]), want, params.max_turn_rad, rd.turn_limit)[0])  # Eqs 12-13
+        want = desired_heading(total0[0], theta, rd.heading)             # Eqs 10-11
+        theta = limit_turn(theta, want, params.max_turn_rad, rd.turn_limit)  # Eqs 12-13
         speeds[0] = params.leader_speed_mps
-        new_pos[0] = advance(p0, np.array(theta), np.array(params.leader_speed_mps), dt)  # Eq 14
+        step_m = params.leader_speed_mps * dt
+        new_pos[0] = (p0[0] + step_m * math.cos(theta), p0[1] + step_m * math.sin(theta))  # Eq 14
         new_head[0] = theta
     p0 = new_pos[0]
     dist_goal = math.hypot(goal[0] - p0[0], goal[1] - p0[1])
@@ -147,42 +174,51 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     slots = np.empty((n, 2))
     slots[0] = p0
     slots[1:] = world_slots(p0, theta, offsets)                          # Eq 15
-    reference = np.array(["goal"] + ["slot"] * (n - 1), dtype=object)
+    reference = np.full(n, "slot", dtype=object)
+    reference[0] = "goal"
     if n > 1:
         if rd.follower_update == "simultaneous":
-            rows = [np.arange(1, n)]
+            groups = [slice(1, n)]
         else:
-            rows = [np.array([i]) for i in range(1, n)]
-        for r in rows:
+            groups = [slice(i, i + 1) for i in range(1, n)]
+        for r in groups:
             # ERRATA 12: the leader's new pose; the other followers' positions as they stand
             # (previous ones when simultaneous, already-updated ones before i when sequential)
-            ref_pos = new_pos
             pf = pos[r]
-            r_obs, near_obs = repulsion(pf, centres, radii, distance=rd.obstacle_distance, **kw)
-            r_boat, near_boat = boat_repulsion(pf, ref_pos, self_index=r, **kw)
-            rep = r_obs + r_boat                                         # Eq 16
+            head = state.headings[r]
+            r_boat, near_boat = boat_repulsion(pf, new_pos, self_index=np.arange(r.start, r.stop), **kw)
+            rep = r_obs_all[r] + r_boat                                  # Eq 16
+            near_obs = near_obs_all[r]
             rep_flag = near_obs | near_boat if rd.repelled_by == "obstacles-and-boats" else near_obs
-            target = np.where(rep_flag[:, None], goal[None, :], slots[r])  # p_T: goal if repelled (ERRATA 10)
-            k = np.where(rep_flag, params.k_goal, params.k_slot)
+            if rep_flag.any():  # p_T: the goal while repelled (ERRATA 10), else the slot
+                target = np.where(rep_flag[:, None], goal[None, :], slots[r])
+                k = np.where(rep_flag, params.k_goal, params.k_slot)
+            else:
+                target, k = slots[r], params.k_slot
             att = capped_attraction(attraction(pf, target, k), rep, params.cap_weight, rd.cap)  # Eq 17
             total = att + rep                                            # Eq 18
-            want = desired_heading(total, state.headings[r], rd.heading)  # Eqs 19-20
-            turned = limit_turn(state.headings[r], want, params.max_turn_rad, rd.turn_limit)  # Eqs 21-22
-            d_ref = np.linalg.norm(target - pf, axis=1)                  # Eqs 23-24
+            want = desired_heading(total, head, rd.heading)              # Eqs 19-20
+            turned = limit_turn(head, want, params.max_turn_rad, rd.turn_limit)  # Eqs 21-22
+            to_ref = target - pf
+            d_ref = np.hypot(to_ref[:, 0], to_ref[:, 1])                 # Eqs 23-24
             v = follower_speed(d_ref, params.follower_max_speed_mps, dt, rd.speed)  # Eq 25
-            settled = np.linalg.norm(slots[r] - pf, axis=1) <= params.slot_tolerance_m  # Algorithm 1 line 9
-            v = np.where(settled, 0.0, v)
-            heads = np.where(settled, state.headings[r], turned)
-            new_pos[r] = advance(pf, heads, v, dt)                       # Eq 26 (ERRATA 6)
-            new_head[r] = heads
+            to_slot = slots[r] - pf
+            settled = np.hypot(to_slot[:, 0], to_slot[:, 1]) <= params.slot_tolerance_m  # Algorithm 1 line 9
+            if settled.any():
+                v = np.where(settled, 0.0, v)
+                turned = np.where(settled, head, turned)
+            new_pos[r] = advance(pf, turned, v, dt)                      # Eq 26 (ERRATA 6)
+            new_head[r] = turned
             speeds[r] = v
             f_att[r], f_rep[r] = att, rep
             repelled[r] = rep_flag
-            reference[r] = np.where(rep_flag, "goal", "slot")
+            if rep_flag.any():
+                reference[r] = np.where(rep_flag, "goal", "slot")
 
     in_slot = np.empty(n, bool)
     in_slot[0] = leader_at_goal
-    in_slot[1:] = np.linalg.norm(slots[1:] - new_pos[1:], axis=1) <= params.slot_tolerance_m
+    gap = slots[1:] - new_pos[1:]
+    in_slot[1:] = np.hypot(gap[:, 0], gap[:, 1]) <= params.slot_tolerance_m
     mem, reason = _stall(params, mem, dist_goal, leader_at_goal, bool(in_slot[1:].all()))
     new_state = FleetState(new_pos, new_head, speeds, theta, mem)
     return StepResult(
