@@ -1,0 +1,819 @@
+"""`usvlink fleet`: drive a fleet of ArduRover boats in formation.
+
+The imperative shell around the pure planner. One thread, one event loop
+(``select`` over the vessel links and a wake-up pipe for signals):
+
+- start-up: wait for every vessel this process drives (heartbeat, GPS fix,
+  position), request telemetry at the control rate, arm (normal arm retried
+  until the EKF is ready; forced only with ``startup.force_arm``), GUIDED,
+  confirmed from the heartbeat;
+- control loop: a tick as soon as every commanded vessel has reported a new
+  position (telemetry is requested at the control rate), or when the period
+  is over; the fleet state in the local frame; one planner step; a velocity
+  target streamed to each commanded vessel (so a dead service leaves the
+  boats stopping within GUID_TIMEOUT); station keeping at the goal;
+- the operator's rules: a vessel that leaves GUIDED by someone else's hand is
+  never commanded again and becomes an obstacle; a stale vessel is not
+  commanded, is an obstacle at its last position, and rejoins when fresh;
+  only configured sysids are commanded; SIGINT/SIGTERM put every commanded
+  vessel in HOLD and exit 0;
+- Zenoh: publishes the vessels it drives (and, with the leader, the
+  formation); peers driven by other processes join the planner's picture,
+  obstacles from anyone are avoided until their TTL runs out;
+- recording: the run log (usvlink.record format), a tlog per vessel, and a
+  summary (counters, latencies, CPU).
+
+Time: the vessels' clock runs ``--speedup`` times the wall clock; the control
+rate, station-keeping and freshness are in vessel seconds.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import resource
+import select
+import signal
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from usvlink import planner as planner_pkg
+from usvlink.config import ConfigError, FleetConfig, GeoPointConfig, load_fleet
+from usvlink.geo import LocalFrame, compass_to_enu_rad, enu_to_compass_rad
+from usvlink.hull import hull_circumradius
+from usvlink.mavlink.link import GUIDED, HOLD, LOITER, MODE_NAMES, VesselLink, read_signing_key
+from usvlink.planner.formation import world_slots
+from usvlink.planner.model import FleetState, Obstacles
+from usvlink.planner.params import params_from_fleet
+from usvlink.record import LOG_NAME, RunLogWriter, make_header, make_step, obstacles_rows
+
+ARM_RETRY_S = 2.0         # vessel seconds between normal arm attempts while the EKF is not ready
+MODE_RETRY_S = 1.0        # vessel seconds between GUIDED requests until the heartbeat confirms
+STATION_RESEND_S = 1.0    # vessel seconds between station-keeping position targets
+STOP_DEADLINE_S = 1.2     # wall seconds to wait for HOLD acknowledgements at shutdown
+PROGRESS_EVERY_S = 1.0    # wall seconds between progress lines
+
+
+def fleet_params(cfg: FleetConfig):
+    return params_from_fleet(cfg, 1.0 / cfg.control_rate_hz)
+
+
+def point_to_local(p: GeoPointConfig, frame: LocalFrame) -> np.ndarray:
+    if p.x_m is not None:
+        return np.array([p.x_m, p.y_m], float)
+    return np.array(frame.to_local(p.lat_deg * 1e7, p.lon_deg * 1e7), float)
+
+
+@dataclass
+class Vessel:
+    """The service's picture of one configured vessel (own: driven by this process)."""
+
+    index: int
+    id: str
+    sysid: int
+    own: bool
+    link: Optional[VesselLink] = None
+    phase: str = "waiting"  # waiting, arming, to-guided, active, station, hands-off
+    hands_off_reason: str = ""
+    expected_mode: Optional[int] = None  # the mode we put it in (hands-off when it leaves it)
+    commanded: bool = False  # we changed its mode or sent it targets: HOLD at shutdown
+    next_arm_vt: float = -math.inf
+    next_mode_vt: float = -math.inf
+    intervals_requested: bool = False
+    planned_heading: Optional[float] = None
+    was_row: bool = False
+    was_fresh: bool = False
+    last_xy: Optional[tuple[float, float]] = None
+    last_heading: float = 0.0
+    last_speed: float = 0.0
+    station_xy: Optional[tuple[float, float]] = None
+    next_station_vt: float = -math.inf
+    last_command: Optional[list] = None
+
+    @property
+    def uncommandable(self) -> bool:
+        return self.phase == "hands-off"
+
+
+@dataclass
+class Summary:
+    ticks: int = 0
+    latencies_ms: list = field(default_factory=list)  # trigger datagram arrival -> last command sent
+    ages_ms: list = field(default_factory=list)       # every commanded vessel's telemetry age at command time
+    step_ms: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+
+
+class FleetService:
+    def __init__(self, cfg: FleetConfig, *, own_ids: list[str], speedup: float = 1.0,
+                 out_dir: Path, quiet: bool = False, exit_at_goal: bool = False,
+                 max_duration_s: float | None = None, status_file: str | None = None,
+                 zenoh_listen=None, zenoh_connect=None):
+        self.cfg = cfg
+        self.speedup = speedup
+        self.out = out_dir
+        self.quiet = quiet
+        self.exit_at_goal = exit_at_goal
+        self.max_duration_s = max_duration_s
+        self.status_file = status_file
+        self.period_vs = 1.0 / cfg.control_rate_hz
+        self.params = fleet_params(cfg)
+        self.hull_radius = hull_circumradius(cfg.boat.length_m, cfg.boat.width_m)
+        self.frame: Optional[LocalFrame] = (LocalFrame.from_degrees(cfg.origin.lat_deg, cfg.origin.lon_deg)
+                                            if cfg.origin is not None else None)
+        self.vessels = [Vessel(i, v.id, v.sysid, v.id in own_ids) for i, v in enumerate(cfg.vessels)]
+        self.by_id = {v.id: v for v in self.vessels}
+        self.own = [v for v in self.vessels if v.own]
+        self.leader = self.vessels[0]
+        self.summary = Summary()
+        self.stop_reason: Optional[str] = None
+        self.exit_status = 0
+        self.goal_index = 0
+        self.phase = "starting"
+        self.state_memory = None
+        self.memory_rows: Optional[tuple] = None
+        self.formation_heading: Optional[float] = None
+        self.at_final_goal = False
+        self.at_goal_vs: Optional[float] = None
+        self.tick_i = 0
+        self.last_tick = -math.inf
+        self.t0 = time.monotonic()
+        self.log: Optional[RunLogWriter] = None
+        self.bus = None
+        self._zenoh_listen = zenoh_listen
+        self._zenoh_connect = zenoh_connect
+        self._last_progress = 0.0
+        self._last_obstacles = None
+        self._pending_events: list = []
+        self._wake_r, self._wake_w = os.pipe()  # a signal handler wakes the select loop through it
+        os.set_blocking(self._wake_r, False)
+        os.set_blocking(self._wake_w, False)
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "tlogs").mkdir(exist_ok=True)
+        key = None
+        if cfg.mavlink.signing_key_file:
+            try:
+                key = read_signing_key(cfg.mavlink.signing_key_file)
+            except (OSError, ValueError) as e:
+                raise ConfigError("mavlink.signing_key_file", str(e)) from None
+        for v in self.own:
+            v.link = VesselLink(cfg.vessels[v.index], cfg.mavlink, speedup=speedup, frame=self.frame,
+                                tlog_path=self.out / "tlogs" / f"{v.id}.tlog", signing_key=key)
+
+    # ------------------------------------------------------------ clocks and events
+
+    def vs(self, now: float) -> float:
+        """Mission time in vessel seconds since the service started."""
+        return (now - self.t0) * self.speedup
+
+    def event(self, now: float, text: str, vessel: str | None = None, **extra) -> None:
+        e = {"t_s": round(self.vs(now), 3), "event": text, **({"vessel": vessel} if vessel else {}), **extra}
+        self.summary.events.append(e)
+        self._pending_events.append(e)
+        if not self.quiet:
+            self._clear_progress()
+            who = f" {vessel}" if vessel else ""
+            print(f"usvlink fleet: [{e['t_s']:8.1f} s]{who} {text}", file=sys.stderr, flush=True)
+
+    def _clear_progress(self) -> None:
+        if sys.stderr.isatty():
+            print("\r\033[K", end="", file=sys.stderr)
+
+    # ------------------------------------------------------------ I/O
+
+    def _wait_and_read(self, until: float) -> None:
+        """Block in select until a link is readable, a signal arrives or ``until`` (monotonic)."""
+        fds = {}
+        for v in self.own:
+            fd = v.link.fileno()
+            if fd >= 0:
+                fds[fd] = v
+        rlist = list(fds) + [self._wake_r]
+        timeout = max(0.0, until - time.monotonic())
+        try:
+            ready, _, _ = select.select(rlist, [], [], timeout)
+        except InterruptedError:
+            return
+        now = time.monotonic()
+        for fd in ready:
+            if fd == self._wake_r:
+                try:
+                    os.read(self._wake_r, 512)
+                except OSError:
+                    pass
+                continue
+            v = fds[fd]
+            v.link.on_readable(now)
+            self._check_mode(v, now)
+
+    def _check_mode(self, v: Vessel, now: float) -> None:
+        """Hands-off when a vessel we steer leaves the mode we put it in (someone else's hand)."""
+        if v.phase in ("active", "station") and v.link.heartbeat is not None:
+            if v.link.custom_mode != v.expected_mode or not v.link.armed:
+                got = v.link.mode_name + ("" if v.link.armed else ", disarmed")
+                self.hands_off(v, now, f"left {MODE_NAMES.get(v.expected_mode, v.expected_mode)} by another hand ({got})")
+
+    def hands_off(self, v: Vessel, now: float, reason: str) -> None:
+        v.phase = "hands-off"
+        v.hands_off_reason = reason
+        v.commanded = False  # never command it again, not even HOLD at shutdown
+        self.event(now, f"hands-off: {reason}; never commanded again, now an obstacle", v.id)
+        if self.bus is not None:
+            self.bus.release_vessel(v.id)
+
+    # ------------------------------------------------------------ frame
+
+    def _ensure_frame(self, now: float, snap=None) -> bool:
+        if self.frame is not None:
+            return True
+        lat = lon = None
+        lv = self.leader
+        if lv.own and lv.link.telemetry is not None and lv.link.has_gps_fix:
+            lat, lon = lv.link.telemetry.lat_e7, lv.link.telemetry.lon_e7
+        elif snap is not None and snap.formation is not None and snap.formation.origin_lat_deg is not None:
+            lat, lon = snap.formation.origin_lat_deg * 1e7, snap.formation.origin_lon_deg * 1e7
+        if lat is None:
+            return False
+        self.frame = LocalFrame(lat, lon)
+        for v in self.own:
+            v.link.relocalise(self.frame)
+        self.event(now, f"local origin at the leader's first fix {lat * 1e-7:.7f}, {lon * 1e-7:.7f}")
+        return True
+
+    # ------------------------------------------------------------ start-up
+
+    def _startup_step(self, v: Vessel, now: float) -> None:
+        """Advance one vessel's start-up; never blocks."""
+        link = v.link
+        vt = link.vehicle_time_s(now)
+        if v.phase == "waiting":
+            if link.heartbeat is not None and not v.intervals_requested:
+                link.request_telemetry(self.cfg.control_rate_hz, now)
+                v.intervals_requested = True
+            if self._missing(v):
+                return
+            v.phase = "arming"
+        if v.phase == "arming":
+            if link.armed or not self.cfg.startup.arm:
+                v.phase = "to-guided"
+            elif vt >= v.next_arm_vt:
+                link.arm(force=self.cfg.startup.force_arm, now=now)
+                v.next_arm_vt = vt + ARM_RETRY_S
+                return
+            else:
+                return
+        if v.phase == "to-guided":
+            if link.in_guided and (link.armed or not self.cfg.startup.arm):
+                v.phase = "active"
+                v.expected_mode = GUIDED
+                v.commanded = True
+                v.was_fresh = True
+                self.event(now, "in GUIDED (confirmed by heartbeat)" + (", armed" if link.armed else ""), v.id)
+            elif vt >= v.next_mode_vt:
+                link.set_mode(GUIDED, now)
+                v.commanded = True  # from here on it gets HOLD at shutdown
+                v.next_mode_vt = vt + MODE_RETRY_S
+
+    def _missing(self, v: Vessel) -> str:
+        link = v.link
+        if link.heartbeat is None:
+            return "no heartbeat"
+        if not link.has_gps_fix:
+            return "no GPS fix"
+        if link.telemetry is None or link.telemetry.x_m is None:
+            return "no position"
+        return ""
+
+    def startup_report(self) -> str:
+        parts = []
+        for v in self.own:
+            if v.phase == "waiting":
+                what = self._missing(v) or "waiting"
+            elif v.phase == "arming":
+                last = next((t for t in reversed(v.link.statustexts) if "arm" in t.lower()), "")
+                what = "not armed yet" + (f" ({last})" if last else "")
+            elif v.phase == "to-guided":
+                what = f"not in GUIDED yet (mode {v.link.mode_name})"
+            else:
+                what = "ready"
+            parts.append(f"{v.id}: {what}")
+        return "; ".join(parts)
+
+    # ------------------------------------------------------------ the fleet picture
+
+    def _row_inputs(self, now: float, snap) -> tuple[list, list]:
+        """(rows, lost): rows are vessels the planner steers this tick (leader first),
+        lost are (vessel id, x, y, why) obstacles: hands-off, stale or not steered."""
+        rows, lost = [], []
+        for v in self.vessels:
+            if v.own:
+                link = v.link
+                fresh = link.is_fresh(now)
+                t = link.telemetry
+                if t is not None and t.x_m is not None:
+                    v.last_xy = (t.x_m, t.y_m)
+                    v.last_speed = t.speed_mps
+                    if link.yaw_rad is not None:
+                        v.last_heading = link.yaw_rad
+                    elif t.course_rad is not None:
+                        v.last_heading = t.course_rad
+                if v.phase in ("active", "station") and fresh != v.was_fresh:
+                    self.event(now, "telemetry fresh again: rejoins" if fresh else
+                               f"telemetry stale ({link.telemetry_age_s(now):.1f} s): not commanded, an obstacle", v.id)
+                v.was_fresh = fresh
+                if v.phase in ("active", "station") and fresh:
+                    rows.append(v)
+                elif v.last_xy is not None:
+                    lost.append((v, v.phase if v.phase == "hands-off" else ("stale" if not fresh else v.phase)))
+            else:
+                p = snap.peers.get(v.id) if snap is not None else None
+                if p is None or self.frame is None:
+                    continue
+                s = p.state
+                x, y = self.frame.to_local(s.lat_deg * 1e7, s.lon_deg * 1e7)
+                v.last_xy = (x, y)
+                v.last_heading = compass_to_enu_rad(math.radians(s.heading_deg))
+                v.last_speed = s.speed_mps
+                recent = p.age_s(now) * self.speedup <= self.cfg.mavlink.telemetry_timeout_s
+                if p.alive and recent and s.commanded and s.fresh:
+                    rows.append(v)
+                else:
+                    lost.append((v, "peer-" + ("gone" if not p.alive else "stale" if not recent else "not-steered")))
+        return rows, lost
+
+    def _obstacles(self, now: float, snap, lost: list) -> Obstacles:
+        c, r, vel = [], [], []
+        for o in self.cfg.obstacles:
+            c.append(point_to_local(o, self.frame))
+            r.append(o.radius_m)
+            vel.append((0.0, 0.0))
+        if snap is not None:
+            for ao in snap.obstacles:
+                x, y, rad, vx, vy = ao.to_local(self.frame, now)
+                c.append((x, y))
+                r.append(rad)
+                vel.append((vx, vy))
+        for v, _why in lost:
+            c.append(v.last_xy)
+            r.append(self.hull_radius)
+            vel.append((0.0, 0.0))
+        if not c:
+            return Obstacles.empty()
+        return Obstacles(np.array(c, float), np.array(r, float), np.array(vel, float))
+
+    def goals(self) -> list[np.ndarray]:
+        m = self.cfg.mission
+        pts = (m.goal,) if m.goal is not None else m.waypoints
+        return [point_to_local(p, self.frame) for p in pts]
+
+    # ------------------------------------------------------------ one control tick
+
+    def tick(self, now: float, snap) -> None:
+        self.tick_i += 1
+        self.summary.ticks += 1
+        goals = self.goals()
+        rows, lost = self._row_inputs(now, snap)
+        obstacles = self._obstacles(now, snap, lost)
+        formation = snap.formation if snap is not None else None
+        leader = self.leader
+        commands: dict[str, list] = {}
+        result = None
+        if not leader.own and formation is not None and self.frame is not None:
+            # the leader's process decides the goal and the planned formation heading
+            self.goal_index = min(formation.goal_index, len(goals) - 1)
+            self.formation_heading = compass_to_enu_rad(math.radians(formation.heading_deg))
+            if formation.leader_at_goal and formation.goal_index >= len(goals) - 1 and not self.at_final_goal:
+                self._arrive(now, goals[-1])
+        goal = goals[self.goal_index]
+        t_start = time.perf_counter()
+        trigger_rx = max((v.link.telemetry.rx_monotonic for v in rows if v.own), default=None)
+
+        if self.at_final_goal:
+            self._station_keep(now, rows, commands)
+        elif not rows or rows[0] is not leader:
+            if self.phase != "leader-lost":
+                self.phase = "leader-lost"
+                self.event(now, "leader lost: followers keep station where they are")
+            for v in rows:
+                if v.own and v.station_xy is None:
+                    v.station_xy = v.last_xy
+            self._station_keep(now, rows, commands, hold_here=True)
+        else:
+            if self.phase in ("starting", "leader-lost"):
+                if self.phase == "leader-lost":
+                    self.event(now, "leader back: formation resumes")
+                    for v in rows:
+                        v.station_xy = None
+                self.phase = "underway"
+            result = self._plan(now, rows, goal, obstacles)
+            for k, v in enumerate(rows):
+                v.planned_heading = float(result.state.headings[k])
+                if v.own:
+                    vx, vy = (float(a) for a in result.velocities[k])
+                    v.link.send_velocity(vx, vy, now)
+                    v.commanded = True
+                    commands[v.id] = ["velocity", round(vx, 4), round(vy, 4)]
+            if leader.own:
+                d = float(np.hypot(*(leader.last_xy - goal)))
+                if d <= self.cfg.mission.arrival_radius_m or result.leader_at_goal:
+                    if self.goal_index < len(goals) - 1:
+                        self.goal_index += 1
+                        self.event(now, f"waypoint {self.goal_index} of {len(goals)} reached; next goal")
+                    else:
+                        self._arrive(now, goal)
+        for v in self.vessels:
+            v.was_row = v in rows
+        sent = time.perf_counter()
+        step_ms = (sent - t_start) * 1000
+        if trigger_rx is not None and commands:
+            done = time.monotonic()
+            self.summary.latencies_ms.append((done - trigger_rx) * 1000)
+            for v in rows:
+                if v.own:
+                    self.summary.ages_ms.append((done - v.link.telemetry.rx_monotonic) * 1000)
+        self.summary.step_ms.append(step_ms)
+        self._publish(now)
+        self._record(now, goal, rows, lost, obstacles, result, commands)
+
+    def _plan(self, now: float, rows: list, goal: np.ndarray, obstacles: Obstacles):
+        n = len(rows)
+        positions = np.array([v.last_xy for v in rows], float)
+        # the planner's own headings carry its turn-rate limit from tick to tick; a boat that was
+        # not steered last tick starts from its measured heading
+        headings = np.array([v.planned_heading if (v.was_row and v.planned_heading is not None)
+                             else v.last_heading for v in rows], float)
+        speeds = np.array([v.last_speed for v in rows], float)
+        if self.formation_heading is None:
+            self.formation_heading = float(headings[0])
+        ids = tuple(v.id for v in rows)
+        memory = self.state_memory if ids == self.memory_rows else None
+        state = FleetState(positions, headings, speeds, self.formation_heading, memory)
+        slot_ids = np.array([v.index - 1 for v in rows[1:]], dtype=np.int64)
+        result = planner_pkg.step(self.cfg.planner, self.params, state, goal, obstacles, slot_ids)
+        if self.leader.own:
+            self.formation_heading = float(result.state.formation_heading)
+        self.state_memory = result.state.memory
+        self.memory_rows = ids
+        if result.stalled and self.phase != "stalled":
+            self.event(now, f"planner reports the leader stalled: {result.stall_reason}")
+        return result
+
+    def _arrive(self, now: float, goal: np.ndarray) -> None:
+        self.at_final_goal = True
+        self.at_goal_vs = self.vs(now)
+        self.phase = "at-goal"
+        heading = self.formation_heading or 0.0
+        slots = world_slots(goal, heading, self.params.slot_offsets)
+        for v in self.vessels:
+            v.station_xy = tuple(goal) if v.index == 0 else tuple(slots[v.index - 1])
+        self.event(now, f"leader at the goal: station keeping ({self.cfg.mission.station_keeping})")
+
+    def _station_keep(self, now: float, rows: list, commands: dict, hold_here: bool = False) -> None:
+        mode = "position" if hold_here else self.cfg.mission.station_keeping
+        for v in rows:
+            if not v.own or v.station_xy is None:
+                continue
+            vt = v.link.vehicle_time_s(now)
+            if mode == "position":
+                if vt >= v.next_station_vt:
+                    v.link.send_position(*v.station_xy, now)
+                    v.next_station_vt = vt + STATION_RESEND_S
+                    commands[v.id] = ["position", round(v.station_xy[0], 3), round(v.station_xy[1], 3)]
+            elif v.phase == "active":
+                target = LOITER if mode == "loiter" else HOLD
+                v.link.set_mode(target, now)
+                v.expected_mode = target
+                v.phase = "station"
+                commands[v.id] = ["mode", MODE_NAMES[target]]
+
+    def station_settled(self, now: float) -> bool:
+        if not self.at_final_goal:
+            return False
+        waited = self.vs(now) - (self.at_goal_vs or 0.0)
+        if waited > 60.0:
+            return True
+        if self.cfg.mission.station_keeping != "position":
+            return waited > 2.0
+        for v in self.own:
+            if v.phase != "active" or v.station_xy is None or v.last_xy is None:
+                continue
+            if math.dist(v.last_xy, v.station_xy) > self.cfg.mission.arrival_radius_m:
+                return False
+        return waited > 3.0
+
+    # ------------------------------------------------------------ bus
+
+    def _publish(self, now: float) -> None:
+        if self.bus is None or self.frame is None:
+            return
+        from usvlink.bus import Formation, VesselState
+
+        for v in self.own:
+            if v.phase == "hands-off" or v.last_xy is None:
+                continue
+            t = v.link.telemetry
+            lat, lon = self.frame.to_global(*v.last_xy)
+            heading = v.last_heading
+            self.bus.publish_state(VesselState(
+                id=v.id, lat_deg=lat * 1e-7, lon_deg=lon * 1e-7,
+                heading_deg=math.degrees(enu_to_compass_rad(heading)) % 360.0,
+                speed_mps=min(v.last_speed, 100.0), vn_mps=max(-100.0, min(100.0, t.vy_mps)) if t else 0.0,
+                ve_mps=max(-100.0, min(100.0, t.vx_mps)) if t else 0.0, mode=v.link.mode_name[:32],
+                commanded=v.phase in ("active", "station") and v.was_row,
+                fresh=v.link.is_fresh(now), stamp_unix=time.time()))
+        if self.leader.own and self.formation_heading is not None:
+            goals = self.goals()
+            g = self.frame.to_global(*goals[self.goal_index])
+            self.bus.publish_formation(Formation(
+                leader_id=self.leader.id, heading_deg=math.degrees(enu_to_compass_rad(self.formation_heading)) % 360.0,
+                goal_index=self.goal_index, goal_lat_deg=g[0] * 1e-7, goal_lon_deg=g[1] * 1e-7,
+                origin_lat_deg=self.frame.origin_lat_e7 * 1e-7, origin_lon_deg=self.frame.origin_lon_e7 * 1e-7,
+                leader_at_goal=self.at_final_goal, phase=self.phase[:32],
+                slots={v.id: v.index - 1 for v in self.vessels[1:]}, stamp_unix=time.time()))
+
+    # ------------------------------------------------------------ recording
+
+    def _open_log(self) -> None:
+        goals = self.goals()
+        obstacles = self._obstacles(time.monotonic(), None, [])
+        header = make_header(
+            planner=self.cfg.planner, dt_s=self.period_vs, n_boats=len(self.vessels),
+            boat_length_m=self.cfg.boat.length_m, boat_width_m=self.cfg.boat.width_m,
+            goal=goals[-1], obstacles=obstacles_rows(obstacles.centres, obstacles.radii, obstacles.velocities),
+            source="usvlink fleet", vessels=[v.id for v in self.vessels],
+            own_vessels=[v.id for v in self.own], waypoints=[g.tolist() for g in goals],
+            origin=[self.frame.origin_lat_e7 * 1e-7, self.frame.origin_lon_e7 * 1e-7],
+            control_rate_hz=self.cfg.control_rate_hz, speedup=self.speedup, fleet=self.cfg.fleet)
+        self.log = RunLogWriter(self.out / LOG_NAME, header)
+
+    def _record(self, now: float, goal, rows: list, lost: list, obstacles: Obstacles, result, commands) -> None:
+        if self.log is None:
+            return
+        n = len(self.vessels)
+        nan2 = np.full((n, 2), np.nan)
+        positions, slots = nan2.copy(), nan2.copy()
+        headings, speeds = np.full(n, np.nan), np.full(n, np.nan)
+        forces = {k: nan2.copy() for k in ("attraction", "repulsion", "total")}
+        reference = ["none"] * n
+        repelled = [False] * n
+        in_slot = [False] * n
+        for v in self.vessels:
+            if v.last_xy is not None:
+                positions[v.index] = v.last_xy
+                headings[v.index] = v.last_heading
+                speeds[v.index] = v.last_speed
+            if v.station_xy is not None and self.at_final_goal:
+                slots[v.index] = v.station_xy
+        leader_at_goal = self.at_final_goal
+        if result is not None:
+            for k, v in enumerate(rows):
+                slots[v.index] = result.slots[k]
+                for name in forces:
+                    forces[name][v.index] = result.forces[name][k]
+                reference[v.index] = str(result.reference[k])
+                repelled[v.index] = bool(result.repelled[k])
+                in_slot[v.index] = bool(result.in_slot[k])
+            leader_at_goal = leader_at_goal or bool(result.leader_at_goal)
+        rows_now = obstacles_rows(obstacles.centres, obstacles.radii, obstacles.velocities)
+        changed = rows_now != self._last_obstacles
+        self._last_obstacles = rows_now
+        status = {v.id: ("row" if v in rows else next((w for lv, w in lost if lv is v), "unknown"))
+                  for v in self.vessels}
+        modes = {v.id: v.link.mode_name for v in self.own}
+        rec = make_step(
+            i=self.tick_i, t_s=self.vs(now), positions=positions, headings=headings, speeds=speeds,
+            slots=slots, forces=forces, reference=reference, repelled=repelled, in_slot=in_slot,
+            leader_at_goal=leader_at_goal, stalled=bool(result.stalled) if result is not None else False,
+            stall_reason=result.stall_reason if result is not None else None,
+            obstacles=rows_now if changed else None,
+            goal=[round(float(goal[0]), 3), round(float(goal[1]), 3)], goal_index=self.goal_index,
+            phase=self.phase, commands=commands, status=status, modes=modes,
+            events=self._pending_events)
+        self._pending_events = []
+        self.log.write(rec)
+
+    def write_summary(self) -> dict:
+        def pct(xs, q):
+            return round(float(np.percentile(xs, q)), 3) if xs else None
+
+        ru = resource.getrusage(resource.RUSAGE_SELF)
+        wall = time.monotonic() - self.t0
+        s = self.summary
+        out = {
+            "fleet": self.cfg.fleet, "vessels": [v.id for v in self.own], "speedup": self.speedup,
+            "ticks": s.ticks, "wall_s": round(wall, 3), "vessel_s": round(self.vs(time.monotonic()), 3),
+            "cpu_s": round(ru.ru_utime + ru.ru_stime, 3),
+            "latency_ms": {"p50": pct(s.latencies_ms, 50), "p99": pct(s.latencies_ms, 99),
+                           "max": pct(s.latencies_ms, 100), "n": len(s.latencies_ms)},
+            "telemetry_age_ms": {"p50": pct(s.ages_ms, 50), "p99": pct(s.ages_ms, 99)},
+            "step_ms": {"p50": pct(s.step_ms, 50), "p99": pct(s.step_ms, 99)},
+            "at_goal": self.at_final_goal, "phase": self.phase, "stop_reason": self.stop_reason,
+            "links": {v.id: {**v.link.counters.__dict__, "bad_frames": v.link.bad_frames,
+                             "phase": v.phase, "hands_off_reason": v.hands_off_reason,
+                             "mode": v.link.mode_name} for v in self.own},
+            "bus": dict(self.bus.counters) if self.bus is not None else None,
+            "events": s.events,
+        }
+        (self.out / "summary.json").write_text(json.dumps(out, indent=1))
+        return out
+
+    def _status(self, now: float, state: str | None = None) -> None:
+        """The health file for Docker's HEALTHCHECK (usvlink.health), when asked for."""
+        from usvlink.health import ENV_VAR, write_status
+
+        path = self.status_file or os.environ.get(ENV_VAR)
+        if not path:
+            return
+        if state is None:
+            state = "starting" if self.log is None else "running"
+        try:
+            dist = None
+            if self.leader.last_xy is not None and self.frame is not None:
+                dist = round(math.dist(self.leader.last_xy, self.goals()[self.goal_index]), 2)
+            write_status(path, {
+                "time_unix": time.time(), "state": state, "phase": self.phase, "ticks": self.summary.ticks,
+                "vessel_s": round(self.vs(now), 2), "leader_to_goal_m": dist, "goal_index": self.goal_index,
+                "vessels": {v.id: {"phase": v.phase, "fresh": v.link.is_fresh(now), "mode": v.link.mode_name}
+                            for v in self.own}})
+        except OSError:
+            pass  # a full or read-only disk must not stop the boats being steered
+
+    def _progress(self, now: float, force: bool = False) -> None:
+        if not force and now - self._last_progress < PROGRESS_EVERY_S:
+            return
+        self._last_progress = now
+        self._status(now, "stopping" if self.phase == "stopping" else None)
+        if self.quiet:
+            return
+        if self.phase == "starting" and self.log is None:
+            line = f"usvlink fleet: waiting for vessels: {self.startup_report()}"
+        else:
+            active = sum(1 for v in self.own if v.was_row)
+            dist = ""
+            if self.leader.last_xy is not None and self.frame is not None:
+                g = self.goals()[self.goal_index]
+                dist = f"  leader {math.dist(self.leader.last_xy, g):6.1f} m to goal {self.goal_index + 1}"
+            line = (f"usvlink fleet: t={self.vs(now):7.1f} s  {self.phase:<11} steering {active}/{len(self.own)}"
+                    f"{dist}  ticks {self.summary.ticks}")
+        if sys.stderr.isatty():
+            print("\r\033[K" + line, end="", file=sys.stderr, flush=True)
+        else:
+            print(line, file=sys.stderr, flush=True)
+
+    # ------------------------------------------------------------ main loop
+
+    def request_stop(self, reason: str) -> None:
+        if self.stop_reason is None:
+            self.stop_reason = reason
+        try:
+            os.write(self._wake_w, b"x")
+        except OSError:
+            pass
+
+    def run(self) -> int:
+        started_wall = time.monotonic()
+        ready = False
+        snap = None
+        while self.stop_reason is None:
+            now = time.monotonic()
+            if self.bus is not None:
+                snap = self.bus.poll(now)
+            for v in self.own:
+                v.link.poll(now)
+                if not ready or v.phase in ("waiting", "arming", "to-guided"):
+                    self._startup_step(v, now)
+            if not ready:
+                self._ensure_frame(now, snap)
+                if all(v.phase == "active" for v in self.own) and self.frame is not None:
+                    ready = True
+                    self.event(now, "all vessels ready: formation control starts")
+                    self._open_log()
+                elif now - started_wall > self.cfg.startup.wait_timeout_s:
+                    self.event(now, f"start-up timed out after {self.cfg.startup.wait_timeout_s:g} s: "
+                                    f"{self.startup_report()}")
+                    self.exit_status = 1
+                    self.stop_reason = "start-up timeout"
+                    break
+            else:
+                # telemetry drives the tick (it is requested at the control rate); the period
+                # and a half is only the fallback, so the phase locks onto the datagrams
+                due = self.last_tick + 1.5 * self.period_vs / self.speedup
+                steer = [v for v in self.own if v.phase in ("active", "station") and v.link.is_fresh(now)]
+                all_new = steer and all(v.link.telemetry.rx_monotonic > self.last_tick for v in steer)
+                if now >= due or (all_new and now >= self.last_tick + 0.5 * self.period_vs / self.speedup):
+                    self.last_tick = now
+                    self.tick(now, snap)
+                    if self.exit_at_goal and self.station_settled(now):
+                        self.stop_reason = "at goal"
+                        break
+            if self.max_duration_s is not None and self.vs(now) > self.max_duration_s:
+                self.stop_reason = "max duration"
+                break
+            self._progress(now)
+            until = now + 0.05
+            for v in self.own:
+                until = min(until, v.link.next_deadline(now))
+            if ready:
+                until = min(until, self.last_tick + 1.5 * self.period_vs / self.speedup)
+            self._wait_and_read(until)
+        return self.exit_status
+
+    def shutdown(self) -> None:
+        """Every commanded vessel to HOLD (acknowledged or confirmed, or a deadline), then close all."""
+        now = time.monotonic()
+        to_hold = [v for v in self.own if v.commanded and v.phase != "hands-off"]
+        self.phase = "stopping"
+        if to_hold:
+            self.event(now, f"stopping ({self.stop_reason}): HOLD to {', '.join(v.id for v in to_hold)}")
+        pending = {v.id: v.link.set_mode(HOLD, now) for v in to_hold}
+        deadline = now + STOP_DEADLINE_S
+        while pending and time.monotonic() < deadline:
+            self._wait_and_read(min(deadline, time.monotonic() + 0.05))
+            now = time.monotonic()
+            for v in to_hold:
+                if v.id not in pending:
+                    continue
+                pc = pending[v.id]
+                v.link.poll(now)
+                if v.link.custom_mode == HOLD or pc.result == "accepted":
+                    del pending[v.id]
+                elif pc.done and pc.result != "accepted":  # refused or timed out: ask again until the deadline
+                    pending[v.id] = v.link.set_mode(HOLD, now)
+        for vid in pending:
+            self.event(time.monotonic(), "HOLD not confirmed before the deadline", vid)
+        if self.log is not None:
+            self._record(time.monotonic(), self.goals()[self.goal_index], [], [], Obstacles.empty(), None, {})
+            self.log.close({"wall_time_s": round(time.monotonic() - self.t0, 3), "stop_reason": self.stop_reason,
+                            "at_goal": self.at_final_goal, "events": self.summary.events})
+            self.log = None
+        self.write_summary()
+        for v in self.own:
+            v.link.close()
+        if self.bus is not None:
+            self.bus.close()
+            self.bus = None
+        self._progress(time.monotonic(), force=True)
+        if not self.quiet and sys.stderr.isatty():
+            print(file=sys.stderr)
+
+
+def own_vessel_ids(cfg: FleetConfig, arg: str | None) -> list[str]:
+    if not arg:
+        return [v.id for v in cfg.vessels]
+    ids = [s.strip() for s in arg.split(",") if s.strip()]
+    known = {v.id for v in cfg.vessels}
+    for i in ids:
+        if i not in known:
+            raise ConfigError("--vessels", f"{i!r} is not a vessel in the config (known: {', '.join(sorted(known))})")
+    if not ids:
+        raise ConfigError("--vessels", "names no vessel")
+    return ids
+
+
+def main(args) -> int:
+    cfg = load_fleet(args.config)
+    own = own_vessel_ids(cfg, getattr(args, "vessels", None))
+    speedup = float(getattr(args, "speedup", 1.0) or 1.0)
+    if speedup <= 0 or not math.isfinite(speedup):
+        raise ConfigError("--speedup", "must be > 0")
+    out = Path(args.out) if getattr(args, "out", None) else Path("runs") / time.strftime("fleet-%Y%m%d-%H%M%S")
+    svc = FleetService(cfg, own_ids=own, speedup=speedup, out_dir=out, quiet=getattr(args, "quiet", False),
+                       exit_at_goal=getattr(args, "exit_at_goal", False),
+                       max_duration_s=getattr(args, "max_duration_s", None),
+                       status_file=getattr(args, "status_file", None))
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda s, f: svc.request_stop(signal.Signals(s).name))
+    try:
+        if cfg.zenoh.enabled:
+            from usvlink.bus import FleetBus
+
+            svc.bus = FleetBus(cfg.zenoh, cfg.fleet, own_ids=own, listen=getattr(args, "zenoh_listen", None),
+                               connect=getattr(args, "zenoh_connect", None))
+            svc.bus.open()
+        rc = svc.run()
+    except BaseException as e:  # a fatal error still puts every commanded vessel in HOLD
+        svc.stop_reason = svc.stop_reason or f"fatal error: {type(e).__name__}: {e}"
+        rc = 1
+        if isinstance(e, ConfigError):
+            svc.shutdown()
+            raise
+        import traceback
+
+        traceback.print_exc()
+    else:
+        svc.stop_reason = svc.stop_reason or "done"
+    try:
+        svc.shutdown()
+    except Exception:  # closing must not mask the exit status
+        import traceback
+
+        traceback.print_exc()
+        rc = rc or 1
+    if not svc.quiet:
+        print(f"usvlink fleet: stopped ({svc.stop_reason}); run folder {out}", file=sys.stderr)
+    return rc
