@@ -226,6 +226,8 @@ class FormationConfig:
             raise ConfigError(f"{path or 'formation'}", "give exactly one of 'shape' or 'slots'")
         if self.slots is not None and self.boats is not None:
             raise ConfigError(f"{p}boats", "only with 'shape'; with 'slots' the number of boats is len(slots) + 1")
+        if self.shape == "paper-triangle" and self.boats not in (None, 6):
+            raise ConfigError(f"{p}boats", f"paper-triangle has 6 boats, not {self.boats}")
 
 
 @dataclass(frozen=True)
