@@ -1,0 +1,89 @@
+"""The parameters an emulated boat honours, under ArduRover 4.6 names and the newer aliases.
+
+One value per parameter; every name (old and new) reads and writes it, the
+way a client written for either firmware expects. PARAM_VALUE carries floats
+(integer parameters are cast, as ArduPilot does), with the MAV_PARAM_TYPE of
+the real parameter.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from usvlink.config import ConfigError
+from usvlink.mavlink.wire import mavlink
+
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+INT8 = mavlink.MAV_PARAM_TYPE_INT8
+INT16 = mavlink.MAV_PARAM_TYPE_INT16
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    default: float
+    param_type: int
+    aliases: tuple[str, ...] = ()
+    lo: float = -math.inf
+    hi: float = math.inf
+
+
+PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("WP_SPEED", 2.0, REAL32, lo=0.0, hi=100.0),
+    ParamSpec("WP_RADIUS", 2.0, REAL32, lo=0.0, hi=1000.0),
+    ParamSpec("LOIT_RADIUS", 2.0, REAL32, lo=0.0, hi=1000.0),
+    ParamSpec("GUID_TIMEOUT", 3.0, REAL32, lo=0.1, hi=3600.0),
+    ParamSpec("FS_GCS_ENABLE", 0, INT8, lo=0, hi=2),
+    ParamSpec("FS_GCS_TIMEOUT", 5.0, REAL32, lo=0.0, hi=3600.0),
+    ParamSpec("FS_ACTION", 2, INT8, lo=0, hi=6),
+    ParamSpec("SYSID_THISMAV", 1, INT16, aliases=("MAV_SYSID",), lo=1, hi=255),
+    ParamSpec("SYSID_MYGCS", 255, INT16, aliases=("MAV_GCS_SYSID",), lo=1, hi=255),
+    ParamSpec("ARMING_CHECK", 1, INT32),
+)
+
+
+class ParamTable:
+    """Values by canonical name; ``names`` lists every name (aliases too) in index order."""
+
+    def __init__(self, overrides: dict | None = None, path: str = "emulator.params"):
+        self._spec: dict[str, ParamSpec] = {}
+        self._canonical: dict[str, str] = {}
+        self.names: list[str] = []
+        for spec in PARAMS:
+            for n in (spec.name, *spec.aliases):
+                self._canonical[n] = spec.name
+                self.names.append(n)
+            self._spec[spec.name] = spec
+        self._values = {s.name: float(s.default) for s in PARAMS}
+        for name, value in (overrides or {}).items():
+            if name not in self._canonical:
+                raise ConfigError(f"{path}.{name}", f"not a parameter the emulator honours (known: {', '.join(self.names)})")
+            if self.set(name, value) is None:
+                spec = self._spec[self._canonical[name]]
+                raise ConfigError(f"{path}.{name}", f"must be between {spec.lo:g} and {spec.hi:g}")
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._canonical
+
+    def __getitem__(self, name: str) -> float:
+        return self._values[self._canonical[name]]
+
+    def param_type(self, name: str) -> int:
+        return self._spec[self._canonical[name]].param_type
+
+    def index(self, name: str) -> int:
+        return self.names.index(name)
+
+    def set(self, name: str, value: float) -> str | None:
+        """Set by any name; returns the canonical name, or None if unknown or out of range."""
+        canon = self._canonical.get(name)
+        if canon is None or not math.isfinite(value):
+            return None
+        spec = self._spec[canon]
+        if not spec.lo <= value <= spec.hi:
+            return None
+        if spec.param_type != REAL32:
+            value = float(round(value))
+        self._values[canon] = float(value)
+        return canon

@@ -1,0 +1,443 @@
+"""The emulator process: every boat in one event loop on one sim clock.
+
+Sim time = speed-up x wall time since start (the speed-up can change at
+runtime; the clock is re-anchored so sim time never jumps). Every boat's
+timeouts, telemetry rates and time_boot_ms run on it. The config's obstacles
+are ground truth: hull contacts with obstacles and between boats are checked
+at ``contact_check_hz`` sim, logged as they start, and summarised at exit.
+
+Runtime control (tests use the Python API, scripts the control port):
+- ``Emulator.inject(fault_mapping)``, ``status()``, ``set_speedup(x)``, ``stop()``;
+- ``--control-port P``: JSON requests in UDP datagrams to 127.0.0.1:P, one JSON
+  reply to the sender: {"cmd": "status"}, {"cmd": "fault", "fault": {...}},
+  {"cmd": "speedup", "value": 20}, {"cmd": "stop"}.
+"""
+from __future__ import annotations
+
+import json
+import math
+import random
+import selectors
+import socket
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from usvlink.config import BoatConfig, ConfigError, EmulatorConfig
+from usvlink.geo import LocalFrame
+from usvlink.hull import hull_hull_clearance, hull_obstacle_clearance
+from usvlink.mavlink.wire import LinkAddress, parse_link_url
+
+from sim.faults import FaultSchedule
+from sim.mavlink_io import BoatLink
+from sim.vehicle import Boat, BoatSetup
+
+SUMMARY_NAME = "emulator-summary.json"
+CONTACTS_NAME = "contacts.jsonl"
+SUMMARY_SCHEMA = "usvlink-emulator-summary/1"
+MAX_WAIT_WALL_S = 0.05
+
+
+@dataclass(frozen=True)
+class ObstacleTruth:
+    x_m: float
+    y_m: float
+    radius_m: float
+
+
+@dataclass(frozen=True)
+class ServedBoat:
+    setup: BoatSetup
+    serve: LinkAddress
+
+
+class Emulator:
+    def __init__(self, boats: list[ServedBoat], frame: LocalFrame, emu: EmulatorConfig | None = None,
+                 hull: BoatConfig | None = None, obstacles: list[ObstacleTruth] = (),
+                 key: bytes | None = None, out_dir: str | Path | None = None, control_port: int | None = None,
+                 duration_s: float | None = None, quiet: bool = True, extra_outputs: list[str] = ()):
+        self.emu = emu or EmulatorConfig()
+        self.hull = hull or BoatConfig()
+        self.frame = frame
+        self.obstacles = list(obstacles)
+        self.out_dir = Path(out_dir) if out_dir else None
+        self.duration_s = duration_s
+        self.quiet = quiet
+        self.speedup = self.emu.speedup
+        self.schedule = FaultSchedule(self.emu.faults, [b.setup.vessel_id for b in boats])
+        outputs = []
+        for i, url in enumerate(list(self.emu.outputs) + list(extra_outputs)):
+            try:
+                a = parse_link_url(url)
+            except ValueError as e:
+                raise ConfigError(f"emulator.outputs[{i}]", str(e)) from None
+            if a.kind != "udpout":
+                raise ConfigError(f"emulator.outputs[{i}]", "fixed outputs are udpout:HOST:PORT")
+            outputs.append((a.host, a.port))
+        self.boats: list[Boat] = []
+        self.links: list[BoatLink] = []
+        rng = random.Random(self.emu.seed)
+        try:
+            for i, sb in enumerate(boats):
+                boat = Boat(sb.setup, frame, self.emu, seed=rng.randrange(1 << 30))
+                link = BoatLink(boat, sb.serve, outputs, key=key if self.emu.signing else None,
+                                rng=random.Random(rng.randrange(1 << 30)))
+                self.boats.append(boat)
+                self.links.append(link)
+        except OSError as e:
+            for link in self.links:
+                link.close()
+            raise ConfigError("vessels" if len(boats) > 1 else "link",
+                              f"cannot serve {boats[len(self.links)].serve}: {e.strerror}") from None
+        self.by_id = {b.vessel_id: b for b in self.boats}
+        self.sel = selectors.DefaultSelector()
+        for link in self.links:
+            for s in link.sockets():
+                self.sel.register(s, selectors.EVENT_READ, link)
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self.sel.register(self._wake_r, selectors.EVENT_READ, "wake")
+        self.control = None
+        if control_port is not None:
+            self.control = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                self.control.bind(("127.0.0.1", control_port))
+            except OSError as e:
+                raise ConfigError("--control-port", f"cannot bind 127.0.0.1:{control_port}: {e.strerror}") from None
+            self.control.setblocking(False)
+            self.sel.register(self.control, selectors.EVENT_READ, "control")
+        self.lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._sim_anchor = 0.0
+        self._wall_anchor = time.monotonic()
+        self._wall_start = self._wall_anchor
+        self.now = 0.0
+        self._next_contact = 0.0
+        # contacts
+        n = len(self.boats)
+        self.min_obstacle_clearance = [math.inf] * n
+        self.min_boat_clearance = [math.inf] * n
+        self.contacts: list[dict] = []
+        self._open_contacts: dict[tuple, dict] = {}
+        self._contacts_file = None
+        self.control_errors = 0
+        self.internal_errors = 0
+        self.loop_iterations = 0
+
+    # ------------------------------------------------------------ clock and control
+
+    def sim_time(self) -> float:
+        return self._sim_anchor + (time.monotonic() - self._wall_anchor) * self.speedup
+
+    def set_speedup(self, speedup: float) -> None:
+        if not (speedup > 0 and math.isfinite(speedup)):
+            raise ValueError("speed-up must be > 0")
+        with self.lock:
+            self._sim_anchor = self.sim_time()
+            self._wall_anchor = time.monotonic()
+            self.speedup = float(speedup)
+        self._wake()
+
+    def inject(self, fault: dict) -> dict:
+        """Add a fault now (or at its at_s). Raises ConfigError for a bad mapping."""
+        with self.lock:
+            f = self.schedule.inject(fault, self.sim_time())
+        self._wake()
+        return {"kind": f.cfg.kind, "start_s": f.start_s, "end_s": None if math.isinf(f.end_s) else f.end_s,
+                "vessels": sorted(f.vessels)}
+
+    def boat(self, vessel_id: str) -> Boat:
+        return self.by_id[vessel_id]
+
+    def link(self, vessel_id: str) -> BoatLink:
+        return self.links[self.boats.index(self.by_id[vessel_id])]
+
+    def status(self) -> dict:
+        with self.lock:
+            return {"sim_time_s": round(self.now, 3), "speedup": self.speedup,
+                    "contacts": len(self.contacts),
+                    "boats": [dict(b.status(), endpoint=l.describe(), link=dict(l.stats), signing=l.signing)
+                              for b, l in zip(self.boats, self.links)]}
+
+    def _wake(self) -> None:
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
+
+    # ------------------------------------------------------------ running
+
+    def start(self) -> "Emulator":
+        """Run in a background thread (tests); the sockets are already bound."""
+        self._thread = threading.Thread(target=self.run, name="usvlink-emulate", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._wake()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5)
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    def run(self) -> dict:
+        """The event loop; returns the summary (also written to --out) when stopped."""
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            self._contacts_file = open(self.out_dir / CONTACTS_NAME, "w")
+        last_status = 0.0
+        try:
+            while not self._stop.is_set():
+                timeout = self._wait_s()
+                events = self.sel.select(timeout)
+                with self.lock:
+                    now = self.now = self.sim_time()
+                    for key, _ in events:
+                        self._dispatch(key, now)
+                    self._tick(now)
+                    self.loop_iterations += 1
+                if self.duration_s is not None and now >= self.duration_s:
+                    break
+                wall = time.monotonic()
+                if not self.quiet and wall - last_status >= 1.0:
+                    last_status = wall
+                    self._status_line()
+        finally:
+            summary = self.finish()
+        return summary
+
+    def _wait_s(self) -> float:
+        now = self.sim_time()
+        wake = self._next_contact
+        for b, link in zip(self.boats, self.links):
+            wake = min(wake, b.next_wakeup())
+            d = link.next_delayed()
+            if d is not None:
+                wake = min(wake, d)
+        return max(0.0, min(MAX_WAIT_WALL_S, (wake - now) / self.speedup))
+
+    def _dispatch(self, key, now: float) -> None:
+        data = key.data
+        if data == "wake":
+            try:
+                while self._wake_r.recv(4096):
+                    pass
+            except (BlockingIOError, InterruptedError):
+                pass
+            return
+        if data == "control":
+            self._control_request()
+            return
+        link: BoatLink = data
+        try:
+            link.boat.advance(now)  # the boat handles a message at the time it arrives
+            for s in link.on_readable(key.fileobj, now):
+                self.sel.register(s, selectors.EVENT_READ, link)
+        except Exception:
+            self._internal_error(link.boat)
+
+    def _internal_error(self, boat: Boat) -> None:
+        """A bug must not take the other boats down: count it, print the first traceback."""
+        self.internal_errors += 1
+        if self.internal_errors <= 3:
+            print(f"usvlink emulate: internal error in {boat.vessel_id}:\n{traceback.format_exc()}", file=sys.stderr)
+
+    def _tick(self, now: float) -> None:
+        wall = time.monotonic()
+        for b, link in zip(self.boats, self.links):
+            try:
+                b.faults = self.schedule.active(b.vessel_id, now)
+                for mode in self.schedule.due_takeovers(b.vessel_id, now):
+                    b.advance(now)
+                    b.takeover(mode)
+                link.release_delayed(now)
+                b.advance(now)
+                link.flush(now)
+                for s in link.maintain(wall):
+                    self.sel.register(s, selectors.EVENT_READ, link)
+            except Exception:
+                self._internal_error(b)
+        self._prune_selector()
+        if now >= self._next_contact:
+            self._check_contacts(now)
+            self._next_contact = now + 1.0 / self.emu.contact_check_hz
+
+    def _prune_selector(self) -> None:
+        live = {s for link in self.links for s in link.sockets()}
+        for key in list(self.sel.get_map().values()):
+            if isinstance(key.data, BoatLink) and key.fileobj not in live:
+                try:
+                    self.sel.unregister(key.fileobj)
+                except (KeyError, ValueError):
+                    pass
+
+    # ------------------------------------------------------------ contacts
+
+    def _check_contacts(self, now: float) -> None:
+        n = len(self.boats)
+        if n == 0:
+            return
+        pos = np.array([[b.hull.x_m, b.hull.y_m] for b in self.boats])
+        head = np.array([b.hull.heading_rad for b in self.boats])
+        L, W = self.hull.length_m, self.hull.width_m
+        current: dict[tuple, float] = {}
+        if self.obstacles:
+            centres = np.array([[o.x_m, o.y_m] for o in self.obstacles])
+            radii = np.array([o.radius_m for o in self.obstacles])
+            gap = hull_obstacle_clearance(pos, head, L, W, centres, radii)
+            mins = gap.min(axis=1)
+            for i in range(n):
+                self.min_obstacle_clearance[i] = min(self.min_obstacle_clearance[i], float(mins[i]))
+            for i, j in zip(*np.nonzero(gap < 0)):
+                current[(int(i), "obstacle", int(j))] = float(gap[i, j])
+        if n > 1:
+            gap = hull_hull_clearance(pos, head, L, W)
+            mins = gap.min(axis=1)
+            for i in range(n):
+                self.min_boat_clearance[i] = min(self.min_boat_clearance[i], float(mins[i]))
+            for i, j in zip(*np.nonzero(gap < 0)):
+                if i < j:
+                    current[(int(i), "boat", int(j))] = float(gap[i, j])
+        for key, g in current.items():
+            ev = self._open_contacts.get(key)
+            if ev is None:
+                i, kind, j = key
+                other = f"obstacles[{j}]" if kind == "obstacle" else self.boats[j].vessel_id
+                ev = {"t_s": round(now, 3), "boat": self.boats[i].vessel_id, "kind": kind, "with": other,
+                      "min_clearance_m": g, "end_t_s": None,
+                      "x_m": round(self.boats[i].hull.x_m, 3), "y_m": round(self.boats[i].hull.y_m, 3)}
+                self._open_contacts[key] = ev
+                self.contacts.append(ev)
+                self._log_contact(ev)
+            else:
+                ev["min_clearance_m"] = min(ev["min_clearance_m"], g)
+        for key in list(self._open_contacts):
+            if key not in current:
+                self._open_contacts.pop(key)["end_t_s"] = round(now, 3)
+
+    def _log_contact(self, ev: dict) -> None:
+        if self._contacts_file is not None:
+            self._contacts_file.write(json.dumps(ev) + "\n")
+            self._contacts_file.flush()
+        if not self.quiet:
+            print(f"\nusvlink emulate: CONTACT t={ev['t_s']:.1f}s {ev['boat']} with {ev['with']} "
+                  f"(clearance {ev['min_clearance_m']:.2f} m)", file=sys.stderr)
+
+    # ------------------------------------------------------------ control port
+
+    def _control_request(self) -> None:
+        while True:
+            try:
+                data, addr = self.control.recvfrom(65535)
+            except (BlockingIOError, InterruptedError, OSError):
+                return
+            try:
+                req = json.loads(data.decode())
+                if not isinstance(req, dict):
+                    raise ValueError("a request is a JSON object")
+                reply = self._control(req)
+            except (ValueError, ConfigError, UnicodeDecodeError) as e:
+                self.control_errors += 1
+                reply = {"ok": False, "error": str(e)}
+            try:
+                self.control.sendto(json.dumps(reply).encode(), addr)
+            except OSError:
+                pass
+
+    def _control(self, req: dict) -> dict:
+        cmd = req.get("cmd")
+        if cmd == "status":
+            return {"ok": True, **self.status()}
+        if cmd == "fault":
+            return {"ok": True, "fault": self.inject(req.get("fault"))}
+        if cmd == "speedup":
+            v = req.get("value")
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError("speedup value must be a number")
+            self.set_speedup(float(v))
+            return {"ok": True, "speedup": self.speedup}
+        if cmd == "stop":
+            self._stop.set()
+            return {"ok": True}
+        raise ValueError(f"unknown cmd {cmd!r} (status, fault, speedup, stop)")
+
+    # ------------------------------------------------------------ end
+
+    def _status_line(self) -> None:
+        b0 = self.boats[0] if self.boats else None
+        lead = ""
+        if b0 is not None:
+            s = b0.status()
+            lead = f" | {s['id']} {s['mode']}{' armed' if s['armed'] else ''} {s['speed_mps']:.1f} m/s"
+        print(f"\rusvlink emulate: sim {self.now:8.1f} s (x{self.speedup:g}) | {len(self.boats)} boats{lead}"
+              f" | contacts {len(self.contacts)}   ", end="", file=sys.stderr, flush=True)
+
+    def summary(self) -> dict:
+        def num(v: float):
+            return None if math.isinf(v) else round(v, 4)
+
+        boats = []
+        for i, (b, link) in enumerate(zip(self.boats, self.links)):
+            mine = [c for c in self.contacts if c["boat"] == b.vessel_id or c["with"] == b.vessel_id]
+            boats.append({
+                "id": b.vessel_id, "sysid": b.sysid, "endpoint": link.describe(),
+                "final": b.status(),
+                "distance_m": round(b.distance_m, 3),
+                "min_obstacle_clearance_m": num(self.min_obstacle_clearance[i]),
+                "min_boat_clearance_m": num(self.min_boat_clearance[i]),
+                "obstacle_contacts": sum(1 for c in mine if c["kind"] == "obstacle"),
+                "boat_contacts": sum(1 for c in mine if c["kind"] == "boat"),
+                "link": dict(link.stats), "signing": link.signing,
+            })
+        return {
+            "schema": SUMMARY_SCHEMA,
+            "sim_time_s": round(self.now, 3),
+            "wall_time_s": round(time.monotonic() - self._wall_start, 3),
+            "speedup": self.speedup,
+            "hull": {"length_m": self.hull.length_m, "width_m": self.hull.width_m},
+            "obstacles": [{"x_m": o.x_m, "y_m": o.y_m, "radius_m": o.radius_m} for o in self.obstacles],
+            "contacts_total": len(self.contacts),
+            "contacts": self.contacts,
+            "internal_errors": self.internal_errors,
+            "faults": self.schedule.describe(),
+            "boats": boats,
+        }
+
+    def finish(self) -> dict:
+        """Close every socket and write the summary (idempotent)."""
+        with self.lock:
+            if getattr(self, "_finished", None) is not None:
+                return self._finished
+            s = self.summary()
+            for link in self.links:
+                link.close()
+            if self.control is not None:
+                self.control.close()
+            try:
+                self.sel.close()
+            except Exception:
+                pass
+            self._wake_r.close()
+            self._wake_w.close()
+            if self._contacts_file is not None:
+                self._contacts_file.close()
+            if self.out_dir is not None:
+                tmp = self.out_dir / (SUMMARY_NAME + ".tmp")
+                tmp.write_text(json.dumps(s, indent=2) + "\n")
+                tmp.replace(self.out_dir / SUMMARY_NAME)
+            if not self.quiet:
+                print(f"\nusvlink emulate: stopped at sim {self.now:.1f} s, {len(self.contacts)} contacts"
+                      + (f"; summary in {self.out_dir / SUMMARY_NAME}" if self.out_dir else ""), file=sys.stderr)
+            self._finished = s
+            return s

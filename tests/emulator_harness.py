@@ -1,0 +1,138 @@
+"""A plain pymavlink ground-station client over real loopback sockets, for the emulator tests.
+
+It owns its socket and encodes with pymavlink (the same bytes a real client
+sends); it never imports the emulator, so what it sees is what any client sees.
+"""
+from __future__ import annotations
+
+import socket
+import time
+
+from usvlink.mavlink.wire import FrameParser, mavlink, new_mav
+
+M = mavlink
+SIGNING_EPOCH_UNIX = 1420070400
+
+
+class GcsClient:
+    def __init__(self, port: int, sysid: int = 255, compid: int = 190, tcp: bool = False,
+                 key: bytes | None = None, target: int = 1):
+        self.target = target
+        self.tcp = tcp
+        if tcp:
+            self.sock = socket.create_connection(("127.0.0.1", port), timeout=5)
+        else:
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.connect(("127.0.0.1", port))
+        self.sock.settimeout(0.05)
+        self.mav = new_mav(sysid, compid)
+        self.parser = FrameParser(self.mav)
+        self.inbox: list = []
+        if key is not None:
+            self.sign_with(key)
+
+    def sign_with(self, key: bytes | None) -> None:
+        sig = self.mav.signing
+        if key is None:
+            sig.secret_key = None
+            sig.sign_outgoing = False
+            return
+        sig.secret_key = key
+        sig.sign_outgoing = True
+        sig.link_id = 1
+        sig.timestamp = int((time.time() - SIGNING_EPOCH_UNIX) * 100_000)
+        sig.allow_unsigned_callback = lambda mav, msgid: True  # we read the boat's messages either way
+
+    def close(self) -> None:
+        self.sock.close()
+
+    # ---------------------------------------------------------- sending
+
+    def send(self, msg) -> None:
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        self.send_raw(buf)
+
+    def send_raw(self, data: bytes) -> None:
+        if self.tcp:
+            self.sock.sendall(data)
+        else:
+            self.sock.send(data)
+
+    def heartbeat(self) -> None:
+        self.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3))
+
+    def command(self, command: int, *params: float, target: int | None = None):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(M.MAVLink_command_long_message(self.target if target is None else target, 1, command, 0, *p))
+
+    def command_ack(self, command: int, *params: float, timeout: float = 3.0):
+        self.drain()
+        self.command(command, *params)
+        return self.wait("COMMAND_ACK", lambda m: m.command == command, timeout=timeout)
+
+    def set_mode_ack(self, mode: int, timeout: float = 3.0):
+        return self.command_ack(M.MAV_CMD_DO_SET_MODE, 1, mode, timeout=timeout)
+
+    def arm_ack(self, arm: bool = True, force: bool = False, timeout: float = 3.0):
+        return self.command_ack(M.MAV_CMD_COMPONENT_ARM_DISARM, 1 if arm else 0, 21196 if force else 0, timeout=timeout)
+
+    def set_interval(self, msgid: int, hz: float):
+        return self.command_ack(M.MAV_CMD_SET_MESSAGE_INTERVAL, msgid, 1e6 / hz)
+
+    def velocity(self, vn: float, ve: float, mask: int = 3559, yaw: float = 0.0, yaw_rate: float = 0.0) -> None:
+        self.send(M.MAVLink_set_position_target_global_int_message(
+            0, self.target, 1, M.MAV_FRAME_GLOBAL_INT, mask, 0, 0, 0, vn, ve, 0, 0, 0, 0, yaw, yaw_rate))
+
+    def goto(self, lat_e7: int, lon_e7: int, mask: int = 3580) -> None:
+        self.send(M.MAVLink_set_position_target_global_int_message(
+            0, self.target, 1, M.MAV_FRAME_GLOBAL_INT, mask, lat_e7, lon_e7, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+
+    # ---------------------------------------------------------- receiving
+
+    def poll(self, timeout: float = 0.05) -> list:
+        self.sock.settimeout(timeout)
+        got = []
+        try:
+            while True:
+                data = self.sock.recv(65536)
+                if not data:
+                    break
+                got += self.parser.parse_stream(data) if self.tcp else self.parser.parse_datagram(data)
+                self.sock.settimeout(0.0)
+        except (BlockingIOError, socket.timeout):
+            pass
+        except OSError:
+            pass
+        self.inbox += got
+        return got
+
+    def drain(self) -> None:
+        self.poll(0.0)
+        self.inbox.clear()
+
+    def wait(self, mtype: str, cond=lambda m: True, timeout: float = 3.0, keep: bool = False):
+        """The first message of this type (from the inbox, then arriving) that meets cond; AssertionError if none."""
+        deadline = time.monotonic() + timeout
+        while True:
+            for i, m in enumerate(self.inbox):
+                if m.get_type() == mtype and cond(m):
+                    if not keep:
+                        del self.inbox[: i + 1]
+                    return m
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no {mtype} within {timeout} s")
+            self.inbox = self.inbox[-2000:]
+            self.poll(0.05)
+
+    def collect(self, seconds: float) -> list:
+        self.drain()
+        end = time.monotonic() + seconds
+        out = []
+        while time.monotonic() < end:
+            out += self.poll(0.05)
+        self.inbox.clear()
+        return out
+
+    def texts(self, msgs=None) -> list[str]:
+        return [m.text for m in (self.inbox if msgs is None else msgs) if m.get_type() == "STATUSTEXT"]
