@@ -2,6 +2,7 @@
 import json
 
 import pytest
+from hypothesis import given, settings, strategies as st
 
 from usvlink.bus import keys
 from usvlink.bus.schema import Formation, Obstacle, VesselState, encode
@@ -137,3 +138,20 @@ def test_a_validation_bug_is_counted_not_raised(monkeypatch):
     v = BusView(F)
     v.apply_sample(keys.state_key(F, "usv2"), encode(state()), False, 0.0)
     assert v.snapshot(0.0).counters["dropped.internal"] == 1
+
+
+@settings(max_examples=300, deadline=None)
+@given(suffix=st.sampled_from(["vessels/usv2/state", "obstacles/radar/t1", "formation", "x"]),
+       payload=st.one_of(st.binary(max_size=300),
+                         st.dictionaries(st.sampled_from(["v", "type", "id", "lat_deg", "source", "ttl_s"]),
+                                         st.one_of(st.none(), st.booleans(), st.integers(), st.floats(),
+                                                   st.text(max_size=40)), max_size=6)
+                         .map(lambda d: json.dumps(d).encode())),
+       deleted=st.booleans())
+def test_fuzzed_samples_never_raise_and_are_either_taken_or_counted(suffix, payload, deleted):
+    v = BusView(F)
+    v.apply_sample(f"usvlink/{F}/{suffix}", payload, deleted, 0.0)
+    c = v.snapshot(0.0).counters
+    taken = c.get("states.received", 0) + c.get("obstacles.received", 0) + c.get("formation.received", 0) \
+        + c.get("obstacles.withdrawn", 0)
+    assert taken + c.get("dropped", 0) == 1

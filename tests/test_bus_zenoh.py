@@ -1,6 +1,7 @@
 """Real Zenoh sessions on loopback: two processes, liveliness, malformed samples, `usvlink obstacle add`."""
 from __future__ import annotations
 
+import contextlib
 import signal
 import socket
 import subprocess
@@ -17,6 +18,7 @@ from usvlink.bus.session import open_session
 from usvlink.config import ConfigError, ZenohConfig
 
 HERE = Path(__file__).resolve().parent
+pytestmark = pytest.mark.timeout(60)  # a blocked readline on a hung child must not hang CI
 FLEET = "bustest"
 
 
@@ -38,14 +40,20 @@ def wait_for(pred, bus: FleetBus, timeout_s: float = 5.0):
         time.sleep(0.02)
 
 
-def start_peer(port: int, *extra: str) -> subprocess.Popen:
+@contextlib.contextmanager
+def peer_process(port: int, *extra: str):
+    """tests/bus_peer.py driving usv2 and usv3, connected to ``port``; always killed at the end."""
     proc = subprocess.Popen(
         [sys.executable, str(HERE / "bus_peer.py"), "--fleet", FLEET, "--connect", f"tcp/127.0.0.1:{port}",
          "--own", "usv2,usv3", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    line = proc.stdout.readline()
-    assert line.strip() == "ready", proc.stderr.read() if proc.poll() is not None else line
-    return proc
+    try:
+        line = proc.stdout.readline()
+        assert line.strip() == "ready", proc.stderr.read() if proc.poll() is not None else line
+        yield proc
+    finally:
+        proc.kill()
+        proc.wait(10)
 
 
 def own_state(vid: str = "usv0") -> VesselState:
@@ -55,8 +63,7 @@ def own_state(vid: str = "usv0") -> VesselState:
 def test_two_processes_exchange_states_obstacles_formation_and_drop_garbage():
     port = tcp_port()
     with FleetBus(listening_cfg(port), FLEET, ["usv0"]) as bus:
-        proc = start_peer(port, "--garbage", "--obstacle")
-        try:
+        with peer_process(port, "--garbage", "--obstacle") as proc:
             snap = wait_for(lambda s: {"usv2", "usv3"} <= set(s.peers) and s.obstacles and s.formation
                             and s.counters.get("dropped", 0) >= 5, bus)
             assert snap.peers["usv2"].alive and snap.peers["usv3"].alive
@@ -77,16 +84,12 @@ def test_two_processes_exchange_states_obstacles_formation_and_drop_garbage():
                 bus.publish_state(own_state())
                 line = proc.stdout.readline()
             assert line.strip() == "peer usv0"
-        finally:
-            proc.kill()
-            proc.wait(10)
 
 
 def test_liveliness_token_vanishes_when_the_peer_is_killed():
     port = tcp_port()
     with FleetBus(listening_cfg(port), FLEET, ["usv0"]) as bus:
-        proc = start_peer(port)
-        try:
+        with peer_process(port) as proc:
             snap = wait_for(lambda s: {"usv2", "usv3"} <= s.alive and "usv2" in s.peers, bus)
             assert {"usv2", "usv3"} <= snap.alive
             proc.send_signal(signal.SIGKILL)
@@ -96,25 +99,18 @@ def test_liveliness_token_vanishes_when_the_peer_is_killed():
             assert time.monotonic() - t_kill < 3.0  # a dead TCP link, not the 10 s lease
             assert not snap.peers["usv2"].alive and snap.peers["usv2"].state.id == "usv2"  # last state kept
             assert "usv0" in snap.alive  # our own token is still up
-        finally:
-            proc.kill()
-            proc.wait(10)
 
 
 def test_sigterm_closes_the_session_and_the_process_exits():
     """A process with callback subscribers must not hang at exit (the session is closed in `with`)."""
     port = tcp_port()
     with FleetBus(listening_cfg(port), FLEET, ["usv0"]) as bus:
-        proc = start_peer(port)
-        try:
+        with peer_process(port) as proc:
             wait_for(lambda s: "usv2" in s.alive, bus)
             proc.send_signal(signal.SIGTERM)
             assert proc.wait(5) == 0
             snap = wait_for(lambda s: "usv2" not in s.alive, bus, timeout_s=2.0)
             assert "usv2" not in snap.alive
-        finally:
-            proc.kill()
-            proc.wait(10)
 
 
 def test_clients_reach_each_other_through_a_router_session():
