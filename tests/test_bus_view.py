@@ -155,3 +155,17 @@ def test_fuzzed_samples_never_raise_and_are_either_taken_or_counted(suffix, payl
     taken = c.get("states.received", 0) + c.get("obstacles.received", 0) + c.get("formation.received", 0) \
         + c.get("obstacles.withdrawn", 0)
     assert taken + c.get("dropped", 0) == 1
+
+
+def test_fleet_bus_queue_overflow_is_counted_and_the_rest_delivered():
+    """What Zenoh callbacks do (enqueue without blocking), without a session: a full queue drops and counts."""
+    from usvlink.bus import FleetBus
+    from usvlink.config import ZenohConfig
+
+    bus = FleetBus(ZenohConfig(), F, ["usv0"], queue_max=2)
+    for hdg in (1.0, 2.0, 3.0):
+        bus._enqueue((0, keys.state_key(F, "usv2"), encode(state(heading_deg=hdg)), False))
+    snap = bus.poll(0.0)
+    assert snap.counters["dropped.queue_full"] == 1 and snap.counters["states.received"] == 2
+    assert snap.peers["usv2"].state.heading_deg == 2.0
+    assert bus.poll(1.0).counters["dropped.queue_full"] == 1  # counted once, not again
