@@ -11,60 +11,11 @@ import time
 import pytest
 
 from conftest import free_port
+from mavboat import HOME, TinyBoat
 from usvlink.config import MavlinkConfig, VesselConfig
-from usvlink.geo import LocalFrame
 from usvlink.mavlink.link import (FORCE_ARM_MAGIC, GUIDED, TYPE_MASK_POSITION, TYPE_MASK_VELOCITY, VesselLink,
                                   read_signing_key, signing_timestamp)
 from usvlink.mavlink.wire import FrameParser, mavlink, new_mav
-
-HOME = LocalFrame.from_degrees(-35.363261, 149.165230)
-
-
-class TinyBoat:
-    """A UDP socket speaking MAVLink 2 as sysid/comp 1: answers whoever talks to it."""
-
-    def __init__(self, port: int, sysid: int = 1, comp: int = 1, tcp: bool = False):
-        self.mav = new_mav(sysid, comp)
-        self.parser = FrameParser(new_mav(sysid, comp))
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", port))
-        self.sock.settimeout(0.5)
-        self.peer = None
-        self.received = []
-
-    def send(self, msg, mav=None):
-        mav = mav or self.mav
-        buf = msg.pack(mav)
-        mav.seq = (mav.seq + 1) % 256
-        self.sock.sendto(buf, self.peer)
-        return buf
-
-    def send_raw(self, data: bytes):
-        self.sock.sendto(data, self.peer)
-
-    def recv_all(self, wait: float = 0.3):
-        end = time.monotonic() + wait
-        out = []
-        while time.monotonic() < end:
-            r, _, _ = select.select([self.sock], [], [], max(end - time.monotonic(), 0))
-            if not r:
-                break
-            data, self.peer = self.sock.recvfrom(65535)
-            out.extend(self.parser.parse_datagram(data))
-        self.received.extend(out)
-        return out
-
-    def heartbeat(self, mode=0, armed=False, mav=None):
-        base = 1 | (128 if armed else 0)
-        return self.send((mav or self.mav).heartbeat_encode(11, 3, base, mode, 4), mav)
-
-    def position(self, tbm, north=0.0, east=0.0, vn=0.0, ve=0.0, hdg=9000, mav=None):
-        lat, lon = HOME.to_global(east, north)
-        return self.send((mav or self.mav).global_position_int_encode(
-            tbm, int(round(lat)), int(round(lon)), 0, 0, int(vn * 100), int(ve * 100), 0, hdg), mav)
-
-    def close(self):
-        self.sock.close()
 
 
 def make_link(port, sysid=1, speedup=1.0, **kw):

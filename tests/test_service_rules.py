@@ -1,0 +1,157 @@
+"""`usvlink fleet` as a real process against three scripted pymavlink boats (real UDP on loopback):
+start-up report and arm retry, the service's MAVLink identity and streams, garbage datagrams,
+a sysid not in the config, hands-off, stale and rejoin, a lost follower, SIGTERM -> HOLD."""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import yaml
+
+from conftest import REPO, free_port_block
+from mavboat import ScriptedBoat
+from usvlink.mavlink.wire import new_mav
+
+MAV_CMD_DO_SET_MODE = 176
+HOLD, GUIDED, MANUAL = 4, 15, 0
+
+
+def fleet_yaml(tmp_path, base: int) -> str:
+    cfg = {
+        "fleet": "rules",
+        "origin": {"lat_deg": -35.363261, "lon_deg": 149.165230},
+        "control_rate_hz": 10,
+        "planner": "paper",
+        "formation": {"shape": "line-abreast", "spacing_m": 4.0},
+        "limits": {"leader_speed_mps": 1.0, "follower_max_speed_mps": 1.5, "max_turn_rate_dps": 60},
+        "vessels": [{"id": f"usv{i}", "link": f"udpout:127.0.0.1:{base + i}", "sysid": i + 1} for i in range(3)],
+        "mission": {"goal": {"x_m": 500.0, "y_m": 0.0}},
+        "mavlink": {"telemetry_timeout_s": 1.0, "command_timeout_s": 0.3},
+        "startup": {"wait_timeout_s": 30},
+        "zenoh": {"enabled": False},
+    }
+    p = tmp_path / "fleet.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    return str(p)
+
+
+def wait_for(cond, timeout, what):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_operator_rules_against_scripted_boats(tmp_path):
+    base = free_port_block(3)
+    cfg = fleet_yaml(tmp_path, base)
+    out = tmp_path / "run"
+    err = (tmp_path / "stderr.txt").open("w")
+    svc = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "fleet", "--config", cfg, "--out", str(out)],
+                           stderr=err, stdout=subprocess.DEVNULL, cwd=REPO)
+    boats = []
+    try:
+        time.sleep(1.5)  # no boat yet: the start-up report names what is missing
+        # followers in their line-abreast slots, heading east (ATTITUDE yaw = 90 deg compass)
+        boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=1, fix_after_s=3.0).start(),
+                 ScriptedBoat(base + 1, 2, 0, 4, refuse_arms=0).start(),
+                 ScriptedBoat(base + 2, 3, 0, -4, refuse_arms=0).start()]
+        boats[1].intruder = new_mav(7, 1)  # a system not in the config, on usv1's link
+        for b in boats:
+            b.garbage = True
+        wait_for(lambda: all(b.received("SET_POSITION_TARGET_GLOBAL_INT") for b in boats), 20, "velocity targets")
+        assert svc.poll() is None
+
+        # the leader refused one normal arm ("EKF not ready"), the service retried; never forced
+        arms = [m for m in boats[0].received("COMMAND_LONG") if m.command == 400]
+        assert len(arms) >= 2 and all(m.param2 == 0 for m in arms)
+        assert all(b.armed and b.mode == GUIDED for b in boats)
+        # identity, heartbeat, message intervals
+        hb = boats[0].received("HEARTBEAT")
+        assert hb and all((m.get_srcSystem(), m.get_srcComponent()) == (255, 191) for m in hb)
+        intervals = [m for m in boats[0].received("COMMAND_LONG") if m.command == 511]
+        assert sorted({int(m.param1) for m in intervals}) == [30, 33] and all(m.param2 == 100_000 for m in intervals)
+
+        # streaming: velocity-only targets at about the control rate
+        t_a = time.monotonic()
+        time.sleep(1.0)
+        vel = [m for m in boats[0].received("SET_POSITION_TARGET_GLOBAL_INT", t_a)]
+        assert 6 <= len(vel) <= 14 and all(m.type_mask == 3559 for m in vel)
+        assert vel[-1].vy > 0.5  # the leader heads east (MAVLink vy is east)
+
+        # hands-off: someone switches usv1 to MANUAL; it is never commanded again
+        boats[1].mode = MANUAL
+        boats[1].vx = boats[1].vy = 0.0
+        t_takeover = time.monotonic()
+        # stale: usv2 goes silent for 2.5 s, then comes back
+        boats[2].silent = True
+        t_silent = time.monotonic()
+        time.sleep(2.5)
+        boats[2].silent = False
+        t_back = time.monotonic()
+        time.sleep(2.0)
+        after = boats[1].received("SET_POSITION_TARGET_GLOBAL_INT", t_takeover + 1.2)  # next heartbeat + a tick
+        assert after == [], "a vessel taken over by the operator was commanded again"
+        assert not [m for m in boats[1].received("COMMAND_LONG", t_takeover + 1.2)]
+        # the stale follower: uncommanded while silent (after the 1 s timeout), commanded again when back
+        during = [t for t, m in boats[2].log
+                  if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT" and t_silent + 1.3 < t < t_back]
+        assert during == [], "a stale vessel was commanded"
+        assert len(boats[2].received("SET_POSITION_TARGET_GLOBAL_INT", t_back + 0.5)) >= 5, "did not rejoin"
+        # a lost follower does not stop the others: the leader was steered all along
+        gaps = [t for t, m in boats[0].log if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT" and t > t_takeover]
+        assert len(gaps) > 30 and max(b - a for a, b in zip(gaps, gaps[1:])) < 0.5
+
+        # SIGTERM: every commanded vessel to HOLD, exit 0 within 2 s; the hands-off one is left alone
+        t_term = time.monotonic()
+        svc.send_signal(signal.SIGTERM)
+        rc = svc.wait(5)
+        took = time.monotonic() - t_term
+        assert rc == 0 and took < 2.0, (rc, took)
+        for b in (boats[0], boats[2]):
+            holds = [m for m in b.received("COMMAND_LONG", t_term) if m.command == MAV_CMD_DO_SET_MODE]
+            assert holds and holds[0].param2 == HOLD
+            assert b.mode == HOLD
+        assert boats[1].mode == MANUAL and not boats[1].received("COMMAND_LONG", t_takeover + 1.2)
+    finally:
+        if svc.poll() is None:
+            svc.kill()
+        for b in boats:
+            b.stop()
+        err.close()
+    stderr = (tmp_path / "stderr.txt").read_text()
+    assert "usv0: no heartbeat" in stderr and "no GPS fix" in stderr, stderr[:2000]
+    assert "Traceback" not in stderr
+
+    # the sysid not in the config was never addressed, and its messages were counted and ignored
+    for b in boats:
+        for kind in ("COMMAND_LONG", "SET_POSITION_TARGET_GLOBAL_INT"):
+            assert all(m.target_system == b.sysid for m in b.received(kind))
+    summary = json.loads((out / "summary.json").read_text())
+    links = summary["links"]
+    assert links["usv1"]["foreign_messages"] > 10
+    assert all(links[v]["bad_frames"] > 10 for v in ("usv0", "usv1", "usv2"))
+    assert links["usv1"]["phase"] == "hands-off" and "MANUAL" in links["usv1"]["hands_off_reason"]
+    events = " | ".join(e["event"] for e in summary["events"])
+    assert "hands-off" in events and "stale" in events and "fresh again" in events
+
+    # the run log: the hands-off boat is an obstacle at its position, the stale one while it was stale
+    steps = [json.loads(line) for line in (out / "run.jsonl").read_text().splitlines()[1:]]
+    steps = [s for s in steps if s["kind"] == "step"]
+    late = steps[-5]
+    assert late["status"]["usv1"] == "hands-off" and "usv1" not in late["commands"]
+    obstacles = None
+    for s in steps:
+        if s.get("obstacles") is not None:
+            obstacles = s["obstacles"]
+        if s["status"]["usv1"] == "hands-off":
+            break
+    x1, y1 = late["positions"][1]
+    assert any(abs(o[0] - x1) < 0.5 and abs(o[1] - y1) < 0.5 for o in obstacles)
+    assert any(s["status"]["usv2"] == "stale" for s in steps)
+    assert all("usv2" not in s["commands"] for s in steps if s["status"]["usv2"] == "stale")
