@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import warnings
 from pathlib import Path
 from typing import Sequence
 
@@ -86,6 +87,13 @@ def slot_errors(traj: Trajectory) -> np.ndarray:
 
 
 def compute_metrics(traj: Trajectory, wall_time_s: float | None = None) -> dict:
+    """The run's metrics; see :func:`_metrics`. Lost boats (NaN rows) are left out, quietly."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # all-NaN columns give null, by design
+        return _metrics(traj, wall_time_s)
+
+
+def _metrics(traj: Trajectory, wall_time_s: float | None) -> dict:
     """The run's metrics (keys as in issue 2). Per-boat lists are leader first; per-follower lists
     start with follower 1. ``all_in_slot_iteration`` is the iteration from which every follower
     stays in its slot to the end of the run (null if they are not all in slot at the end)."""
