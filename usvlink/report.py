@@ -224,10 +224,19 @@ def snapshots_figure(traj: Trajectory, path: Path, iterations: Sequence[int] | N
     x0, x1, y0, y1 = _scene_limits(traj)
     fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 4.2 * rows), squeeze=False)
     letters = "abcdefghijkl"
+    zoom = not any(len(o) for o in traj.obstacles)   # Figure 9: close-ups of the formation
     for a, (ax, i) in enumerate(zip(axes.flat, its)):
-        draw_scene(ax, traj, index[i])
-        ax.set_xlim(x0, x1)
-        ax.set_ylim(y0, y1)
+        k = index[i]
+        draw_scene(ax, traj, k)
+        if zoom:
+            pts = np.vstack([traj.positions[k], traj.slots[k]])
+            pts = pts[np.isfinite(pts).all(axis=1)]
+            centre, half = pts.mean(axis=0), max(np.ptp(pts, axis=0).max() / 2 + 3.0, 6.0)
+            ax.set_xlim(centre[0] - half, centre[0] + half)
+            ax.set_ylim(centre[1] - half, centre[1] + half)
+        else:
+            ax.set_xlim(x0, x1)
+            ax.set_ylim(y0, y1)
         ax.set_title(f"({letters[a]}) iteration {i}" + (" (final)" if i == its[-1] and a else ""), fontsize=10)
         ax.set_xlabel("x east (m)", fontsize=8)
         ax.set_ylabel("y north (m)", fontsize=8)
