@@ -106,9 +106,10 @@ def test_attraction_is_minus_gradient(px, py, gx, gy, k):
 
 
 @settings(max_examples=80, deadline=None)
-@given(st.floats(0, 2 * math.pi), st.floats(0.05, 0.95), st.floats(0.5, 4.0), st.floats(1, 10),
-       st.sampled_from(["edge", "centre"]))
+@given(st.floats(0, 2 * math.pi), st.floats(0.05, 0.95), st.one_of(st.just(0.0), st.floats(0.5, 4.0)),
+       st.floats(1, 10), st.sampled_from(["edge", "centre"]))
 def test_repulsion_is_minus_gradient(angle, frac, radius, k, distance):
+    """Eq 4 = -grad Eq 3, for obstacles and (radius 0) for other boats (Eqs 7, 16)."""
     rho0 = 1.0
     c, r = np.array([[2.0, -1.0]]), np.array([radius])
     base = radius if distance == "edge" else 0.0
