@@ -13,6 +13,7 @@ import json
 import math
 import sys
 import time
+import typing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -109,17 +110,12 @@ def _field_path(cfg_cls: type, name: str) -> list[str]:
     """'follower_max_speed_mps' -> ['limits', 'follower_max_speed_mps']; a dotted path is taken as is."""
     if "." in name:
         return name.split(".")
-    found = []
-    for f in dataclasses.fields(cfg_cls):
-        if f.name == name:
-            found.append([name])
-    import typing
     hints = typing.get_type_hints(cfg_cls)
+    found = [[name]] if any(f.name == name for f in dataclasses.fields(cfg_cls)) else []
     for f in dataclasses.fields(cfg_cls):
         tp = hints[f.name]
-        if dataclasses.is_dataclass(tp):
-            if any(g.name == name for g in dataclasses.fields(tp)):
-                found.append([f.name, name])
+        if dataclasses.is_dataclass(tp) and any(g.name == name for g in dataclasses.fields(tp)):
+            found.append([f.name, name])
     if len(found) != 1:
         raise ConfigError("--compare", f"{'no' if not found else 'more than one'} scenario field called {name!r}"
                           + (f" ({', '.join('.'.join(p) for p in found)})" if found else ""))
