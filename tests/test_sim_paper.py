@@ -91,3 +91,19 @@ def test_cli_compare_unknown_field_exits_2(tmp_path):
     assert r.returncode == 2 and "--compare" in r.stderr and "Traceback" not in r.stderr
     r = _sim(["--out", str(tmp_path / "x"), "--compare", "follower_max_speed_mps=-1,0.2"], cwd=tmp_path)
     assert r.returncode == 2 and "limits.follower_max_speed_mps" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_moving_obstacles_are_logged_where_they_were(tmp_path):
+    from usvlink.config import load_dataclass, ScenarioConfig
+    from usvlink.record import read_run_log
+
+    cfg = load_dataclass(ScenarioConfig, {
+        "goal": {"x_m": 10.0, "y_m": 0.0}, "formation": {"shape": "column", "boats": 2},
+        "limits": {"leader_speed_mps": 0.5, "follower_max_speed_mps": 1.0, "max_turn_rate_dps": 30},
+        "obstacles": [{"x_m": 5.0, "y_m": 8.0, "radius_m": 1.0, "vy_mps": -0.5}], "max_iterations": 60})
+    r = run_scenario(cfg, log_path=tmp_path / "run.jsonl")
+    t = read_run_log(tmp_path / "run.jsonl")
+    k = len(t.iterations) - 1
+    assert t.obstacles[0][0, 1] == pytest.approx(8.0)
+    assert t.obstacles[k][0, 1] == pytest.approx(8.0 - 0.5 * k)
+    assert r.metrics["iterations"] == k and r.metrics["min_clearance_obstacle_m"][0] is not None
