@@ -135,6 +135,7 @@ class Boat:
         self.rtl_arrived = False
         self.demand: Demand = STOP
 
+        self._text_id = 0
         self.intervals = dict(DEFAULT_INTERVAL_S)
         self.next_due: dict[int, float] = {}
         self.distance_m = 0.0
@@ -231,6 +232,15 @@ class Boat:
         return self.guided_speed if self.guided_speed is not None else self.params["WP_SPEED"]
 
     def _control(self) -> Demand:
+        d = self._ground_demand()
+        if d.speed_mps == 0.0 or d.heading_rad is None:
+            return d
+        # Rover's speed controller holds speed over ground (EKF velocity): the hull makes up for the drift
+        h = self.hull.heading_rad
+        along = self.drift_en[0] * math.cos(h) + self.drift_en[1] * math.sin(h)
+        return Demand(d.speed_mps - along, heading_rad=d.heading_rad)
+
+    def _ground_demand(self) -> Demand:
         if not self.armed or not self.booted or self.mode in (MANUAL, HOLD) or self.mode not in EMULATED_MODES:
             return STOP  # MANUAL with no RC input is throttle 0; HOLD stops the motors
         x, y = self.nav_xy()
@@ -262,7 +272,9 @@ class Boat:
                 return loiter_demand(x, y, h, tx, ty, p["LOIT_RADIUS"], self.cruise_speed(), m)
             return steer_to_point(x, y, h, tx, ty, self.cruise_speed(), m)
         if self.guided_kind == "heading":
-            return Demand(self.att_speed, heading_rad=self.att_heading)
+            # slow down while the bow swings round, as Rover's lateral-acceleration limit does
+            err = wrap_pi(self.att_heading - h)
+            return Demand(self.att_speed * max(0.2, math.cos(err)), heading_rad=self.att_heading)
         if self.guided_kind == "turn_rate":
             return Demand(self.att_speed, yaw_rate_rps=self.att_turn_rate)
         return STOP
@@ -418,7 +430,7 @@ class Boat:
         if msgid not in STREAMABLE:
             return M.MAV_RESULT_FAILED
         iv = self.intervals[msgid]
-        self.outbox.append(M.MAVLink_message_interval_message(msgid, int(iv * 1e6) if iv > 0 else -1))
+        self.outbox.append(M.MAVLink_message_interval_message(msgid, int(round(iv * 1e6)) if iv > 0 else -1))
         return M.MAV_RESULT_ACCEPTED
 
     def _cmd_request_message(self, p, frame, x, y, z):
@@ -615,8 +627,16 @@ class Boat:
     # ------------------------------------------------------------ sending
 
     def text(self, severity: int, text: str) -> None:
-        if self.booted:
-            self.outbox.append(M.MAVLink_statustext_message(severity, text.encode()[:50]))
+        """STATUSTEXT; longer than 50 bytes goes in chunks sharing a non-zero id, as ArduPilot sends it."""
+        if not self.booted:
+            return
+        raw = text.encode()[:50 * 255]
+        if len(raw) <= 50:
+            self.outbox.append(M.MAVLink_statustext_message(severity, raw))
+            return
+        self._text_id = self._text_id % 65535 + 1
+        for seq, i in enumerate(range(0, len(raw), 50)):
+            self.outbox.append(M.MAVLink_statustext_message(severity, raw[i:i + 50], self._text_id, seq))
 
     def _stream(self, t: float) -> None:
         for msgid, iv in self.intervals.items():

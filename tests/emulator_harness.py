@@ -112,13 +112,14 @@ class GcsClient:
         self.inbox.clear()
 
     def wait(self, mtype: str, cond=lambda m: True, timeout: float = 3.0, keep: bool = False):
-        """The first message of this type (from the inbox, then arriving) that meets cond; AssertionError if none."""
+        """The first message of this type (from the inbox, then arriving) that meets cond; AssertionError if none.
+        Older messages of the same type are dropped with it, so the next wait sees only newer ones."""
         deadline = time.monotonic() + timeout
         while True:
             for i, m in enumerate(self.inbox):
                 if m.get_type() == mtype and cond(m):
-                    if not keep:
-                        del self.inbox[: i + 1]
+                    if not keep:  # drop it and the older ones of its type; keep the rest to look at
+                        self.inbox = [x for x in self.inbox[:i] if x.get_type() != mtype] + self.inbox[i + 1:]
                     return m
             if time.monotonic() > deadline:
                 raise AssertionError(f"no {mtype} within {timeout} s")
@@ -126,13 +127,34 @@ class GcsClient:
             self.poll(0.05)
 
     def collect(self, seconds: float) -> list:
-        self.drain()
+        """The inbox plus everything arriving for `seconds`; empties the inbox (drain() first for only new ones)."""
+        self.poll(0.0)
         end = time.monotonic() + seconds
-        out = []
         while time.monotonic() < end:
-            out += self.poll(0.05)
-        self.inbox.clear()
+            self.poll(0.05)
+        out, self.inbox = self.inbox, []
         return out
 
     def texts(self, msgs=None) -> list[str]:
-        return [m.text for m in (self.inbox if msgs is None else msgs) if m.get_type() == "STATUSTEXT"]
+        return statustexts(self.inbox if msgs is None else msgs)
+
+
+def statustexts(msgs) -> list[str]:
+    """STATUSTEXT strings, chunked ones (same non-zero id) joined in chunk order."""
+    out: list[str] = []
+    chunks: dict[int, list] = {}
+    for m in msgs:
+        if m.get_type() != "STATUSTEXT":
+            continue
+        text = m.text.decode() if isinstance(m.text, bytes) else m.text
+        mid = getattr(m, "id", 0)
+        if not mid:
+            out.append(text)
+            continue
+        parts = chunks.setdefault(mid, [])
+        parts.append((m.chunk_seq, text))
+        if len(text) < 50:  # the last chunk
+            out.append("".join(t for _, t in sorted(parts)))
+            del chunks[mid]
+    out += ["".join(t for _, t in sorted(p)) for p in chunks.values()]
+    return out

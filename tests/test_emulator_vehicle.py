@@ -1,0 +1,330 @@
+"""The emulated boat as a pure state machine on explicit sim time (no sockets)."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from usvlink.config import ConfigError, DriftConfig, EmulatorConfig, MotionConfig
+from usvlink.geo import LocalFrame
+from usvlink.mavlink.wire import mavlink as M
+
+from sim.faults import ActiveFaults
+from sim.motion import Demand, HullState, step
+from sim.params import ParamTable
+from emulator_harness import statustexts
+from sim.vehicle import GUIDED, HOLD, LOITER, MANUAL, RTL, Boat, BoatSetup
+
+FRAME = LocalFrame.from_degrees(-35.363261, 149.165230)
+FAST = EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0)
+
+
+class Gcs:
+    """Builds messages as a ground station (sysid 255) would, for Boat.receive."""
+
+    def __init__(self):
+        self.mav = M.MAVLink(None, 255, 190)
+
+    def decode(self, msg):
+        return self.mav.decode(bytearray(msg.pack(self.mav)))
+
+    def cmd(self, command, *p):
+        p = list(p) + [0.0] * (7 - len(p))
+        return self.decode(M.MAVLink_command_long_message(1, 1, command, 0, *p))
+
+    def heartbeat(self):
+        return self.decode(M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+
+    def target(self, mask, lat=0, lon=0, vn=0.0, ve=0.0, yaw=0.0, yaw_rate=0.0, frame=M.MAV_FRAME_GLOBAL_INT):
+        return self.decode(M.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, frame, mask, lat, lon, 0, vn, ve, 0, 0, 0, 0, yaw, yaw_rate))
+
+
+def ready_boat(emu=FAST, armed=True, mode=GUIDED, **setup):
+    b = Boat(BoatSetup("b", 1, **setup), FRAME, emu)
+    b.advance(emu.boot_delay_s + emu.gps_fix_delay_s + emu.ekf_origin_delay_s + 0.1)
+    if armed:
+        assert b.arm(force=False)
+    if mode is not None:
+        assert b.set_mode(mode)
+    b.outbox.clear()
+    return b
+
+
+def run(b: Boat, seconds: float, every: float | None = None, msg=None):
+    """Advance; if msg and every are given, the client re-sends msg every `every` seconds."""
+    end = b.t + seconds
+    while b.t < end - 1e-9:
+        h = min(every or 0.1, end - b.t)
+        if msg is not None:
+            b.receive(msg, b.t)
+        b.advance(b.t + h)
+
+
+def acks(b: Boat):
+    out = [m for m in b.outbox if m.get_type() == "COMMAND_ACK"]
+    return out
+
+
+def texts(b: Boat):
+    return statustexts(b.outbox)
+
+
+# ---------------------------------------------------------------- motion model
+
+def test_surge_accelerates_within_limit_and_caps_speed():
+    m = MotionConfig(max_speed_mps=2.0, accel_mps2=0.5)
+    s = HullState(0, 0, 0)
+    step(s, Demand(5.0, heading_rad=0.0), m, (0, 0), 1.0)
+    assert s.speed_mps == pytest.approx(0.5)
+    step(s, Demand(5.0, heading_rad=0.0), m, (0, 0), 10.0)
+    assert s.speed_mps == pytest.approx(2.0)
+
+
+def test_turn_rate_is_limited_and_lags():
+    m = MotionConfig(max_turn_rate_dps=30.0, yaw_time_constant_s=0.5, heading_gain=10.0)
+    s = HullState(0, 0, 0)
+    step(s, Demand(0.0, heading_rad=math.pi / 2), m, (0, 0), 0.05)
+    assert 0 < s.yaw_rate_rps < math.radians(30) * 0.2  # first-order lag: not at the limit yet
+    step(s, Demand(0.0, heading_rad=math.pi), m, (0, 0), 3.0)
+    assert s.yaw_rate_rps <= math.radians(30) + 1e-12
+    assert s.heading_rad < math.radians(30) * 3.0 + 1e-9  # never faster than the limit
+
+
+def test_turn_takes_the_short_way_across_pi():
+    s = HullState(0, 0, math.radians(170))
+    step(s, Demand(0.0, heading_rad=math.radians(-170)), MotionConfig(), (0, 0), 0.5)
+    assert s.yaw_rate_rps > 0  # counter-clockwise through 180, not back through 0
+
+
+def test_current_drifts_a_stopped_hull():
+    s = HullState(0, 0, 0)
+    step(s, Demand(), MotionConfig(), (0.2, -0.1), 10.0)
+    assert (s.x_m, s.y_m) == pytest.approx((2.0, -1.0))
+
+
+# ---------------------------------------------------------------- start-up, arming, modes
+
+def test_startup_silence_then_no_fix_then_origin():
+    b = Boat(BoatSetup("b", 1, 10.0, 0.0), FRAME, FAST)
+    b.advance(0.4)
+    assert not b.booted and b.outbox == []
+    b.advance(0.6)
+    hb = [m for m in b.outbox if m.get_type() == "HEARTBEAT"]
+    assert hb and hb[0].custom_mode == MANUAL and hb[0].type == M.MAV_TYPE_SURFACE_BOAT
+    gpi = [m for m in b.outbox if m.get_type() == "GLOBAL_POSITION_INT"]
+    assert gpi and gpi[0].lat == 0 and gpi[0].lon == 0
+    g = Gcs()
+    b.receive(g.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1), b.t)
+    assert acks(b)[-1].result == M.MAV_RESULT_FAILED
+    assert any(t.startswith("Arm: ") for t in texts(b))
+    b.receive(g.cmd(M.MAV_CMD_DO_SET_MODE, 1, GUIDED), b.t)
+    assert acks(b)[-1].result == M.MAV_RESULT_FAILED  # GUIDED needs a position
+    b.outbox.clear()
+    b.advance(3.0)
+    gpi = [m for m in b.outbox if m.get_type() == "GLOBAL_POSITION_INT"][-1]
+    lat, lon = FRAME.to_global(10.0, 0.0)
+    assert (gpi.lat, gpi.lon) == (round(lat), round(lon))
+    assert any(m.get_type() == "HOME_POSITION" for m in b.outbox)
+    b.receive(g.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1), b.t)
+    assert acks(b)[-1].result == M.MAV_RESULT_ACCEPTED and b.armed
+
+
+def test_forced_arm_before_origin_is_ekf_failsafe_and_ignores_position_targets():
+    b = Boat(BoatSetup("b", 1), FRAME, FAST)
+    b.advance(0.6)
+    g = Gcs()
+    b.receive(g.cmd(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196), b.t)
+    assert acks(b)[-1].result == M.MAV_RESULT_ACCEPTED and b.armed
+    assert "EKF failsafe" in texts(b)
+    b.advance(3.0)
+    assert b.set_mode(GUIDED)
+    lat, lon = FRAME.to_global(20.0, 0.0)
+    run(b, 5.0, 0.5, g.target(3580, round(lat), round(lon)))
+    assert b.guided_kind != "wp" and b.hull.x_m < 0.5
+    assert b.system_status() == M.MAV_STATE_CRITICAL
+
+
+def test_base_mode_bits_follow_mode_and_arming():
+    b = ready_boat(armed=False, mode=None)
+    assert b.base_mode() == 1 | 64  # MANUAL, disarmed
+    b.arm(False)
+    b.set_mode(GUIDED)
+    assert b.base_mode() == 1 | 8 | 128
+    b.set_mode(HOLD)
+    assert b.base_mode() == 1 | 128 and b.system_status() == M.MAV_STATE_STANDBY
+
+
+def test_set_mode_ack_uses_command_11_and_refuses_unknown_or_unemulated():
+    b = ready_boat(mode=None)
+    g = Gcs()
+    b.receive(g.decode(M.MAVLink_set_mode_message(1, 1, LOITER)), b.t)
+    assert acks(b)[-1].command == 11 and acks(b)[-1].result == M.MAV_RESULT_ACCEPTED and b.mode == LOITER
+    for bad in (10, 99):  # AUTO (not emulated), no such mode
+        b.receive(g.cmd(M.MAV_CMD_DO_SET_MODE, 1, bad), b.t)
+        assert acks(b)[-1].result == M.MAV_RESULT_FAILED and b.mode == LOITER
+    b.receive(g.cmd(M.MAV_CMD_DO_SET_MODE, 1, 12), b.t)  # SMART_RTL, behaves as RTL
+    assert acks(b)[-1].result == M.MAV_RESULT_ACCEPTED and b.mode == 12
+
+
+# ---------------------------------------------------------------- GUIDED
+
+def test_velocity_target_moves_along_it_then_times_out_and_loiters():
+    b = ready_boat()
+    g = Gcs()
+    run(b, 6.0, 0.1, g.target(0x0DC7, vn=1.0, ve=0.0))  # north at 1 m/s
+    assert b.hull.y_m > 3.0 and abs(b.hull.x_m) < 0.6
+    assert b.hull.speed_mps == pytest.approx(1.0, abs=0.05)
+    b.outbox.clear()
+    run(b, 2.9)
+    assert "target not received last 3secs, stopping" not in texts(b)
+    run(b, 0.3)
+    assert "target not received last 3secs, stopping" in texts(b)
+    run(b, 5.0)
+    assert abs(b.hull.speed_mps) < 0.05 and b.guided_kind == "loiter"
+
+
+def test_velocity_speed_capped_at_wp_speed():
+    b = ready_boat()
+    run(b, 8.0, 0.1, Gcs().target(3559, vn=0.0, ve=9.0))
+    assert b.hull.speed_mps == pytest.approx(2.0, abs=0.01)  # WP_SPEED default
+
+
+@pytest.mark.parametrize("mask,kind", [(2535, "heading"), (1511, "turn_rate"),
+                                       (0b110111111011 & ~(1 << 10) | 0b111000, "heading")])
+def test_yaw_and_yaw_rate_targets(mask, kind):
+    b = ready_boat()
+    msg = Gcs().target(mask, vn=1.0, yaw=math.pi / 2, yaw_rate=0.2)  # compass east, 0.2 rad/s clockwise
+    run(b, 4.0, 0.1, msg)
+    assert b.guided_kind == kind
+    if kind == "heading":
+        assert b.hull.heading_rad == pytest.approx(0.0, abs=0.05)  # compass east = ENU 0
+    else:
+        assert b.hull.yaw_rate_rps == pytest.approx(-0.2, abs=0.02)
+
+
+def test_position_target_arrives_reports_once_and_loiters_without_timeout():
+    b = ready_boat()
+    lat, lon = FRAME.to_global(0.0, 15.0)
+    msg = Gcs().target(3580, round(lat), round(lon))
+    reached = []
+    for _ in range(40):  # the client re-sends the same target at 2 Hz for 20 s
+        b.receive(msg, b.t)
+        b.advance(b.t + 0.5)
+        reached += [m for m in b.outbox if m.get_type() == "MISSION_ITEM_REACHED"]
+        b.outbox.clear()
+    assert len(reached) == 1
+    assert math.hypot(b.hull.x_m, b.hull.y_m - 15.0) <= 2.0
+    run(b, 30.0)
+    assert b.guided_kind == "wp" and math.hypot(b.hull.x_m, b.hull.y_m - 15.0) <= 2.0 + 0.2
+
+
+def test_position_target_held_against_current_within_loiter_radius():
+    emu = EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0,
+                         drift=DriftConfig(current_east_mps=0.3))
+    b = ready_boat(emu)
+    lat, lon = FRAME.to_global(5.0, 5.0)
+    b.receive(Gcs().target(3580, round(lat), round(lon)), b.t)
+    run(b, 120.0)
+    assert math.hypot(b.hull.x_m - 5.0, b.hull.y_m - 5.0) <= 2.0 + 0.3
+
+
+def test_target_without_acc_ignore_is_refused_with_statustext():
+    b = ready_boat()
+    b.receive(Gcs().target(0b000000111000 | 0b111, vn=1.0), b.t)  # bits 6, 7 clear
+    assert "Ignoring SET_POSITION_TARGET_GLOBAL_INT; set ACC_IGNORE in mask" in texts(b)
+    run(b, 2.0)
+    assert b.hull.speed_mps == 0.0
+
+
+def test_targets_outside_guided_are_ignored():
+    b = ready_boat(mode=HOLD)
+    run(b, 3.0, 0.1, Gcs().target(3559, vn=1.0))
+    assert b.hull.speed_mps == 0.0 and b.counters["targets_ignored"] > 0
+
+
+def test_local_ned_position_target_is_relative_to_ekf_origin():
+    b = ready_boat(x_m=100.0, y_m=0.0)
+    g = Gcs()
+    msg = g.decode(M.MAVLink_set_position_target_local_ned_message(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 3580,
+                                                                   10.0, 0.0, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+    b.receive(msg, b.t)
+    run(b, 20.0)
+    assert b.hull.x_m == pytest.approx(100.0, abs=2.5) and b.hull.y_m == pytest.approx(10.0, abs=2.5)
+
+
+def test_do_reposition_switches_to_guided_and_drives():
+    b = ready_boat(mode=HOLD)
+    lat, lon = FRAME.to_global(-8.0, 0.0)
+    g = Gcs()
+    b.receive(g.decode(M.MAVLink_command_int_message(1, 1, M.MAV_FRAME_GLOBAL_INT, M.MAV_CMD_DO_REPOSITION, 0, 0,
+                                                     -1, M.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0, 0,
+                                                     round(lat), round(lon), 0)), b.t)
+    assert acks(b)[-1].result == M.MAV_RESULT_ACCEPTED and b.mode == GUIDED
+    run(b, 20.0)
+    assert math.hypot(b.hull.x_m + 8.0, b.hull.y_m) <= 2.0
+
+
+def test_rtl_returns_to_launch_point():
+    b = ready_boat()
+    run(b, 5.0, 0.1, Gcs().target(3559, vn=0.0, ve=2.0))
+    assert b.hull.x_m > 5
+    assert b.set_mode(RTL)
+    run(b, 40.0)
+    assert math.hypot(b.hull.x_m, b.hull.y_m) <= 2.5
+
+
+# ---------------------------------------------------------------- failsafe, faults, params
+
+def test_gcs_failsafe_holds_and_stays_in_hold_when_heartbeats_return():
+    emu = EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0, params={"FS_GCS_ENABLE": 1})
+    b = ready_boat(emu)
+    g = Gcs()
+    run(b, 10.0, 1.0, g.heartbeat())  # the last one 1 s before the end
+    assert b.mode == GUIDED  # heartbeats at 1 Hz keep it alive
+    run(b, 3.8)
+    assert b.mode == GUIDED
+    run(b, 0.4)
+    assert b.mode == HOLD and b.gcs_failsafe and "Failsafe: GCS" in texts(b)
+    run(b, 3.0, 1.0, g.heartbeat())
+    assert not b.gcs_failsafe and b.mode == HOLD
+
+
+def test_heartbeats_from_another_sysid_do_not_count():
+    emu = EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0,
+                         params={"FS_GCS_ENABLE": 1, "MAV_GCS_SYSID": 200})
+    b = ready_boat(emu)
+    b.last_gcs_heartbeat = b.t
+    run(b, 8.0, 1.0, Gcs().heartbeat())  # sysid 255, not 200
+    assert b.mode == HOLD
+
+
+def test_gps_jump_moves_the_belief_and_the_hull_compensates():
+    b = ready_boat()
+    lat, lon = FRAME.to_global(0.0, 0.0)
+    b.receive(Gcs().target(3580, round(lat), round(lon)), b.t)
+    b.faults = ActiveFaults(gps_offset_ne=(10.0, 0.0))
+    run(b, 30.0)
+    assert b.hull.y_m == pytest.approx(-10.0, abs=2.5)  # it believes it is 10 m north, so it drives south
+
+
+def test_param_aliases_share_one_value_and_bad_names_are_config_errors():
+    t = ParamTable({"MAV_GCS_SYSID": 77})
+    assert t["SYSID_MYGCS"] == 77 and t["MAV_GCS_SYSID"] == 77
+    assert t.set("SYSID_MYGCS", 9) == "SYSID_MYGCS" and t["MAV_GCS_SYSID"] == 9
+    assert t.set("WP_SPEED", float("nan")) is None
+    with pytest.raises(ConfigError) as e:
+        ParamTable({"WPSPEED": 1})
+    assert e.value.path == "emulator.params.WPSPEED"
+
+
+def test_wp_speed_param_set_changes_cruise():
+    b = ready_boat()
+    g = Gcs()
+    b.receive(g.decode(M.MAVLink_param_set_message(1, 1, b"WP_SPEED", 1.0, M.MAV_PARAM_TYPE_REAL32)), b.t)
+    pv = [m for m in b.outbox if m.get_type() == "PARAM_VALUE"][-1]
+    assert pv.param_id == "WP_SPEED" and pv.param_value == 1.0
+    lat, lon = FRAME.to_global(40.0, 0.0)
+    b.receive(g.target(3580, round(lat), round(lon)), b.t)
+    run(b, 10.0)
+    assert b.hull.speed_mps == pytest.approx(1.0, abs=0.05)
