@@ -194,10 +194,17 @@ def load_file(cls: type, path: str | Path) -> Any:
 
 
 def embedded_config_path(name: str) -> Path:
-    """Path of a config shipped with the package (the repo's configs/ folder)."""
+    """Path of a config shipped with the package (the repo's configs/ folder).
+
+    An installed usvlink has it as package data (``usvlink._configs``); run from a
+    source checkout (``python -m usvlink.cli`` in the repo root) the source package
+    shadows that mapping, so fall back to the checkout's configs/ folder."""
     from importlib import resources
 
-    return Path(str(resources.files("usvlink._configs") / name))
+    try:
+        return Path(str(resources.files("usvlink._configs") / name))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parent.parent / "configs" / name
 
 
 # ---------------------------------------------------------------- shared sections
