@@ -1,0 +1,423 @@
+"""`planner: safe`, the production planner: the paper's structure, without its failure modes.
+
+It keeps the paper's method (ERRATA.md readings): APF attraction and repulsion
+(Eqs 1-5, 7, 16), the capped attraction (Eqs 8, 17), virtual-structure slots
+(Eqs 6, 15), leader-follower (the leader moves first, followers update
+simultaneously, ERRATA 12), the turn limit (Eqs 12-13, 21-22) and speed
+limits (Eqs 14, 25). Each departure is marked ``DEPARTURE`` below with its reason;
+the README gives their measured effect (campaign table).
+
+Per step: the leader's proposal, through the safety filter; the slots from the
+leader's new pose; the followers' proposals, through the filter (leader's
+motion committed first); progress, stall detection and escapes (stall.py).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from usvlink.hull import hull_circumradius, rect_circle_clearance, rect_rect_clearance
+# Eq 4's law for pairs with a given rho (forces.py); the safe planner gives it the hull gap minus the margin
+from usvlink.planner.forces import _pair_forces, attraction, capped_attraction
+from usvlink.planner.formation import world_slots
+from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult
+from usvlink.planner.neighbours import pairs_within
+from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
+from usvlink.planner.safety import filter_motions
+from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, grid_path, line_of_sight,
+                                   lookahead_point, push_out, stall_kind, update_progress)
+
+# Tangential (vortex) weight relative to the repulsion: how hard a boat slides round an
+# obstacle that stands between it and its attractor.
+VORTEX_GAIN = 1.0
+# How much the boat's own heading counts when choosing the side to go round (hysteresis).
+SIDE_HEADING_WEIGHT = 0.5
+# A follower counts as out of formation (its progress is watched) beyond this many metres from its slot.
+FOLLOWER_WATCH_M = 1.0
+
+
+# ---------------------------------------------------------------- derived settings
+
+@dataclass(frozen=True)
+class SafeSettings:
+    margin_m: float
+    hard_margin_m: float
+    influence_m: float          # rho_0 beyond the margin
+    hull_radius_m: float        # circumradius of the hull
+    full_speed_err: float       # rad
+    stop_err: float             # rad
+    horizon_s: float
+    window_steps: int
+    progress_m: float
+    give_up_steps: int
+    escape: bool
+    grid_cell_m: float
+    filter_on: bool
+
+
+def settings(params: PlannerParams) -> SafeSettings:
+    s = params.safety
+    v_max = max(params.leader_speed_mps, params.follower_max_speed_mps)
+    omega = params.max_turn_rate_rad_s
+    # DEPARTURE (influence range): the paper's rho_0 = 1 m is less than a follower needs to turn
+    # away (about six steps to turn 90 deg, ERRATA). Here rho_0 covers the turning radius v/omega
+    # plus two steps of travel (one to notice, one to act: the kinematic stopping distance), and
+    # never less than the configured gains.influence_m.
+    derived = v_max / omega + 2.0 * v_max * params.dt_s
+    influence = s.influence_m if s.influence_m is not None else max(params.influence_m, derived)
+    window = max(1, int(math.ceil(s.stall_window_s / params.dt_s)))
+    return SafeSettings(
+        margin_m=s.margin_m, hard_margin_m=s.hard_margin_m, influence_m=influence,
+        hull_radius_m=hull_circumradius(params.boat_length_m, params.boat_width_m),
+        full_speed_err=math.radians(s.full_speed_heading_error_deg),
+        stop_err=math.radians(max(s.stop_heading_error_deg, s.full_speed_heading_error_deg + 1e-6)),
+        horizon_s=s.prediction_horizon_s, window_steps=window, progress_m=s.stall_progress_m,
+        give_up_steps=max(window, int(math.ceil(s.give_up_s / params.dt_s))),
+        escape=s.escape == "subgoal", grid_cell_m=s.grid_cell_m, filter_on=s.safety_filter)
+
+
+# ---------------------------------------------------------------- memory
+
+@dataclass(frozen=True)
+class SafeMemory:
+    """Per-boat progress and escape paths, carried in FleetState.memory."""
+
+    progress: tuple[Progress, ...]
+    paths: tuple[np.ndarray | None, ...]       # escape path per boat (None: not escaping)
+    escape_steps: tuple[int, ...]              # steps since the escape started / was re-planned
+    stall_reason: str | None = None
+    arrived_steps: int = 0                     # steps since the leader reached the goal
+
+    @classmethod
+    def fresh(cls, n: int) -> "SafeMemory":
+        return cls(tuple(Progress() for _ in range(n)), (None,) * n, (0,) * n)
+
+
+# ---------------------------------------------------------------- forces
+
+def _pairs(n: int, m: int, p: np.ndarray, q: np.ndarray, reach: float, grid_min_pairs: int):
+    if n * m < grid_min_pairs:
+        qi, cj = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
+        return qi.ravel(), cj.ravel()
+    return pairs_within(p, q, reach)
+
+
+def _vortex(diff: np.ndarray, force: np.ndarray, to_target: np.ndarray, heading_u: np.ndarray) -> np.ndarray:
+    """DEPARTURE (boundary following): a tangential push round an obstacle that stands between a boat
+    and its attractor, on the side the attractor (and, as a tie-break, the boat's heading) lies.
+    The paper's field has a local minimum wherever attraction and repulsion cancel; for a single
+    circle this removes it, so boats slide round obstacles instead of stopping in front of them."""
+    d = np.linalg.norm(diff, axis=-1)
+    u = np.divide(diff, d[..., None], out=np.zeros_like(diff), where=d[..., None] > 0)
+    behind = np.maximum(0.0, -np.einsum("...i,...i->...", u, to_target))     # attractor beyond the obstacle
+    t = np.stack([-u[..., 1], u[..., 0]], axis=-1)                            # CCW tangent
+    side = np.einsum("...i,...i->...", t, to_target + SIDE_HEADING_WEIGHT * heading_u)
+    sign = np.where(side >= 0, 1.0, -1.0)
+    mag = np.linalg.norm(force, axis=-1) * behind * VORTEX_GAIN
+    return t * (sign * mag)[..., None]
+
+
+def _soft_rho(rho: np.ndarray, st: SafeSettings) -> np.ndarray:
+    """rho for Eq 4 inside the margin band: the paper clamps rho at a tiny value there, so every
+    obstacle closer than the margin pushes equally hard and a boat between two of them is held in
+    place. Below rho_min = margin / 10 rho decays exponentially instead (value and slope continuous),
+    so the deeper intrusion always pushes harder."""
+    r0 = max(0.1 * st.margin_m, 1e-3)
+    return np.where(rho >= r0, rho, r0 * np.exp(np.maximum((rho - r0) / r0, -30.0)))
+
+
+def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, heads: np.ndarray,
+                   targets: np.ndarray, caps: Capsules, others_pos: np.ndarray, others_head: np.ndarray,
+                   self_index: np.ndarray | None, n_real: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Repulsion on boats at pos/heads from obstacles (capsules) and other boats, with vortex.
+
+    DEPARTURE (hull and margin in every distance): rho in Eq 4 is the exact gap between the hull
+    rectangle and the obstacle's edge (or the other hull), minus the safety margin; the paper
+    measures from the boat's centre point. Moving obstacles repel from the nearest point of
+    where they will be within the prediction horizon (capsule), not only from where they are.
+    Only the first ``n_real`` capsules (default all) are obstacles for the 'repelled' flag (ERRATA 10).
+    Returns (force (n, 2), repelled by an obstacle (n,), tangential part (n, 2)).
+    """
+    n = len(pos)
+    force = np.zeros((n, 2))
+    tang = np.zeros((n, 2))
+    repelled = np.zeros(n, bool)
+    L, W = params.boat_length_m, params.boat_width_m
+    to_t = targets - pos
+    dt_norm = np.linalg.norm(to_t, axis=1, keepdims=True)
+    to_t = np.divide(to_t, dt_norm, out=np.zeros_like(to_t), where=dt_norm > 0)
+    hu = np.stack([np.cos(heads), np.sin(heads)], axis=-1)
+    reach_extra = st.margin_m + st.influence_m + st.hull_radius_m
+
+    def accumulate(qi, diff, rho, obstacle: np.ndarray | None):
+        near = rho <= st.influence_m
+        rho = _soft_rho(rho, st)
+        d = np.linalg.norm(diff, axis=-1)
+        fx, fy = _pair_forces(diff[:, 0], diff[:, 1], d, rho, params.k_rep, st.influence_m)   # Eq 4
+        f = np.where(near[:, None], np.stack([fx, fy], axis=-1), 0.0)
+        v = _vortex(diff, f, to_t[qi], hu[qi])
+        for k in range(2):
+            force[:, k] += np.bincount(qi, weights=f[:, k] + v[:, k], minlength=n)
+            tang[:, k] += np.bincount(qi, weights=v[:, k], minlength=n)
+        if obstacle is not None:
+            repelled[:] |= np.bincount(qi, weights=near & obstacle, minlength=n) > 0
+
+    if len(caps) and n:
+        mid = 0.5 * (caps.a + caps.b)
+        half = 0.5 * np.linalg.norm(caps.b - caps.a, axis=1)
+        reach = reach_extra + float((caps.r + half).max())
+        qi, cj = _pairs(n, len(caps), pos, mid, reach, params.grid_min_pairs)
+        if len(qi):
+            c = closest_on_segments(pos[qi], caps.a[cj], caps.b[cj])
+            gap = rect_circle_clearance(pos[qi], heads[qi], L, W, c, caps.r[cj])
+            diff = pos[qi] - c
+            keep = gap - st.margin_m <= st.influence_m
+            if keep.any():
+                real = cj[keep] < (len(caps) if n_real is None else n_real)
+                accumulate(qi[keep], diff[keep], gap[keep] - st.margin_m, real)
+    if len(others_pos) and n:
+        qi, cj = _pairs(n, len(others_pos), pos, others_pos, reach_extra + st.hull_radius_m, params.grid_min_pairs)
+        if self_index is not None and len(qi):
+            ok = self_index[qi] != cj
+            qi, cj = qi[ok], cj[ok]
+        if len(qi):
+            gap = rect_rect_clearance(pos[qi], heads[qi], others_pos[cj], others_head[cj], L, W)
+            keep = gap - st.margin_m <= st.influence_m
+            if keep.any():
+                accumulate(qi[keep], pos[qi][keep] - others_pos[cj][keep], gap[keep] - st.margin_m, None)
+    return force, repelled, tang
+
+
+def speed_factor(err: np.ndarray, st: SafeSettings) -> np.ndarray:
+    """DEPARTURE (no orbiting): speed falls off with the heading error left after the turn,
+    from 1 at full_speed_heading_error_deg to 0 at stop_heading_error_deg (a boat turns on the
+    spot). The paper's speed min(v_m, d) ignores the error, so a follower whose slot is beside it
+    circles it forever (turning radius ~0.77 m). With this factor each moving step shortens the
+    distance to the attractor (the step is shorter than 2 d cos(err)), so it cannot orbit."""
+    e = np.abs(err)
+    x = np.clip((e - st.full_speed_err) / (st.stop_err - st.full_speed_err), 0.0, 1.0)
+    return 0.5 * (1.0 + np.cos(math.pi * x))
+
+
+# ---------------------------------------------------------------- the step
+
+def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_head, self_index, speed_cap,
+             dist_for_speed, n_real=None):
+    """Headings and speeds the APF asks for (before the filter), and the forces."""
+    rep, repelled, tang = hull_repulsion(params, st, pos, heads, targets, caps, others_pos, others_head, self_index,
+                                         n_real)
+    att = capped_attraction(attraction(pos, targets, k_att), rep - tang, params.cap_weight, "when-repelled")  # Eqs 8, 17
+    total = att + rep                                                           # Eqs 9, 18
+    want = desired_heading(total, heads, "atan2")                               # Eqs 10-11, 19-20
+    turned = limit_turn(heads, want, params.max_turn_rad, "wrapped")            # Eqs 12-13, 21-22
+    err = wrap_angle(want - turned)
+    v = follower_speed(dist_for_speed, speed_cap, params.dt_s, "per-dt") * speed_factor(err, st)  # Eq 25 + slow-down
+    return turned, v, att, rep, repelled
+
+
+def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: Obstacles,
+         slot_ids: np.ndarray | None = None) -> StepResult:
+    """One step of the safe planner (same contract as usvlink.planner.paper.step)."""
+    st = settings(params)
+    goal = np.asarray(goal, float)
+    pos = state.positions
+    heads0 = state.headings
+    n = len(pos)
+    dt = params.dt_s
+    ids = np.arange(n - 1) if slot_ids is None else np.asarray(slot_ids, dtype=np.int64)
+    offsets = params.slot_offsets[ids]
+    mem = state.memory if isinstance(state.memory, SafeMemory) and len(state.memory.progress) == n \
+        else SafeMemory.fresh(n)
+    caps = Capsules.predicted(obstacles.centres, obstacles.radii, obstacles.velocities, st.horizon_s)
+    # the escape search and the sub-goal's line of sight keep the hull's circumradius plus the margin
+    inflate = st.hull_radius_m + st.margin_m
+    # ... but where a boat is squeezed (a pocket, a narrow gap) the search may pass at half the beam
+    # plus the filter's margin, the least a hull going straight needs
+    tight = 0.5 * params.boat_width_m + st.hard_margin_m
+    max_speeds = np.full(n, params.follower_max_speed_mps)
+    max_speeds[0] = params.leader_speed_mps
+
+    f_att = np.zeros((n, 2))
+    f_rep = np.zeros((n, 2))
+    repelled = np.zeros(n, bool)
+    reference = np.array(["goal"] + ["slot"] * (n - 1), dtype=object)
+    new_head = heads0.copy()
+    speeds = np.zeros(n)
+
+    if mem.stall_reason is not None:
+        # stalled: hold still; try again after a window (an obstacle may have moved on)
+        steps = mem.escape_steps[0] + 1
+        if steps < st.window_steps:
+            new_mem = replace(mem, escape_steps=(steps,) + mem.escape_steps[1:])
+            return _result(params, state, pos, heads0, speeds, state.formation_heading, goal, offsets,
+                           f_att, f_rep, repelled, reference, new_mem, mem.stall_reason)
+        mem = SafeMemory.fresh(n)
+
+    paths = list(mem.paths)
+    tol = params.leader_goal_tolerance_m
+    d_goal0 = float(np.hypot(*(goal - pos[0])))
+
+    # ---- leader: the paper's Eqs 7-14, towards the goal (or an escape sub-goal)
+    theta = state.formation_heading
+    lead_target = goal
+    if d_goal0 > tol:
+        target = goal
+        if paths[0] is not None:
+            if line_of_sight(pos[0], goal[None], caps, inflate + st.influence_m)[0]:
+                paths[0] = None                  # the goal is in plain view: the escape is over
+            else:
+                target, _ = lookahead_point(pos[0], paths[0], caps, tight)
+                reference[0] = "subgoal"
+        lead_target = target
+        h, v, a, r, rep0 = _propose(params, st, pos[:1], np.array([theta]), target[None], params.k_goal, caps,
+                                    pos[1:], heads0[1:], None, params.leader_speed_mps, np.array([d_goal0]))
+        new_head[0], speeds[0] = h[0], v[0]
+        f_att[0], f_rep[0], repelled[0] = a[0], r[0], rep0[0]
+    if st.filter_on:
+        prop_h = heads0.copy()
+        prop_v = np.zeros(n)
+        prop_h[0], prop_v[0] = new_head[0], speeds[0]
+        fr = filter_motions(pos, heads0, prop_h, prop_v, dt_s=dt, length_m=params.boat_length_m,
+                            width_m=params.boat_width_m, obstacle_centres=obstacles.centres,
+                            obstacle_radii=obstacles.radii, obstacle_velocities=obstacles.velocities,
+                            hard_margin_m=st.hard_margin_m, max_turn_rad=params.max_turn_rad,
+                            max_speeds=max_speeds)
+        new_head[0], speeds[0] = fr.headings[0], fr.speeds[0]
+    theta = float(new_head[0]) if d_goal0 > tol else theta
+    lead_new = advance(pos[:1], new_head[:1], speeds[:1], dt)[0]                # Eq 14
+
+    # ---- followers: Eqs 15-26, with the slot as the attractor even when repelled
+    slots = np.empty((n, 2))
+    slots[0] = lead_new
+    if n > 1:
+        slots[1:] = world_slots(lead_new, theta, offsets)                       # Eq 15
+        rows = np.arange(1, n)
+        pf = pos[rows]
+        d_slot = np.linalg.norm(slots[rows] - pf, axis=1)
+        # DEPARTURE (Eq 24): a repelled follower keeps its slot as the attractor instead of the goal.
+        # Heading for the goal takes it out of the formation and across its neighbours' paths (the
+        # hull-hull contacts of the paper's runs); with the hull repulsion, the vortex and the
+        # filter it goes round the obstacle and rejoins. A slot inside an obstacle is pushed out
+        # to its grown edge, so the follower waits beside the obstacle rather than pressing into it.
+        # DEPARTURE (leader's lane): followers keep clear of the stretch of water the leader is about to
+        # take (a capsule from its new position towards its attractor). Without it, followers that sit
+        # in their slots can box in a leader that must turn back or escape from a pocket.
+        caps_f = caps
+        if d_goal0 > tol:
+            lane_dir = lead_target - lead_new
+            ln = float(np.hypot(*lane_dir))
+            if ln > 1e-9:
+                lane_m = 3.0 * params.boat_length_m + 5.0 * params.leader_speed_mps
+                lane = Capsules(lead_new[None], (lead_new + lane_dir / ln * min(lane_m, ln))[None],
+                                np.array([st.hull_radius_m]))
+                caps_f = Capsules(np.vstack([caps.a, lane.a]), np.vstack([caps.b, lane.b]),
+                                  np.concatenate([caps.r, lane.r]))
+        targets = push_out(slots[rows], caps_f, inflate)
+        for k, i in enumerate(rows):
+            if paths[i] is not None:
+                if line_of_sight(pf[k], slots[i][None], caps, inflate + st.influence_m)[0]:
+                    paths[i] = None
+                else:
+                    targets[k], _ = lookahead_point(pf[k], paths[i], caps, tight)
+                    reference[i] = "subgoal"
+        others = np.vstack([lead_new[None], pos[1:]])                           # ERRATA 12
+        others_h = np.concatenate([new_head[:1], heads0[1:]])
+        d_ref = np.linalg.norm(targets - pf, axis=1)
+        h, v, a, r, rep_f = _propose(params, st, pf, heads0[rows], targets, params.k_slot, caps_f, others, others_h,
+                                     rows, params.follower_max_speed_mps, d_ref, n_real=len(caps))
+        settled = d_slot <= params.slot_tolerance_m                             # Algorithm 1 line 9
+        new_head[rows] = np.where(settled, heads0[rows], h)
+        speeds[rows] = np.where(settled, 0.0, v)
+        f_att[rows], f_rep[rows], repelled[rows] = a, r, rep_f
+        if st.filter_on:
+            fr = filter_motions(pos, heads0, new_head, speeds, dt_s=dt, length_m=params.boat_length_m,
+                                width_m=params.boat_width_m, obstacle_centres=obstacles.centres,
+                                obstacle_radii=obstacles.radii, obstacle_velocities=obstacles.velocities,
+                                hard_margin_m=st.hard_margin_m, max_turn_rad=params.max_turn_rad,
+                                max_speeds=max_speeds)
+            new_head[rows], speeds[rows] = fr.headings[rows], fr.speeds[rows]
+
+    new_pos = advance(pos, new_head, speeds, dt)                                # Eqs 14, 26
+
+    # ---- progress, stall detection, escapes (stall.py)
+    moved = speeds * dt
+    dist_end = np.empty(n)
+    dist_end[0] = float(np.hypot(*(goal - new_pos[0])))
+    if n > 1:
+        dist_end[1:] = np.linalg.norm(slots[1:] - new_pos[1:], axis=1)
+    progress = list(mem.progress)
+    esc = list(mem.escape_steps)
+    reason = None
+    leader_at_goal = dist_end[0] <= tol
+    arrived = mem.arrived_steps + 1 if leader_at_goal else 0
+    for i in range(n):
+        watched = (not leader_at_goal) if i == 0 else dist_end[i] > max(FOLLOWER_WATCH_M, params.slot_tolerance_m)
+        if i > 0 and leader_at_goal:
+            watched = dist_end[i] > params.slot_tolerance_m
+        if not watched:
+            progress[i] = Progress()
+            esc[i] = 0
+            continue
+        progress[i] = update_progress(progress[i], dist_end[i], moved[i], st.progress_m)
+        if paths[i] is not None:
+            esc[i] += 1
+        if progress[i].steps >= st.window_steps:
+            who = "leader" if i == 0 else f"follower {i}"
+            what = "the goal" if i == 0 else "its slot"
+            kind = stall_kind(progress[i], st.progress_m)
+            # a follower gives up only on a slot that no longer moves (the leader has arrived)
+            stuck_for = progress[i].steps if i == 0 else min(progress[i].steps, arrived)
+            if stuck_for >= st.give_up_steps:
+                reason = (f"{who}: no progress towards {what} for {progress[i].steps * dt:.0f} s "
+                          f"({kind}), escape did not help")
+                break
+            if not st.escape:
+                reason = f"{who}: {kind}, no progress towards {what} for {progress[i].steps * dt:.0f} s"
+                break
+            if progress[i].steps % st.window_steps == 0:
+                end = goal if i == 0 else push_out(slots[i][None], caps, inflate)[0]
+                # a follower's slot moves on with the leader: it goes as near as it can and tries again
+                # later; only the leader's goal (or a follower's slot once the leader has arrived) can be
+                # out of reach for good
+                final = i == 0 or leader_at_goal
+                path = grid_path(new_pos[i], end, caps, inflate, st.grid_cell_m, tight_inflate_m=tight,
+                                 partial=not final)
+                if path is None and final:
+                    reason = (f"{who}: {kind}, and no free path to {what} on the {st.grid_cell_m:g} m grid "
+                              f"(obstacles grown by hull and margin)")
+                    break
+                paths[i] = path
+                esc[i] = 0
+    new_mem = SafeMemory(tuple(progress), tuple(paths), tuple(esc), reason, arrived)
+    if reason is not None:
+        new_mem = replace(new_mem, escape_steps=(0,) * n)
+    return _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_att, f_rep, repelled,
+                   reference, new_mem, reason, slots=slots)
+
+
+def _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_att, f_rep, repelled, reference,
+            mem, reason, slots=None) -> StepResult:
+    n = len(new_pos)
+    if slots is None:
+        slots = np.empty((n, 2))
+        slots[0] = new_pos[0]
+        if n > 1:
+            slots[1:] = world_slots(new_pos[0], theta, offsets)
+    leader_at_goal = float(np.hypot(*(goal - new_pos[0]))) <= params.leader_goal_tolerance_m
+    in_slot = np.empty(n, bool)
+    in_slot[0] = leader_at_goal
+    in_slot[1:] = np.linalg.norm(slots[1:] - new_pos[1:], axis=1) <= params.slot_tolerance_m
+    return StepResult(
+        state=FleetState(new_pos, new_head, speeds, theta, mem),
+        slots=slots,
+        velocities=(new_pos - state.positions) / params.dt_s,
+        leader_at_goal=bool(leader_at_goal),
+        in_slot=in_slot,
+        repelled=repelled,
+        reference=reference,
+        forces={"attraction": f_att, "repulsion": f_rep, "total": f_att + f_rep},
+        stalled=reason is not None,
+        stall_reason=reason,
+    )

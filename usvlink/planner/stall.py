@@ -1,0 +1,251 @@
+"""Local minima and oscillation of the potential field: detection, escape, and the stall report.
+
+Detection: a boat is expected to get ``progress_m`` closer to where it must end
+(the leader: the goal; a follower: its slot) within a window of steps. A boat
+that does not is in an APF local minimum (it barely moved) or oscillates (it
+moved but got nowhere). Either way it escapes: a coarse occupancy-grid path
+search (A*, 8-connected) from the boat to its target, around the obstacles
+grown by the hull and the safety margin, gives a path; the boat's attractor
+becomes the furthest point of that path it can see (sub-goal). When the search
+finds no path, or the boat still makes no progress for ``give_up`` steps, the
+planner reports ``stalled`` with the reason.
+
+Obstacles are capsules here: a moving obstacle occupies the segment from where
+it is to where it will be after the prediction horizon.
+"""
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+# The grid is at most this many cells a side; the cell grows for large areas.
+MAX_GRID_CELLS = 240
+SQRT2 = math.sqrt(2.0)
+
+
+@dataclass(frozen=True)
+class Capsules:
+    """Obstacles as capsules: the segment a -> b swept by a circle of radius r."""
+
+    a: np.ndarray   # (M, 2)
+    b: np.ndarray   # (M, 2)
+    r: np.ndarray   # (M,)
+
+    @classmethod
+    def predicted(cls, centres: np.ndarray, radii: np.ndarray, velocities: np.ndarray, horizon_s: float) -> "Capsules":
+        c = np.asarray(centres, float).reshape(-1, 2)
+        return cls(c, c + np.asarray(velocities, float).reshape(-1, 2) * horizon_s, np.asarray(radii, float).reshape(-1))
+
+    def __len__(self) -> int:
+        return len(self.r)
+
+
+def closest_on_segments(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Closest points to q (..., 2) on segments a -> b (..., 2), broadcast."""
+    ab = b - a
+    den = np.einsum("...i,...i->...", ab, ab)
+    t = np.divide(np.einsum("...i,...i->...", q - a, ab), den, out=np.zeros(np.broadcast_shapes(den.shape, q.shape[:-1])),
+                  where=den > 0)
+    return a + np.clip(t, 0.0, 1.0)[..., None] * ab
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def segment_distance(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance between segments p -> q and a -> b (broadcast): 0 where they cross."""
+    d = np.minimum(
+        np.minimum(np.linalg.norm(p - closest_on_segments(p, a, b), axis=-1),
+                   np.linalg.norm(q - closest_on_segments(q, a, b), axis=-1)),
+        np.minimum(np.linalg.norm(a - closest_on_segments(a, p, q), axis=-1),
+                   np.linalg.norm(b - closest_on_segments(b, p, q), axis=-1)))
+    d1, d2 = _cross(q - p, a - p), _cross(q - p, b - p)
+    d3, d4 = _cross(b - a, p - a), _cross(b - a, q - a)
+    crossing = (d1 * d2 < 0) & (d3 * d4 < 0)
+    return np.where(crossing, 0.0, d)
+
+
+def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
+    """(K,) bool: the straight segment p -> targets[k] keeps inflate_m from every capsule."""
+    targets = np.asarray(targets, float).reshape(-1, 2)
+    if len(caps) == 0:
+        return np.ones(len(targets), bool)
+    d = segment_distance(np.asarray(p, float)[None, None, :], targets[:, None, :], caps.a[None], caps.b[None])
+    return np.all(d > caps.r[None, :] + inflate_m, axis=1)
+
+
+def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: int = 3) -> np.ndarray:
+    """Move points that lie within inflate_m of a capsule radially out of it (a slot inside an obstacle)."""
+    pts = np.asarray(points, float).reshape(-1, 2).copy()
+    if len(caps) == 0:
+        return pts
+    for _ in range(iterations):
+        near = closest_on_segments(pts[:, None, :], caps.a[None], caps.b[None])   # (K, M, 2)
+        diff = pts[:, None, :] - near
+        d = np.linalg.norm(diff, axis=-1)
+        need = caps.r[None, :] + inflate_m
+        inside = d < need
+        if not inside.any():
+            break
+        # the deepest violation per point
+        depth = np.where(inside, need - d, -np.inf)
+        jj = np.argmax(depth, axis=1)
+        rows = np.nonzero(inside.any(axis=1))[0]
+        for row in rows:
+            m = jj[row]
+            dd = d[row, m]
+            u = diff[row, m] / dd if dd > 1e-9 else np.array([1.0, 0.0])
+            pts[row] = near[row, m] + u * (need[0, m] + 1e-3)
+    return pts
+
+
+def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: float, cell_m: float,
+              pad_m: float | None = None, tight_inflate_m: float | None = None,
+              tight_cost: float = 10.0, partial: bool = False) -> np.ndarray | None:
+    """A* on an occupancy grid from start to target around capsules grown by inflate_m.
+
+    With ``tight_inflate_m`` (< inflate_m), cells between the two growths are
+    not blocked but cost ``tight_cost`` times more: a boat squeezed into a tight
+    spot can still find its way out, and the search prefers wide passages.
+    Returns the path (P, 2) from start to target, shortened by line of sight
+    (at the tight growth), or None when none exists; with ``partial``, the path
+    to the reachable cell nearest the target instead (None only if that is the start).
+    The start and target cells count as free (a boat may start inside the grown band).
+    """
+    start = np.asarray(start, float)
+    target = np.asarray(target, float)
+    if pad_m is None:
+        # room to go round the largest obstacle on either side of the start-target box; if that is
+        # not enough, once more with twice the room before saying there is no way
+        pad_m = 10.0 + 2.0 * float(caps.r.max(initial=0.0)) + 2.0 * inflate_m
+        path = grid_path(start, target, caps, inflate_m, cell_m, pad_m, tight_inflate_m, tight_cost, False)
+        if path is None:
+            path = grid_path(start, target, caps, inflate_m, cell_m, 2 * pad_m, tight_inflate_m, tight_cost,
+                             partial)
+        return path
+    lo = np.minimum(start, target) - pad_m
+    hi = np.maximum(start, target) + pad_m
+    cell = max(cell_m, float(np.max(hi - lo)) / MAX_GRID_CELLS)
+    nx = int(math.ceil((hi[0] - lo[0]) / cell)) + 1
+    ny = int(math.ceil((hi[1] - lo[1]) / cell)) + 1
+    xs = lo[0] + cell * np.arange(nx)
+    ys = lo[1] + cell * np.arange(ny)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    centres = np.stack([gx.ravel(), gy.ravel()], axis=-1)
+    tight = inflate_m if tight_inflate_m is None else min(tight_inflate_m, inflate_m)
+    occupied = np.zeros(len(centres), bool)
+    narrow = np.zeros(len(centres), bool)
+    for j in range(len(caps)):
+        near = closest_on_segments(centres, caps.a[j], caps.b[j])
+        d = np.linalg.norm(centres - near, axis=-1) - caps.r[j]
+        occupied |= d <= tight
+        narrow |= d <= inflate_m
+    cost = np.where(narrow & ~occupied, tight_cost, 1.0).reshape(nx, ny)
+    occupied = occupied.reshape(nx, ny)
+
+    def cell_of(p):
+        return (int(round((p[0] - lo[0]) / cell)), int(round((p[1] - lo[1]) / cell)))
+
+    s, t = cell_of(start), cell_of(target)
+    occupied[s] = False
+    occupied[t] = False
+    free = ~occupied
+    # A*, octile heuristic, no corner cutting
+    g = np.full((nx, ny), np.inf)
+    parent = -np.ones((nx, ny), dtype=np.int64)
+    g[s] = 0.0
+
+    def h(c):
+        dx, dy = abs(c[0] - t[0]), abs(c[1] - t[1])
+        return (dx + dy) + (SQRT2 - 2) * min(dx, dy)
+
+    heap = [(h(s), 0.0, s)]
+    moves = [(1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
+             (1, 1, SQRT2), (1, -1, SQRT2), (-1, 1, SQRT2), (-1, -1, SQRT2)]
+    found = False
+    best, best_h = s, h(s)
+    while heap:
+        _, gc, c = heapq.heappop(heap)
+        if c == t:
+            found = True
+            break
+        hc = h(c)
+        if hc < best_h:
+            best, best_h = c, hc
+        if gc > g[c]:
+            continue
+        cx, cy = c
+        for dx, dy, w in moves:
+            x, y = cx + dx, cy + dy
+            if not (0 <= x < nx and 0 <= y < ny) or not free[x, y]:
+                continue
+            if dx and dy and not (free[cx + dx, cy] and free[cx, cy + dy]):
+                continue
+            ng = gc + w * 0.5 * (cost[cx, cy] + cost[x, y])
+            if ng < g[x, y]:
+                g[x, y] = ng
+                parent[x, y] = cx * ny + cy
+                heapq.heappush(heap, (ng + h((x, y)), ng, (x, y)))
+    if not found:
+        if not partial or best == s:
+            return None
+        t = best
+        target = np.array([lo[0] + cell * t[0], lo[1] + cell * t[1]])
+    cells = [t]
+    while cells[-1] != s:
+        k = parent[cells[-1]]
+        cells.append((int(k // ny), int(k % ny)))
+    cells.reverse()
+    pts = np.array([[lo[0] + cell * cx, lo[1] + cell * cy] for cx, cy in cells])
+    pts[0], pts[-1] = start, target
+    return _shorten(pts, caps, tight)
+
+
+def _shorten(pts: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
+    """String pulling: keep a point only where the next ones cannot be seen past it."""
+    out = [pts[0]]
+    i = 0
+    while i < len(pts) - 1:
+        seen = line_of_sight(pts[i], pts[i + 1:], caps, inflate_m)
+        # the furthest visible point (the next one is always kept if nothing is visible)
+        vis = np.nonzero(seen)[0]
+        j = i + 1 + (int(vis.max()) if len(vis) else 0)
+        out.append(pts[j])
+        i = j
+    return np.array(out)
+
+
+def lookahead_point(p: np.ndarray, path: np.ndarray, caps: Capsules, inflate_m: float) -> tuple[np.ndarray, int]:
+    """The furthest point of the path visible from p (the sub-goal) and its index."""
+    seen = line_of_sight(p, path, caps, inflate_m)
+    vis = np.nonzero(seen)[0]
+    if len(vis) == 0:
+        # nothing visible (pushed off the path): head back to the nearest path point
+        k = int(np.argmin(np.linalg.norm(path - p, axis=1)))
+        return path[k], k
+    k = int(vis.max())
+    return path[k], k
+
+
+@dataclass(frozen=True)
+class Progress:
+    """One boat's progress towards where it must end."""
+
+    best_m: float = math.inf       # smallest distance reached so far (reset when an escape starts)
+    steps: int = 0                 # steps since best_m last improved by progress_m
+    travelled_m: float = 0.0       # distance driven since then (tells a local minimum from oscillation)
+
+
+def update_progress(prog: Progress, distance_m: float, moved_m: float, progress_m: float) -> Progress:
+    if distance_m < prog.best_m - progress_m or not math.isfinite(prog.best_m):
+        return Progress(distance_m, 0, 0.0)
+    return Progress(prog.best_m, prog.steps + 1, prog.travelled_m + moved_m)
+
+
+def stall_kind(prog: Progress, progress_m: float) -> str:
+    """'oscillating' when the boat drove a lot but got nowhere, else 'stuck' (APF local minimum)."""
+    return "oscillating" if prog.travelled_m > 3 * progress_m else "stuck in an APF local minimum"
