@@ -158,3 +158,28 @@ def statustexts(msgs) -> list[str]:
             del chunks[mid]
     out += ["".join(t for _, t in sorted(p)) for p in chunks.values()]
     return out
+
+
+def wait_for_boat(port: int, timeout: float = 15.0, tcp: bool = False, sysid: int = 250) -> None:
+    """Block until a boat answers on 127.0.0.1:port (a started emulator process is up)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            c = GcsClient(port, sysid=sysid, tcp=tcp)
+        except OSError:
+            if time.monotonic() > deadline:
+                raise AssertionError(f"nothing listens on {port}")
+            time.sleep(0.1)
+            continue
+        try:
+            while True:
+                try:
+                    c.heartbeat()
+                except OSError:
+                    pass
+                if any(m.get_type() == "HEARTBEAT" for m in c.poll(0.2)):
+                    return
+                if time.monotonic() > deadline:
+                    raise AssertionError(f"no boat answered on {port} within {timeout} s")
+        finally:
+            c.close()
