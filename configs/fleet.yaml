@@ -4,13 +4,13 @@
 fleet: demo
 origin: {lat_deg: -35.363261, lon_deg: 149.165230}   # ArduPilot SITL home
 control_rate_hz: 10
-planner: paper            # "safe" once the production planner is in
-formation: {shape: paper-triangle, spacing_m: 5.0}   # side 10 m: room for real hulls
+planner: safe             # the production planner (hull clearances, safety filter); "paper" for the method as published
+formation: {shape: paper-triangle, spacing_m: 6.0}   # side 12 m: room for real hulls at 1.5 m/s
 limits:
   leader_speed_mps: 1.5          # formation speed
   follower_max_speed_mps: 2.0    # = ArduRover WP_SPEED default, the cap of a velocity target
   max_turn_rate_dps: 75
-gains: {goal: 5.0, slot: 5.0, repulsive: 5.0, influence_m: 3.0, cap_weight: 1.0}
+gains: {goal: 5.0, slot: 5.0, repulsive: 5.0, influence_m: 4.0, cap_weight: 1.0}
 boat: {length_m: 1.0, width_m: 0.8}
 vessels:                  # leader first; the service sends first (udpout), each boat answers every client
   - {id: usv0, link: "udpout:127.0.0.1:14551", sysid: 1}

@@ -150,6 +150,7 @@ class FleetService:
         self._last_progress = 0.0
         self._last_obstacles = None
         self._pending_events: list = []
+        self._bus_obstacles: set = set()
         self._wake_r, self._wake_w = os.pipe()  # a signal handler wakes the select loop through it
         os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
@@ -353,6 +354,14 @@ class FleetService:
             r.append(o.radius_m)
             vel.append((0.0, 0.0))
         if snap is not None:
+            keys = {ao.key for ao in snap.obstacles}
+            for ao in snap.obstacles:
+                if ao.key not in self._bus_obstacles:
+                    o = ao.obstacle
+                    self.event(now, f"obstacle {o.source}/{o.id} from the bus: r {o.radius_m:g} m, ttl {o.ttl_s:g} s")
+            for k in self._bus_obstacles - keys:
+                self.event(now, f"obstacle {k[0]}/{k[1]} gone (expired or withdrawn)")
+            self._bus_obstacles = keys
             for ao in snap.obstacles:
                 x, y, rad, vx, vy = ao.to_local(self.frame, now)
                 c.append((x, y))
@@ -513,8 +522,8 @@ class FleetService:
             return
         from usvlink.bus import Formation, VesselState
 
-        for v in self.own:
-            if v.phase == "hands-off" or v.last_xy is None:
+        for v in self.own:  # hands-off vessels too (commanded: false): they stay in everyone's picture
+            if v.last_xy is None:
                 continue
             t = v.link.telemetry
             lat, lon = self.frame.to_global(*v.last_xy)
@@ -592,7 +601,7 @@ class FleetService:
             stall_reason=result.stall_reason if result is not None else None,
             obstacles=rows_now if changed else None,
             goal=[round(float(goal[0]), 3), round(float(goal[1]), 3)], goal_index=self.goal_index,
-            phase=self.phase, commands=commands, status=status, modes=modes,
+            phase=self.phase, commands=commands, status=status, modes=modes, wall_unix=round(time.time(), 4),
             events=self._pending_events)
         self._pending_events = []
         self.log.write(rec)

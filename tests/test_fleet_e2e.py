@@ -1,0 +1,214 @@
+"""End to end over loopback with real processes: `usvlink demo` (emulator + service on
+configs/fleet.yaml), and a two-process Zenoh split with an obstacle injected mid-run by
+`usvlink obstacle add` and an operator takeover scheduled in the emulator."""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from conftest import REPO, free_port
+from usvlink.config import embedded_config_path, load_fleet
+from usvlink.demo import demo_config
+from usvlink.geo import LocalFrame
+
+PY = [sys.executable, "-m", "usvlink.cli"]
+SPEEDUP = "10"
+
+
+def steps_of(run_dir: Path) -> list[dict]:
+    lines = [json.loads(x) for x in (run_dir / "run.jsonl").read_text().splitlines() if x.strip()]
+    return [s for s in lines if s["kind"] == "step"]
+
+
+def mavlogdump(tlog: Path) -> str:
+    tool = shutil.which("mavlogdump.py")
+    cmd = [tool] if tool else [sys.executable, "-m", "pymavlink.tools.mavlogdump"]
+    r = subprocess.run(cmd + ["--types", "HEARTBEAT,GLOBAL_POSITION_INT,SET_POSITION_TARGET_GLOBAL_INT", str(tlog)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return r.stdout
+
+
+def children_alive(marker: str) -> list[str]:
+    r = subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True)
+    return [line for line in r.stdout.splitlines() if marker in line and "ps -eo" not in line]
+
+
+def test_demo_runs_the_paper_scenario_to_the_goal(tmp_path):
+    out = tmp_path / "demo"
+    t0 = time.monotonic()
+    r = subprocess.run(PY + ["demo", "--out", str(out), "--speedup", SPEEDUP], capture_output=True, text=True,
+                       timeout=240, cwd=tmp_path)
+    wall = time.monotonic() - t0
+    assert r.returncode == 0, r.stderr[-3000:] + (out / "service.log").read_text()[-2000:]
+    assert "usvlink demo:" in r.stderr  # progress lines
+    assert not children_alive(str(out)), "demo left children behind"
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["reached_goal"] is True and m["emulator_contacts"] == 0, m.get("emulator")
+    for name in ("trajectories.png", "snapshots.png", "speeds.png", "slot_errors.png"):
+        assert (out / name).stat().st_size > 10_000
+    emu = json.loads((out / "emulator" / "emulator-summary.json").read_text())
+    assert emu["contacts_total"] == 0
+    # every boat ended in HOLD (the service's stop), armed, near its slot at the goal
+    steps = steps_of(out / "run")
+    last = steps[-1]
+    assert last["leader_at_goal"] and any("station keeping" in e["event"] for s in steps for e in s["events"])
+    for k, b in enumerate(emu["boats"]):
+        assert b["final"]["mode"] == "HOLD", b
+        sx, sy = last["slots"][k]
+        assert math.hypot(b["final"]["x_m"] - sx, b["final"]["y_m"] - sy) < 2.5, (b["id"], b["final"], (sx, sy))
+    # every tick commanded every boat (velocity targets while underway, positions at the goal)
+    underway = [s for s in steps if s["phase"] == "underway"]
+    assert len(underway) > 300
+    assert all(len(s["commands"]) == 6 and all(c[0] == "velocity" for c in s["commands"].values()) for s in underway)
+    # the service's summary: telemetry-driven ticks, latency, nothing dropped
+    summary = json.loads((out / "run" / "summary.json").read_text())
+    assert summary["latency_ms"]["p50"] < 20 and summary["links"]["usv3"]["bad_frames"] == 0
+    # a tlog per vessel that pymavlink's mavlogdump reads
+    for vid in ("usv0", "usv5"):
+        dump = mavlogdump(out / "run" / "tlogs" / f"{vid}.tlog")
+        assert dump.count("GLOBAL_POSITION_INT") > 100 and dump.count("SET_POSITION_TARGET_GLOBAL_INT") > 100
+        assert "HEARTBEAT" in dump
+    # `usvlink report RUN_DIR` makes the same metrics and figures as `usvlink sim`
+    rep = subprocess.run(PY + ["report", str(out / "run")], capture_output=True, text=True, timeout=120)
+    assert rep.returncode == 0, rep.stderr
+    m2 = json.loads((out / "run" / "metrics.json").read_text())
+    assert m2["reached_goal"] and m2["iterations"] == m["iterations"]
+    assert (out / "run" / "trajectories.png").is_file()
+    print(f"demo wall time {wall:.1f} s")
+
+
+def test_demo_cleans_up_when_interrupted(tmp_path):
+    out = tmp_path / "demo"
+    p = subprocess.Popen(PY + ["demo", "--out", str(out), "--speedup", "2"], stderr=subprocess.PIPE, text=True,
+                         cwd=tmp_path)
+    time.sleep(3.0)
+    p.send_signal(signal.SIGINT)
+    rc = p.wait(20)
+    assert rc == 130
+    time.sleep(0.2)
+    assert not children_alive(str(out))
+    # the service stopped cleanly (HOLD) rather than being killed
+    assert "stopped (SIGINT)" in (out / "service.log").read_text()
+
+
+def split_config(tmp_path: Path) -> Path:
+    """configs/fleet.yaml with free ports, a straight run east, no static obstacles,
+    and the operator taking usv5 over (HOLD) at t = 25 s."""
+    cfg_path = demo_config(embedded_config_path("fleet.yaml"), tmp_path / "fleet.yaml")
+    data = yaml.safe_load(cfg_path.read_text())
+    data["mission"]["goal"] = {"x_m": 90.0, "y_m": 0.0}
+    data["obstacles"] = []
+    data.setdefault("emulator", {})["faults"] = [{"kind": "takeover", "at_s": 25.0, "vessels": ["usv5"],
+                                                  "mode": "HOLD"}]
+    cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    load_fleet(cfg_path)
+    return cfg_path
+
+
+def test_two_processes_one_formation_with_injected_obstacle_and_takeover(tmp_path):
+    cfg_path = split_config(tmp_path)
+    cfg = load_fleet(cfg_path)
+    port_a = cfg.zenoh.listen[0]
+    port_b = f"tcp/127.0.0.1:{free_port(__import__('socket').SOCK_STREAM)}"
+    procs = []
+    try:
+        emu = subprocess.Popen(PY + ["emulate", "--config", str(cfg_path), "--speedup", SPEEDUP, "--quiet",
+                                     "--out", str(tmp_path / "emu")], stderr=subprocess.DEVNULL)
+        procs.append(emu)
+        a = subprocess.Popen(PY + ["fleet", "--config", str(cfg_path), "--vessels", "usv0,usv1", "--speedup", SPEEDUP,
+                                   "--out", str(tmp_path / "a"), "--exit-at-goal", "--quiet",
+                                   "--status-file", str(tmp_path / "a.status")],
+                             stderr=open(tmp_path / "a.err", "w"))
+        procs.append(a)
+        b = subprocess.Popen(PY + ["fleet", "--config", str(cfg_path), "--vessels", "usv2,usv3,usv4,usv5",
+                                   "--speedup", SPEEDUP, "--out", str(tmp_path / "b"), "--exit-at-goal", "--quiet",
+                                   "--zenoh-listen", port_b, "--zenoh-connect", port_a],
+                             stderr=open(tmp_path / "b.err", "w"))
+        procs.append(b)
+        # when the leader is ~15 m out, a rock appears 20 m ahead of it on the bus, for 3 s (30 vessel s)
+        deadline = time.monotonic() + 60
+        while True:
+            assert time.monotonic() < deadline, "leader never got under way"
+            try:
+                st = json.loads((tmp_path / "a.status").read_text())
+            except (OSError, ValueError):
+                st = {}
+            if st.get("leader_to_goal_m") is not None and st["leader_to_goal_m"] < 75:
+                break
+            time.sleep(0.02)
+        frame = LocalFrame.from_degrees(cfg.origin.lat_deg, cfg.origin.lon_deg)
+        lat, lon = frame.to_global(35.0, 0.0)
+        t_cli = time.time()
+        inj = subprocess.run(PY + ["obstacle", "add", "--config", str(cfg_path), "--lat", f"{lat * 1e-7:.8f}",
+                                   "--lon", f"{lon * 1e-7:.8f}", "--radius-m", "3", "--ttl-s", "3", "--id", "rock",
+                                   "--zenoh-connect", port_a, "--zenoh-connect", port_b, "--repeat-s", "0.3"],
+                             capture_output=True, text=True, timeout=30)
+        t_cli_end = time.time()
+        assert inj.returncode == 0, inj.stderr
+        assert a.wait(120) == 0, (tmp_path / "a.err").read_text()[-3000:]
+        assert b.wait(60) == 0, (tmp_path / "b.err").read_text()[-3000:]
+        emu.send_signal(signal.SIGINT)
+        emu.wait(20)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    sa, sb = steps_of(tmp_path / "a"), steps_of(tmp_path / "b")
+    # each process commands only its own vessels; B steers its followers from the leader's bus state
+    assert all(set(s["commands"]) <= {"usv0", "usv1"} for s in sa)
+    assert all(set(s["commands"]) <= {"usv2", "usv3", "usv4", "usv5"} for s in sb)
+    underway_b = [s for s in sb if s["phase"] == "underway"]
+    assert len(underway_b) > 200 and sum(s["status"]["usv0"] == "row" for s in underway_b) > 0.95 * len(underway_b)
+    assert sum(s["status"]["usv2"] == "row" for s in sa if s["phase"] == "underway") > 200  # and A sees B's boats
+
+    # the injected rock: in both planners within the CLI's run, avoided, gone after its TTL
+    for steps in (sa, sb):
+        with_rock = [s for s, obs in zip(steps, obstacles_per_step(steps))
+                     if any(abs(o[0] - 35) < 0.1 and abs(o[1]) < 0.1 and o[2] == 3 for o in obs)]
+        assert with_rock, "the injected obstacle never reached the planner"
+        first, last = with_rock[0]["wall_unix"], with_rock[-1]["wall_unix"]
+        assert t_cli <= first <= t_cli_end + 0.05, (t_cli, first, t_cli_end)
+        assert 2.5 < last - first < 3.3, (first, last)
+        assert steps[-1]["wall_unix"] > last + 0.5  # it expired while the run went on
+        rock_clear = min(math.hypot(s["positions"][k][0] - 35, s["positions"][k][1]) - 3
+                         for s in with_rock for k in range(6) if s["positions"][k][0] is not None)
+        assert rock_clear > 0.4, rock_clear  # while it was there, no boat centre came within half a hull of it
+
+    # the takeover: usv5 hands-off in B, never commanded again, an obstacle for A too
+    t_take = next(e["t_s"] for s in sb for e in s["events"] if e.get("vessel") == "usv5" and "hands-off" in e["event"])
+    assert all("usv5" not in s["commands"] for s in sb if s["t_s"] > t_take)
+    late_a = [s for s in sa if s["t_s"] > t_take + 2 and s["phase"] == "underway"]
+    assert late_a and all(s["status"]["usv5"].startswith("peer-") for s in late_a)
+    x5, y5 = late_a[-1]["positions"][5]
+    assert any(math.hypot(o[0] - x5, o[1] - y5) < 1.0 for o in obstacles_per_step(sa)[sa.index(late_a[-1])])
+    # the others carried on to the goal and keep station in their slots
+    emu_s = json.loads((tmp_path / "emu" / "emulator-summary.json").read_text())
+    assert emu_s["contacts_total"] == 0, emu_s["contacts"]
+    final = {bt["id"]: bt["final"] for bt in emu_s["boats"]}
+    assert final["usv5"]["mode"] == "HOLD"
+    for k, vid in enumerate(["usv0", "usv1", "usv2", "usv3", "usv4"]):
+        steps = sa if k < 2 else sb
+        sx, sy = steps[-1]["slots"][k]
+        assert math.hypot(final[vid]["x_m"] - sx, final[vid]["y_m"] - sy) < 2.5, (vid, final[vid], (sx, sy))
+        assert final[vid]["mode"] == "HOLD"
+
+
+def obstacles_per_step(steps: list[dict]) -> list[list]:
+    """The obstacle list in force at each step (the run log repeats it only when it changes)."""
+    out, current = [], []
+    for s in steps:
+        if s.get("obstacles") is not None:
+            current = s["obstacles"]
+        out.append(current)
+    return out

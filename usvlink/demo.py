@@ -1,0 +1,194 @@
+"""`usvlink demo`: emulated boats + the formation service, to the goal, with a report.
+
+Starts two real processes, as a user would in two terminals:
+``usvlink emulate --config fleet.yaml`` and ``usvlink fleet --config fleet.yaml``
+(the embedded configs/fleet.yaml, copied into the output folder with free
+loopback ports so that a running SITL or another demo does not collide), both at
+``--speedup``. The service exits at the goal (every boat to HOLD); the emulator
+is then stopped and writes its exit summary (hull contacts); the run log gets
+the same metrics.json and figures as ``usvlink sim``. Children are stopped on
+every exit path (normal, error, Ctrl-C, SIGTERM).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from usvlink.config import embedded_config_path, load_fleet
+
+START_TIMEOUT_S = 60.0   # wall seconds for the whole demo beyond the mission's own time
+STOP_GRACE_S = 5.0
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def demo_config(src: Path, dst: Path) -> Path:
+    """A copy of ``src`` whose vessel links and Zenoh endpoint use free loopback ports."""
+    data = yaml.safe_load(src.read_text())
+    for v in data["vessels"]:
+        v["link"] = f"udpout:127.0.0.1:{_free_port(socket.SOCK_DGRAM)}"
+    z = data.setdefault("zenoh", {})
+    z["listen"] = [f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"]
+    z["connect"] = []
+    z["multicast_scouting"] = False
+    dst.write_text("# usvlink demo: configs/fleet.yaml with free loopback ports\n" + yaml.safe_dump(data, sort_keys=False))
+    load_fleet(dst)  # still valid
+    return dst
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stop(proc: subprocess.Popen | None, sig=signal.SIGINT) -> int | None:
+    """Ask a child to stop (it cleans up), then kill it if it does not."""
+    if proc is None or proc.poll() is not None:
+        return None if proc is None else proc.returncode
+    try:
+        proc.send_signal(sig)
+        return proc.wait(STOP_GRACE_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()
+
+
+def _tail(path: Path, n: int = 15) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-n:])
+    except OSError:
+        return ""
+
+
+def main(args) -> int:
+    out = Path(getattr(args, "out", None) or "runs/demo")
+    speedup = float(getattr(args, "speedup", 10.0) or 10.0)
+    quiet = getattr(args, "quiet", False)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_path = demo_config(embedded_config_path("fleet.yaml"), out / "fleet.yaml")
+    run_dir, emu_dir = out / "run", out / "emulator"
+    status = out / "status.json"
+    for p in (status,):
+        p.unlink(missing_ok=True)
+    py = [sys.executable, "-m", "usvlink.cli"]
+    emu = svc = None
+    t0 = time.monotonic()
+
+    def on_term(signum, frame):
+        raise _Stop()
+
+    old_term = signal.signal(signal.SIGTERM, on_term)
+    emu_log = (out / "emulator.log").open("w")
+    svc_log = (out / "service.log").open("w")
+    rc = 1
+    try:
+        emu = subprocess.Popen(py + ["emulate", "--config", str(cfg_path), "--speedup", str(speedup),
+                                     "--out", str(emu_dir), "--quiet"],
+                               stdout=emu_log, stderr=subprocess.STDOUT, start_new_session=True)
+        svc = subprocess.Popen(py + ["fleet", "--config", str(cfg_path), "--speedup", str(speedup),
+                                     "--out", str(run_dir), "--exit-at-goal", "--status-file", str(status)],
+                               stdout=svc_log, stderr=subprocess.STDOUT, start_new_session=True)
+        last = ""
+        while svc.poll() is None:
+            if emu.poll() is not None:
+                print(f"usvlink demo: the emulator exited early ({emu.returncode}):\n{_tail(out / 'emulator.log')}",
+                      file=sys.stderr)
+                return 1
+            if time.monotonic() - t0 > START_TIMEOUT_S + 600 / speedup:
+                print("usvlink demo: the service did not reach the goal in time", file=sys.stderr)
+                return 1
+            if not quiet:
+                line = _progress_line(status, time.monotonic() - t0)
+                if line != last:
+                    _show(line)
+                    last = line
+            time.sleep(0.2)
+        svc_rc = svc.returncode
+        emu_rc = _stop(emu)
+        if not quiet:
+            _show(f"usvlink demo: service exited {svc_rc} after {time.monotonic() - t0:.1f} s; reporting", end=True)
+        if svc_rc != 0:
+            print(f"usvlink demo: the service failed:\n{_tail(out / 'service.log')}", file=sys.stderr)
+            return 1
+        metrics = _report(run_dir, out, emu_dir, emu_rc, time.monotonic() - t0)
+        if not quiet:
+            print(json.dumps({k: metrics.get(k) for k in (
+                "reached_goal", "emulator_contacts", "contacts", "min_clearance_obstacle_m", "min_clearance_boats_m",
+                "final_slot_error_m", "wall_s")}, indent=1))
+            print(f"usvlink demo: report in {out} (metrics.json, figures); run log {run_dir / 'run.jsonl'}, "
+                  f"tlogs in {run_dir / 'tlogs'}", file=sys.stderr)
+        rc = 0 if metrics.get("reached_goal") else 1
+        return rc
+    except (KeyboardInterrupt, _Stop):
+        print("\nusvlink demo: interrupted; stopping the service (boats to HOLD) and the emulator", file=sys.stderr)
+        return 130
+    finally:
+        _stop(svc)  # first the service: it puts the boats in HOLD
+        _stop(emu)
+        emu_log.close()
+        svc_log.close()
+        signal.signal(signal.SIGTERM, old_term)
+
+
+def _show(line: str, end: bool = False) -> None:
+    if sys.stderr.isatty():
+        print("\r\033[K" + line, end="\n" if end else "", file=sys.stderr, flush=True)
+    else:
+        print(line, file=sys.stderr, flush=True)
+
+
+def _progress_line(status: Path, wall_s: float) -> str:
+    try:
+        s = json.loads(status.read_text())
+    except (OSError, ValueError):
+        return f"usvlink demo: starting emulator and service ({wall_s:.0f} s)"
+    d = s.get("leader_to_goal_m")
+    dist = f", leader {d:.0f} m from the goal" if isinstance(d, (int, float)) else ""
+    steering = sum(1 for v in s.get("vessels", {}).values() if v.get("phase") in ("active", "station"))
+    return f"usvlink demo: {s.get('phase', '?')}, {steering} boats steered{dist}, t={s.get('vessel_s', 0):.0f} s"
+
+
+def _report(run_dir: Path, out: Path, emu_dir: Path, emu_rc, wall_s: float) -> dict:
+    from usvlink.record import read_run_log
+    from usvlink.report import compute_metrics, write_figures, write_metrics
+
+    traj = read_run_log(run_dir / "run.jsonl")
+    metrics = compute_metrics(traj)
+    metrics["wall_s"] = round(wall_s, 1)
+    emu = _emulator_summary(emu_dir)
+    if emu is not None:
+        metrics["emulator_contacts"] = emu.get("contacts_total")
+        metrics["emulator"] = emu
+    try:
+        import numpy as np
+
+        last = traj.positions[-1]
+        err = np.linalg.norm(last[1:] - traj.slots[-1][1:], axis=1)
+        metrics["final_slot_error_m"] = [None if not np.isfinite(e) else round(float(e), 3) for e in err]
+    except (IndexError, ValueError):
+        pass
+    write_metrics(metrics, out)
+    write_figures(traj, out, metrics)
+    return metrics
+
+
+def _emulator_summary(emu_dir: Path) -> dict | None:
+    for name in ("emulator-summary.json", "summary.json"):
+        p = emu_dir / name
+        if p.is_file():
+            try:
+                return json.loads(p.read_text())
+            except ValueError:
+                return None
+    return None
