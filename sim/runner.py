@@ -241,6 +241,7 @@ class Emulator:
             return
         link: BoatLink = data
         try:
+            link.boat.faults = self.schedule.active(link.boat.vessel_id, now)
             link.boat.advance(now)  # the boat handles a message at the time it arrives
             for s in link.on_readable(key.fileobj, now):
                 self.sel.register(s, selectors.EVENT_READ, link)
