@@ -89,6 +89,7 @@ class SafeMemory:
     escape_steps: tuple[int, ...]              # steps since the escape started / was re-planned
     stall_reason: str | None = None
     arrived_steps: int = 0                     # steps since the leader reached the goal
+    turn_sign: np.ndarray | None = None        # (N,) -1, 0, +1: the way each boat turned last step
 
     @classmethod
     def fresh(cls, n: int) -> "SafeMemory":
@@ -204,7 +205,7 @@ def speed_factor(err: np.ndarray, st: SafeSettings) -> np.ndarray:
 # ---------------------------------------------------------------- the step
 
 def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_head, self_index, speed_cap,
-             dist_for_speed, n_real=None):
+             dist_for_speed, n_real=None, turn_sign=None):
     """Headings and speeds the APF asks for (before the filter), and the forces."""
     rep, repelled, tang = hull_repulsion(params, st, pos, heads, targets, caps, others_pos, others_head, self_index,
                                          n_real)
@@ -212,6 +213,13 @@ def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_he
     total = att + rep                                                           # Eqs 9, 18
     want = desired_heading(total, heads, "atan2")                               # Eqs 10-11, 19-20
     turned = limit_turn(heads, want, params.max_turn_rad, "wrapped")            # Eqs 12-13, 21-22
+    if turn_sign is not None:
+        # DEPARTURE (turn hysteresis): a boat turning on the spot towards a heading more than 90 deg
+        # away keeps turning the way it started. Near obstacles the force's direction depends on the
+        # hull's own heading; without this it can flip each step and the boat dithers in place.
+        delta = wrap_angle(want - heads)
+        keep = (np.abs(delta) > 0.5 * math.pi) & (turn_sign != 0) & (np.sign(delta) != turn_sign)
+        turned = np.where(keep, wrap_angle(heads + turn_sign * params.max_turn_rad), turned)
     err = wrap_angle(want - turned)
     v = follower_speed(dist_for_speed, speed_cap, params.dt_s, "per-dt") * speed_factor(err, st)  # Eq 25 + slow-down
     return turned, v, att, rep, repelled
@@ -256,6 +264,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         mem = SafeMemory.fresh(n)
 
     paths = list(mem.paths)
+    turn_sign = mem.turn_sign if mem.turn_sign is not None and len(mem.turn_sign) == n else np.zeros(n)
     tol = params.leader_goal_tolerance_m
     d_goal0 = float(np.hypot(*(goal - pos[0])))
 
@@ -271,8 +280,12 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                 target, _ = lookahead_point(pos[0], paths[0], caps, tight)
                 reference[0] = "subgoal"
         lead_target = target
+        # DEPARTURE (Eq 7): the leader is not repelled by its followers. They keep out of its way
+        # (the leader's lane below) and the filter keeps the hulls apart; a leader pushed about by
+        # followers packed round it in a pocket can be held in an equilibrium it never leaves.
         h, v, a, r, rep0 = _propose(params, st, pos[:1], np.array([theta]), target[None], params.k_goal, caps,
-                                    pos[1:], heads0[1:], None, params.leader_speed_mps, np.array([d_goal0]))
+                                    np.zeros((0, 2)), np.zeros(0), None, params.leader_speed_mps,
+                                    np.array([d_goal0]), turn_sign=turn_sign[:1])
         new_head[0], speeds[0] = h[0], v[0]
         f_att[0], f_rep[0], repelled[0] = a[0], r[0], rep0[0]
     if st.filter_on:
@@ -326,7 +339,8 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         others_h = np.concatenate([new_head[:1], heads0[1:]])
         d_ref = np.linalg.norm(targets - pf, axis=1)
         h, v, a, r, rep_f = _propose(params, st, pf, heads0[rows], targets, params.k_slot, caps_f, others, others_h,
-                                     rows, params.follower_max_speed_mps, d_ref, n_real=len(caps))
+                                     rows, params.follower_max_speed_mps, d_ref, n_real=len(caps),
+                                     turn_sign=turn_sign[rows])
         settled = d_slot <= params.slot_tolerance_m                             # Algorithm 1 line 9
         new_head[rows] = np.where(settled, heads0[rows], h)
         speeds[rows] = np.where(settled, 0.0, v)
@@ -390,7 +404,11 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                     break
                 paths[i] = path
                 esc[i] = 0
-    new_mem = SafeMemory(tuple(progress), tuple(paths), tuple(esc), reason, arrived)
+    dh = wrap_angle(new_head - heads0)
+    # the turn direction is remembered only while turning on the spot (speed well below its cap)
+    spot = speeds < 0.5 * max_speeds
+    new_sign = np.where(spot & (np.abs(dh) > 1e-9), np.sign(dh), 0.0)
+    new_mem = SafeMemory(tuple(progress), tuple(paths), tuple(esc), reason, arrived, new_sign)
     if reason is not None:
         new_mem = replace(new_mem, escape_steps=(0,) * n)
     return _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_att, f_rep, repelled,
