@@ -1,0 +1,149 @@
+"""The real `usvlink emulate` process, started as a user would, driven over loopback."""
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+
+from conftest import REPO, free_port, free_port_block
+from emulator_harness import GcsClient, M, wait_for_boat
+from usvlink.geo import LocalFrame
+
+ORIGIN = (-35.363261, 149.165230)
+
+
+def start(*args, out=None) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "usvlink.cli", "emulate", *args]
+    if out is not None:
+        cmd += ["--out", str(out)]
+    return subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
+
+
+def stop(proc: subprocess.Popen, sig=signal.SIGTERM) -> str:
+    proc.send_signal(sig)
+    try:
+        _, err = proc.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    assert proc.returncode == 0, err
+    return err
+
+
+def test_boats_on_consecutive_ports_with_distinct_sysids_and_sigint_summary(tmp_path):
+    base = free_port_block(3)
+    cport = free_port()
+    proc = start("--boats", "3", "--base-port", str(base), "--speedup", "10", "--control-port", str(cport),
+                 out=tmp_path)
+    try:
+        for i in range(3):
+            wait_for_boat(base + i)
+        seen = []
+        for i in range(3):
+            c = GcsClient(base + i, target=i + 1)
+            c.heartbeat()
+            seen.append(c.wait("HEARTBEAT").get_srcSystem())
+            c.close()
+        assert seen == [1, 2, 3]
+        s = __import__("socket").socket(2, 2)
+        s.settimeout(3)
+        s.sendto(b'{"cmd": "status"}', ("127.0.0.1", cport))
+        status = json.loads(s.recv(65536))
+        s.close()
+        assert [b["id"] for b in status["boats"]] == ["boat1", "boat2", "boat3"]
+        assert [b["x_m"] for b in status["boats"]] == [0.0, -5.0, -10.0]  # the documented default column
+    finally:
+        err = stop(proc, signal.SIGINT)
+    assert "Traceback" not in err
+    summary = json.loads((tmp_path / "emulator-summary.json").read_text())
+    assert summary["schema"] == "usvlink-emulator-summary/1"
+    assert [b["sysid"] for b in summary["boats"]] == [1, 2, 3]
+    assert summary["boats"][0]["min_boat_clearance_m"] == pytest.approx(4.0)  # 5 m apart, 1 m hulls
+    assert summary["sim_time_s"] > 0 and summary["contacts_total"] == 0
+
+
+def test_fleet_config_boat_driven_into_an_obstacle_is_logged(tmp_path):
+    ports = free_port_block(2)
+    tcp_port = free_port(kind=1)
+    fleet = {
+        "fleet": "t",
+        "origin": {"lat_deg": ORIGIN[0], "lon_deg": ORIGIN[1]},
+        "vessels": [
+            {"id": "lead", "link": f"udpout:127.0.0.1:{ports}", "sysid": 1,
+             "start": {"x_m": 0.0, "y_m": 0.0, "heading_deg": 0.0}},
+            {"id": "wing", "link": f"tcp:127.0.0.1:{tcp_port}", "sysid": 2,
+             "start": {"x_m": 0.0, "y_m": -10.0, "heading_deg": 90.0}},
+        ],
+        "mission": {"goal": {"x_m": 50.0, "y_m": 0.0}},
+        "limits": {"leader_speed_mps": 1.0, "follower_max_speed_mps": 1.5, "max_turn_rate_dps": 30.0},
+        "obstacles": [{"x_m": 12.0, "y_m": 0.0, "radius_m": 2.0}],
+        "emulator": {"speedup": 10.0, "boot_delay_s": 0.2, "gps_fix_delay_s": 0.3, "ekf_origin_delay_s": 0.3},
+    }
+    cfg = tmp_path / "fleet.yaml"
+    cfg.write_text(yaml.safe_dump(fleet))
+    proc = start("--config", str(cfg), out=tmp_path / "out")
+    try:
+        wait_for_boat(ports)
+        wait_for_boat(tcp_port, tcp=True)
+        wing = GcsClient(tcp_port, tcp=True, target=2)
+        wing.heartbeat()
+        assert wing.wait("HEARTBEAT").get_srcSystem() == 2
+        c = GcsClient(ports, target=1)
+        c.heartbeat()
+        c.wait("GLOBAL_POSITION_INT", lambda m: m.lat != 0, timeout=5)
+        assert c.arm_ack().result == M.MAV_RESULT_ACCEPTED
+        assert c.set_mode_ack(15).result == M.MAV_RESULT_ACCEPTED
+        frame = LocalFrame.from_degrees(*ORIGIN)
+        lat, lon = frame.to_global(12.0, 0.0)  # straight into the obstacle's centre
+        end = time.monotonic() + 3.0
+        while time.monotonic() < end:
+            c.goto(round(lat), round(lon))
+            c.poll(0.1)
+            if (tmp_path / "out" / "contacts.jsonl").exists() and (tmp_path / "out" / "contacts.jsonl").read_text():
+                break
+    finally:
+        err = stop(proc)
+    assert "CONTACT" in err and "lead with obstacles[0]" in err
+    summary = json.loads((tmp_path / "out" / "emulator-summary.json").read_text())
+    lead, wing_s = summary["boats"]
+    assert lead["obstacle_contacts"] >= 1 and lead["min_obstacle_clearance_m"] < 0
+    assert wing_s["obstacle_contacts"] == 0 and wing_s["endpoint"] == f"tcp:127.0.0.1:{tcp_port}"
+    c0 = summary["contacts"][0]
+    assert c0["boat"] == "lead" and c0["with"] == "obstacles[0]" and c0["kind"] == "obstacle"
+    assert math.hypot(c0["x_m"] - 12.0, c0["y_m"]) < 2.0 + math.hypot(0.5, 0.4) + 0.2
+    line = json.loads((tmp_path / "out" / "contacts.jsonl").read_text().splitlines()[0])
+    assert line["boat"] == "lead"
+
+
+@pytest.mark.parametrize("args,field", [
+    (["--boats", "0"], "--boats"),
+    ([], "--boats"),
+    (["--boats", "1", "--home", "91,0"], "--home"),
+    (["--boats", "1", "--speedup", "-1"], "--speedup"),
+])
+def test_bad_arguments_exit_2_with_one_line(args, field):
+    r = subprocess.run([sys.executable, "-m", "usvlink.cli", "emulate", *args], cwd=REPO,
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and field in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_fleet_with_serial_link_or_busy_port_is_a_config_error(tmp_path):
+    busy = __import__("socket").socket(2, 2)
+    busy.bind(("127.0.0.1", 0))
+    port = busy.getsockname()[1]
+    base = {"fleet": "t", "mission": {"goal": {"x_m": 1.0, "y_m": 0.0}},
+            "limits": {"leader_speed_mps": 1.0, "follower_max_speed_mps": 1.5, "max_turn_rate_dps": 30.0}}
+    for link, field in (("/dev/ttyUSB0,57600", "vessels[0].link"), (f"udpout:127.0.0.1:{port}", "cannot serve")):
+        cfg = tmp_path / "f.yaml"
+        cfg.write_text(yaml.safe_dump({**base, "vessels": [{"id": "a", "link": link, "sysid": 1}]}))
+        r = subprocess.run([sys.executable, "-m", "usvlink.cli", "emulate", "--config", str(cfg)], cwd=REPO,
+                           capture_output=True, text=True, timeout=30)
+        assert r.returncode == 2 and field in r.stderr and "Traceback" not in r.stderr, r.stderr
+    busy.close()
