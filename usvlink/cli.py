@@ -42,6 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--planners", default="paper,safe", help="comma-separated planners (default paper,safe)")
     p.add_argument("--jobs", type=int, default=0, help="worker processes (default: all cores)")
     p.add_argument("--out", default="runs/campaign")
+    p.add_argument("--size", choices=("full", "small"), default="full",
+                   help="scenario size: full (3-12 boats, 3-15 obstacles, 30-50 m) or small (quick, for tests)")
+    p.add_argument("--no-figures", action="store_true", help="no figures of the worst runs")
     p.add_argument("--quiet", action="store_true")
 
     p = sub.add_parser("emulate", help="serve emulated ArduRover boats over MAVLink")
