@@ -1,0 +1,253 @@
+"""`usvlink campaign`: run planners on seeded random scenarios, in parallel, and compare them.
+
+Each (seed, planner) run generates the seed's scenario (usvlink.scenarios) and
+runs it with ``usvlink.simulate.run_scenario``, so the campaign and `usvlink
+sim` compute metrics in one place. Contacts are counted per run in steps,
+hull-obstacle and hull-hull separately. Output in ``--out``:
+
+- ``<planner>/campaign.json``: the aggregate and every run;
+- ``<planner>/worst/seed-<N>/``: figures and metrics of the worst runs (re-run
+  in this process, deterministic);
+- ``summary.json`` and the table printed on stdout.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import re
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from statistics import median
+
+from usvlink.config import ConfigError
+from usvlink.scenarios import SMALL, GeneratorOptions, generate
+
+SIZES = {"full": GeneratorOptions(), "small": SMALL}
+WORST_RUNS = 3
+
+
+def run_one(task: tuple[int, str, str]) -> dict:
+    """One seed with one planner -> a summary row (plain data, cheap to send between processes)."""
+    from usvlink.report import boat_clearances, obstacle_clearances
+    from usvlink.simulate import run_scenario
+
+    seed, planner, size = task
+    cfg = generate(seed, SIZES[size], planner=planner)
+    result = run_scenario(cfg)
+    m = result.metrics
+    traj = result.trajectory
+    obs_c = obstacle_clearances(traj).min(axis=1)
+    boat_c = boat_clearances(traj)
+    dt = cfg.dt_s
+    complete = m["reached_goal"] and m["all_in_slot_iteration"] is not None
+    rms = [v for v in m["rms_slot_error_m"] if v is not None]
+    return {
+        "seed": seed,
+        "planner": planner,
+        "scenario": cfg.name,
+        "boats": traj.n_boats,
+        "obstacles": len(cfg.obstacles),
+        "iterations": m["iterations"],
+        "complete": bool(complete),
+        "leader_at_goal_s": None if m["leader_at_goal_iteration"] is None else m["leader_at_goal_iteration"] * dt,
+        "all_in_slot_s": None if m["all_in_slot_iteration"] is None else m["all_in_slot_iteration"] * dt,
+        "contacts_obstacle": int((obs_c[1:] <= 0).sum()),
+        "contacts_boat": int((boat_c[1:] <= 0).sum()),
+        "min_clearance_obstacle_m": _finite(float(obs_c.min())),
+        "min_clearance_boats_m": _finite(float(boat_c.min())),
+        "stalled": bool(m["stalled"]),
+        "stall_reason": m["stall_reason"],
+        "timed_out": bool(not complete and not m["stalled"]),
+        "rms_slot_error_m": (sum(rms) / len(rms)) if rms else None,
+        "wall_time_s": m["wall_time_s"],
+    }
+
+
+def _finite(x: float) -> float | None:
+    return round(x, 4) if math.isfinite(x) else None
+
+
+def reason_kind(reason: str | None) -> str:
+    """A stall reason without its numbers and boat index, to group them."""
+    if not reason:
+        return ""
+    r = re.sub(r"follower \d+", "follower", reason)
+    return re.sub(r"\d+(\.\d+)?", "N", r)
+
+
+def aggregate(rows: list[dict]) -> dict:
+    n = len(rows)
+    done = [r for r in rows if r["complete"]]
+    times = [r["all_in_slot_s"] for r in done]
+    goal_times = [r["leader_at_goal_s"] for r in done]
+    rms = [r["rms_slot_error_m"] for r in rows if r["rms_slot_error_m"] is not None]
+    return {
+        "runs": n,
+        "complete": len(done),
+        "completion_rate": len(done) / n if n else None,
+        "runs_with_obstacle_contact": sum(1 for r in rows if r["contacts_obstacle"]),
+        "runs_with_boat_contact": sum(1 for r in rows if r["contacts_boat"]),
+        "contact_steps_obstacle": sum(r["contacts_obstacle"] for r in rows),
+        "contact_steps_boat": sum(r["contacts_boat"] for r in rows),
+        "stalled": sum(1 for r in rows if r["stalled"]),
+        "stall_reasons": dict(Counter(reason_kind(r["stall_reason"]) for r in rows if r["stalled"]).most_common()),
+        "timed_out": sum(1 for r in rows if r["timed_out"]),
+        "median_time_to_goal_s": median(goal_times) if goal_times else None,
+        "median_time_all_in_slot_s": median(times) if times else None,
+        "median_rms_slot_error_m": median(rms) if rms else None,
+        "min_clearance_obstacle_m": min((r["min_clearance_obstacle_m"] for r in rows
+                                         if r["min_clearance_obstacle_m"] is not None), default=None),
+        "min_clearance_boats_m": min((r["min_clearance_boats_m"] for r in rows
+                                      if r["min_clearance_boats_m"] is not None), default=None),
+    }
+
+
+def paired(rows_a: list[dict], rows_b: list[dict]) -> dict:
+    """Median time to goal of two planners on the runs both complete, and their ratio (b / a)."""
+    a = {r["seed"]: r for r in rows_a if r["complete"]}
+    b = {r["seed"]: r for r in rows_b if r["complete"]}
+    both = sorted(set(a) & set(b))
+    if not both:
+        return {"runs_both_complete": 0}
+    ta = median(a[s]["leader_at_goal_s"] for s in both)
+    tb = median(b[s]["leader_at_goal_s"] for s in both)
+    sa = median(a[s]["all_in_slot_s"] for s in both)
+    sb = median(b[s]["all_in_slot_s"] for s in both)
+    return {"runs_both_complete": len(both), "median_time_to_goal_s": [ta, tb], "ratio_time_to_goal": tb / ta,
+            "median_time_all_in_slot_s": [sa, sb], "ratio_time_all_in_slot": sb / sa}
+
+
+def worst(rows: list[dict], k: int = WORST_RUNS) -> list[dict]:
+    """The worst runs: most contact steps, then not complete, then slowest."""
+    def badness(r):
+        return (r["contacts_obstacle"] + r["contacts_boat"], not r["complete"], r["iterations"])
+    return sorted(rows, key=badness, reverse=True)[:k]
+
+
+def _fmt(x, spec: str = ".1f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def table(aggs: dict[str, dict], pair: dict | None) -> str:
+    head = ("planner", "runs", "complete", "contact runs obst/boat", "contact steps obst/boat", "stalled",
+            "timed out", "median t goal (s)", "median t all in slot (s)", "median RMS slot err (m)")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, a in aggs.items():
+        lines.append("| " + " | ".join([
+            name, str(a["runs"]), f"{a['complete']} ({100 * (a['completion_rate'] or 0):.1f} %)",
+            f"{a['runs_with_obstacle_contact']} / {a['runs_with_boat_contact']}",
+            f"{a['contact_steps_obstacle']} / {a['contact_steps_boat']}",
+            str(a["stalled"]), str(a["timed_out"]), _fmt(a["median_time_to_goal_s"]),
+            _fmt(a["median_time_all_in_slot_s"]), _fmt(a["median_rms_slot_error_m"], ".3f")]) + " |")
+    out = "\n".join(lines)
+    for name, a in aggs.items():
+        for reason, count in a["stall_reasons"].items():
+            out += f"\n- {name} stalled {count}x: {reason}"
+    if pair and pair.get("runs_both_complete"):
+        out += (f"\n- on the {pair['runs_both_complete']} seeds both complete: median time to goal "
+                f"{pair['median_time_to_goal_s'][0]:.0f} s vs {pair['median_time_to_goal_s'][1]:.0f} s "
+                f"(ratio {pair['ratio_time_to_goal']:.3f}); all in slot {pair['median_time_all_in_slot_s'][0]:.0f} s "
+                f"vs {pair['median_time_all_in_slot_s'][1]:.0f} s (ratio {pair['ratio_time_all_in_slot']:.3f})")
+    return out
+
+
+class _Bar:
+    def __init__(self, total: int, enabled: bool):
+        self.total, self.enabled, self.done, self.t0, self.last = total, enabled, 0, time.monotonic(), 0.0
+
+    def tick(self, row: dict) -> None:
+        self.done += 1
+        now = time.monotonic()
+        if not self.enabled or (now - self.last < 0.2 and self.done < self.total):
+            return
+        self.last = now
+        width = 30
+        fill = int(width * self.done / self.total)
+        el = now - self.t0
+        eta = el / self.done * (self.total - self.done)
+        sys.stderr.write(f"\rcampaign [{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} "
+                         f"{el:.0f} s, eta {eta:.0f} s (last: seed {row['seed']} {row['planner']})\x1b[K")
+        if self.done == self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def run_campaign(seeds: list[int], planners: list[str], size: str = "full", jobs: int = 0,
+                 progress: bool = False) -> dict[str, list[dict]]:
+    """Every (seed, planner) run, in parallel on ``jobs`` processes (0: all cores)."""
+    import multiprocessing as mp
+
+    tasks = [(s, p, size) for s in seeds for p in planners]
+    jobs = jobs or os.cpu_count() or 1
+    bar = _Bar(len(tasks), progress)
+    rows: list[dict] = []
+    if jobs == 1:
+        for t in tasks:
+            rows.append(run_one(t))
+            bar.tick(rows[-1])
+    else:
+        ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
+        with ctx.Pool(jobs) as pool:
+            for row in pool.imap_unordered(run_one, tasks, chunksize=1):
+                rows.append(row)
+                bar.tick(row)
+    out = {p: sorted((r for r in rows if r["planner"] == p), key=lambda r: r["seed"]) for p in planners}
+    return out
+
+
+def write_worst_figures(rows: list[dict], size: str, out: Path) -> list[Path]:
+    from usvlink.report import write_figures, write_metrics
+    from usvlink.simulate import run_scenario
+
+    paths = []
+    for r in worst(rows):
+        d = out / f"seed-{r['seed']}"
+        cfg = generate(r["seed"], SIZES[size], planner=r["planner"])
+        res = run_scenario(cfg, log_path=d / "run.jsonl")
+        write_metrics(res.metrics, d)
+        write_figures(res.trajectory, d, res.metrics)
+        paths.append(d)
+    return paths
+
+
+def main(args: argparse.Namespace) -> int:
+    from usvlink.planner import PLANNERS
+
+    planners = [p.strip() for p in args.planners.split(",") if p.strip()]
+    for p in planners:
+        if p not in PLANNERS:
+            raise ConfigError("--planners", f"unknown planner {p!r} (known: {', '.join(PLANNERS)})")
+    if not planners:
+        raise ConfigError("--planners", "give at least one planner")
+    if args.seeds < 1:
+        raise ConfigError("--seeds", "must be >= 1")
+    if args.jobs < 0:
+        raise ConfigError("--jobs", "must be >= 0")
+    size = getattr(args, "size", "full")
+    out = Path(args.out)
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    t0 = time.monotonic()
+    results = run_campaign(seeds, planners, size, args.jobs, progress=not args.quiet)
+    aggs = {}
+    for p, rows in results.items():
+        aggs[p] = aggregate(rows)
+        d = out / p
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "campaign.json").write_text(json.dumps({"planner": p, "size": size, "seeds": [seeds[0], seeds[-1]],
+                                                     **aggs[p], "runs_detail": rows}, indent=1) + "\n")
+    pair = paired(results["paper"], results["safe"]) if {"paper", "safe"} <= set(results) else None
+    wall = time.monotonic() - t0
+    (out / "summary.json").write_text(json.dumps({"size": size, "seeds": [seeds[0], seeds[-1]], "planners": aggs,
+                                                  "paper_vs_safe": pair, "wall_time_s": round(wall, 1)},
+                                                 indent=1) + "\n")
+    print(table(aggs, pair))
+    if not getattr(args, "no_figures", False):
+        for p, rows in results.items():
+            write_worst_figures(rows, size, out / p / "worst")
+    print(f"wrote {out}/summary.json and <planner>/campaign.json ({wall:.0f} s)")
+    return 0
