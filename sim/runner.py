@@ -30,7 +30,7 @@ import numpy as np
 
 from usvlink.config import BoatConfig, ConfigError, EmulatorConfig
 from usvlink.geo import LocalFrame
-from usvlink.hull import hull_hull_clearance, hull_obstacle_clearance
+from usvlink.hull import hull_circumradius, rect_circle_clearance, rect_rect_clearance
 from usvlink.mavlink.wire import LinkAddress, parse_link_url
 
 from sim.faults import FaultSchedule
@@ -41,6 +41,8 @@ SUMMARY_NAME = "emulator-summary.json"
 CONTACTS_NAME = "contacts.jsonl"
 SUMMARY_SCHEMA = "usvlink-emulator-summary/1"
 MAX_WAIT_WALL_S = 0.05
+NEAR_M = 2.0        # pairs whose centre-distance bound is below this get exact clearances every check
+FULL_CHECK_S = 1.0  # and every pair once per sim second, for the minimum clearances
 
 
 @dataclass(frozen=True)
@@ -65,6 +67,8 @@ class Emulator:
         self.hull = hull or BoatConfig()
         self.frame = frame
         self.obstacles = list(obstacles)
+        self._obstacle_centres = np.array([[o.x_m, o.y_m] for o in self.obstacles]) if self.obstacles else None
+        self._obstacle_radii = np.array([o.radius_m for o in self.obstacles]) if self.obstacles else None
         self.out_dir = Path(out_dir) if out_dir else None
         self.duration_s = duration_s
         self.quiet = quiet
@@ -119,6 +123,7 @@ class Emulator:
         self._wall_start = self._wall_anchor
         self.now = 0.0
         self._next_contact = 0.0
+        self._next_full_check = 0.0
         # contacts
         n = len(self.boats)
         self.min_obstacle_clearance = [math.inf] * n
@@ -286,30 +291,44 @@ class Emulator:
     # ------------------------------------------------------------ contacts
 
     def _check_contacts(self, now: float) -> None:
+        """Contacts: exact hull clearances (usvlink.hull) for the pairs a cheap centre-distance bound
+        cannot rule out (< NEAR_M). Minimum clearances: exact for those at every check, and for
+        every pair once per sim second (FULL_CHECK_S), so far pairs cost nothing most of the time."""
         n = len(self.boats)
         if n == 0:
             return
         pos = np.array([[b.hull.x_m, b.hull.y_m] for b in self.boats])
         head = np.array([b.hull.heading_rad for b in self.boats])
         L, W = self.hull.length_m, self.hull.width_m
+        R = hull_circumradius(L, W)
+        full = now >= self._next_full_check
+        if full:
+            self._next_full_check = now + FULL_CHECK_S
         current: dict[tuple, float] = {}
-        if self.obstacles:
-            centres = np.array([[o.x_m, o.y_m] for o in self.obstacles])
-            radii = np.array([o.radius_m for o in self.obstacles])
-            gap = hull_obstacle_clearance(pos, head, L, W, centres, radii)
-            mins = gap.min(axis=1)
-            for i in range(n):
-                self.min_obstacle_clearance[i] = min(self.min_obstacle_clearance[i], float(mins[i]))
+        limit = np.inf if full else NEAR_M
+        if self._obstacle_centres is not None:
+            bound = np.linalg.norm(pos[:, None, :] - self._obstacle_centres[None], axis=-1) \
+                - self._obstacle_radii[None] - R
+            gap = np.full_like(bound, np.inf)  # exact clearances only; +inf where not computed
+            ii, jj = np.nonzero(bound < limit)
+            if len(ii):
+                gap[ii, jj] = rect_circle_clearance(pos[ii], head[ii], L, W, self._obstacle_centres[jj],
+                                                    self._obstacle_radii[jj])
+            self._track_min(self.min_obstacle_clearance, gap.min(axis=1))
             for i, j in zip(*np.nonzero(gap < 0)):
                 current[(int(i), "obstacle", int(j))] = float(gap[i, j])
         if n > 1:
-            gap = hull_hull_clearance(pos, head, L, W)
-            mins = gap.min(axis=1)
-            for i in range(n):
-                self.min_boat_clearance[i] = min(self.min_boat_clearance[i], float(mins[i]))
-            for i, j in zip(*np.nonzero(gap < 0)):
-                if i < j:
-                    current[(int(i), "boat", int(j))] = float(gap[i, j])
+            bound = np.linalg.norm(pos[:, None, :] - pos[None], axis=-1) - 2 * R
+            gap = np.full_like(bound, np.inf)
+            ii, jj = np.nonzero(np.triu(bound < limit, 1))
+            if len(ii):
+                g = rect_rect_clearance(pos[ii], head[ii], pos[jj], head[jj], L, W)
+                gap[ii, jj] = g
+                gap[jj, ii] = g
+            self._track_min(self.min_boat_clearance, gap.min(axis=1))
+            for i, j, g in zip(ii, jj, gap[ii, jj]):
+                if g < 0:
+                    current[(int(i), "boat", int(j))] = float(g)
         for key, g in current.items():
             ev = self._open_contacts.get(key)
             if ev is None:
@@ -326,6 +345,12 @@ class Emulator:
         for key in list(self._open_contacts):
             if key not in current:
                 self._open_contacts.pop(key)["end_t_s"] = round(now, 3)
+
+    @staticmethod
+    def _track_min(store: list[float], mins: np.ndarray) -> None:
+        for i, m in enumerate(mins):
+            if m < store[i]:
+                store[i] = float(m)
 
     def _log_contact(self, ev: dict) -> None:
         if self._contacts_file is not None:

@@ -139,7 +139,8 @@ class Boat:
         self.intervals = dict(DEFAULT_INTERVAL_S)
         self.next_due: dict[int, float] = {}
         self.distance_m = 0.0
-        self.counters = {"position_targets": 0, "targets_ignored": 0, "commands": 0, "unsupported": 0}
+        self.counters = {"position_targets": 0, "targets_ignored": 0, "commands": 0, "unsupported": 0,
+                         "telemetry_skipped": 0}
 
     # ------------------------------------------------------------ time
 
@@ -649,7 +650,10 @@ class Boat:
             if m is not None:
                 self.outbox.append(m)
             due += iv
-            self.next_due[msgid] = due if due > t else t + iv
+            if due <= t:  # the loop fell more than an interval behind: a message was skipped
+                self.counters["telemetry_skipped"] += int((t - due) / iv) + 1
+                due = t + iv
+            self.next_due[msgid] = due
         # a stream switched off must not hold the wake-up time
         for msgid in list(self.next_due):
             if self.intervals.get(msgid, 0) <= 0:

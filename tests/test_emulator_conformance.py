@@ -463,3 +463,85 @@ def test_fixed_output_gets_telemetry_unasked(make):
     assert msgs and msgs[0].get_srcSystem() == 1
     assert addr[1] == port  # sent from the boat's own port, so the ground station can answer it
     s.close()
+
+
+def test_udpin_vessel_link_the_emulator_sends_to_the_service(make):
+    """A fleet link udpin:H:P means the service binds P: the boat sends there and answers on the same socket."""
+    import socket
+
+    svc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    svc.bind(("127.0.0.1", 0))
+    svc.settimeout(3)
+    e = Emulator([ServedBoat(BoatSetup("b1", 1), LinkAddress("udpout", "127.0.0.1", svc.getsockname()[1]))],
+                 FRAME, fast()).start()
+    try:
+        mav = M.MAVLink(None, 255, 190)
+        data, boat_addr = svc.recvfrom(65536)
+        assert mav.parse_buffer(data)[0].get_srcSystem() == 1
+        svc.sendto(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, HOLD, 0, 0, 0, 0, 0).pack(mav),
+                   boat_addr)
+        end = time.monotonic() + 3
+        acked = False
+        while time.monotonic() < end and not acked:
+            data, _ = svc.recvfrom(65536)
+            acked = any(m.get_type() == "COMMAND_ACK" and m.command == M.MAV_CMD_DO_SET_MODE
+                        for m in mav.parse_buffer(data) or [])
+        assert acked
+    finally:
+        e.stop()
+        svc.close()
+
+
+def test_tcpin_vessel_link_the_emulator_connects_and_reconnects(make):
+    """A fleet link tcpin:H:P means the service listens: the boat connects, and again after a drop."""
+    import socket
+
+    srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    srv.settimeout(5)
+    e = Emulator([ServedBoat(BoatSetup("b1", 1), LinkAddress("tcpout", "127.0.0.1", srv.getsockname()[1]))],
+                 FRAME, fast()).start()
+    try:
+        for _ in range(2):
+            conn, _ = srv.accept()
+            conn.settimeout(3)
+            mav = M.MAVLink(None, 255, 190)
+            mav.robust_parsing = True
+            msgs = []
+            while not any(m.get_type() == "HEARTBEAT" for m in msgs):
+                msgs += mav.parse_buffer(conn.recv(65536)) or []
+            conn.close()  # the boat reconnects within a second or so
+    finally:
+        e.stop()
+        srv.close()
+
+
+def test_signing_key_from_config_file(tmp_path):
+    from types import SimpleNamespace
+
+    import yaml
+
+    from sim.cli import build
+
+    key_file = tmp_path / "key.hex"
+    key_file.write_text(KEY.hex() + "\n")
+    port = free_port()
+    cfg = {"fleet": "t", "vessels": [{"id": "a", "link": f"udpout:127.0.0.1:{port}", "sysid": 1}],
+           "mission": {"goal": {"x_m": 1.0, "y_m": 0.0}},
+           "limits": {"leader_speed_mps": 1.0, "follower_max_speed_mps": 1.5, "max_turn_rate_dps": 30.0},
+           "mavlink": {"signing_key_file": str(key_file)}, "emulator": {"speedup": 10.0}}
+    (tmp_path / "f.yaml").write_text(yaml.safe_dump(cfg))
+    args = SimpleNamespace(config=str(tmp_path / "f.yaml"), boats=None, base_port=0, home="-35,149", tcp=False,
+                           speedup=None, out=None, control_port=None, duration=None, quiet=True, output=None)
+    e = build(args)
+    try:
+        assert e.links[0].signing and e.links[0].mav.signing.secret_key == KEY
+    finally:
+        e.finish()
+    key_file.write_bytes(b"short")
+    from usvlink.config import ConfigError
+
+    with pytest.raises(ConfigError) as err:
+        build(args)
+    assert err.value.path == "mavlink.signing_key_file"

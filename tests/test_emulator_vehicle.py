@@ -328,3 +328,23 @@ def test_wp_speed_param_set_changes_cruise():
     b.receive(g.target(3580, round(lat), round(lon)), b.t)
     run(b, 10.0)
     assert b.hull.speed_mps == pytest.approx(1.0, abs=0.05)
+
+
+def test_gps_noise_scatters_reports_around_the_hull():
+    emu = EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0, gps_noise_m=1.0)
+    b = ready_boat(emu, armed=False, mode=None)
+    pts = [b.reported_xy() for _ in range(400)]
+    xs = [p[0] for p in pts]
+    mean = sum(xs) / len(xs)
+    sd = math.sqrt(sum((x - mean) ** 2 for x in xs) / len(xs))
+    assert abs(mean) < 0.2 and 0.8 < sd < 1.2
+    assert (b.hull.x_m, b.hull.y_m) == (0.0, 0.0)
+
+
+def test_wind_drifts_by_windage():
+    emu = EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0,
+                         drift=DriftConfig(wind_north_mps=10.0, windage=0.05))
+    b = ready_boat(emu, mode=HOLD)
+    y0 = b.hull.y_m
+    run(b, 10.0)
+    assert b.hull.y_m - y0 == pytest.approx(5.0, rel=0.01)
