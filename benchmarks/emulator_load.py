@@ -23,35 +23,14 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tests"))
 
+from conftest import free_port_block  # noqa: E402  (the tests' loopback port helper)
 from usvlink.mavlink.wire import mavlink as M, new_mav  # noqa: E402
 
 GPI, ATT = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ATTITUDE
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 CORES = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [0]
-
-
-def free_base(n: int) -> int:
-    for _ in range(100):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        base = s.getsockname()[1]
-        s.close()
-        if base + n > 65000:
-            continue
-        socks = []
-        try:
-            for i in range(n):
-                t = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(t)
-                t.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for t in socks:
-                t.close()
-    raise RuntimeError("no free port block")
 
 
 def cpu_seconds(pid: int) -> float:
@@ -189,7 +168,7 @@ def progress(text: str) -> None:
 
 
 def real_time_load(n: int, seconds: float, windows: int) -> dict:
-    base, cport = free_base(n), free_base(1)
+    base, cport = free_port_block(n), free_port_block(1)
     proc = start_emulator(n, base, 1.0, cport)
     fleet = None
     try:
@@ -218,7 +197,7 @@ def real_time_load(n: int, seconds: float, windows: int) -> dict:
 
 def max_speedup(n: int, seconds: float, ladder: list[float]) -> dict:
     """Raise the speed-up at runtime until 6 boats no longer get every 10 Hz message per sim second."""
-    base, cport = free_base(n), free_base(1)
+    base, cport = free_port_block(n), free_port_block(1)
     proc = start_emulator(n, base, 1.0, cport)
     fleet = None
     results = []

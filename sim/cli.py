@@ -13,7 +13,7 @@ import math
 import signal
 import sys
 
-from usvlink.config import BoatConfig, ConfigError, EmulatorConfig, FleetConfig, load_fleet
+from usvlink.config import BoatConfig, ConfigError, EmulatorConfig, FleetConfig, fixed_output_address, load_fleet
 from usvlink.geo import LocalFrame
 from usvlink.mavlink.wire import LinkAddress, parse_link_url
 
@@ -97,10 +97,15 @@ def build(args) -> Emulator:
         if not (args.speedup > 0 and math.isfinite(args.speedup)):
             raise ConfigError("--speedup", f"must be > 0, got {args.speedup}")
         emu = dataclasses.replace(emu, speedup=float(args.speedup))
+    for url in args.output or []:
+        try:
+            fixed_output_address(url)
+        except ValueError as e:
+            raise ConfigError("--output", str(e)) from None
+    emu = dataclasses.replace(emu, outputs=emu.outputs + tuple(args.output or ()))
     key = read_key_file(key_file, key_field) if key_file else None
     return Emulator(boats, frame, emu, hull, obstacles, key=key, out_dir=args.out,
-                    control_port=args.control_port, duration_s=args.duration, quiet=args.quiet,
-                    extra_outputs=args.output or [])
+                    control_port=args.control_port, duration_s=args.duration, quiet=args.quiet)
 
 
 def main(args) -> int:

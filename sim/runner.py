@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from usvlink.config import BoatConfig, ConfigError, EmulatorConfig
+from usvlink.config import BoatConfig, ConfigError, EmulatorConfig, fixed_output_address
 from usvlink.geo import LocalFrame
 from usvlink.hull import hull_circumradius, rect_circle_clearance, rect_rect_clearance
-from usvlink.mavlink.wire import LinkAddress, parse_link_url
+from usvlink.mavlink.wire import LinkAddress
 
 from sim.faults import FaultSchedule
 from sim.mavlink_io import BoatLink
@@ -62,7 +62,7 @@ class Emulator:
     def __init__(self, boats: list[ServedBoat], frame: LocalFrame, emu: EmulatorConfig | None = None,
                  hull: BoatConfig | None = None, obstacles: list[ObstacleTruth] = (),
                  key: bytes | None = None, out_dir: str | Path | None = None, control_port: int | None = None,
-                 duration_s: float | None = None, quiet: bool = True, extra_outputs: list[str] = ()):
+                 duration_s: float | None = None, quiet: bool = True):
         self.emu = emu or EmulatorConfig()
         self.hull = hull or BoatConfig()
         self.frame = frame
@@ -74,15 +74,7 @@ class Emulator:
         self.quiet = quiet
         self.speedup = self.emu.speedup
         self.schedule = FaultSchedule(self.emu.faults, [b.setup.vessel_id for b in boats])
-        outputs = []
-        for i, url in enumerate(list(self.emu.outputs) + list(extra_outputs)):
-            try:
-                a = parse_link_url(url)
-            except ValueError as e:
-                raise ConfigError(f"emulator.outputs[{i}]", str(e)) from None
-            if a.kind != "udpout":
-                raise ConfigError(f"emulator.outputs[{i}]", "fixed outputs are udpout:HOST:PORT")
-            outputs.append((a.host, a.port))
+        outputs = [(a.host, a.port) for a in map(fixed_output_address, self.emu.outputs)]  # validated by the config
         self.boats: list[Boat] = []
         self.links: list[BoatLink] = []
         rng = random.Random(self.emu.seed)

@@ -554,14 +554,20 @@ class EmulatorConfig:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                     raise ConfigError(f"{p}params.{k}", f"expected a number, got {v!r}")
         for i, url in enumerate(self.outputs):
-            from usvlink.mavlink.wire import parse_link_url
-
             try:
-                a = parse_link_url(url)
+                fixed_output_address(url)
             except ValueError as e:
                 raise ConfigError(f"{p}outputs[{i}]", str(e)) from None
-            if a.kind != "udpout":
-                raise ConfigError(f"{p}outputs[{i}]", "fixed outputs are udpout:HOST:PORT")
+
+
+def fixed_output_address(url: str):
+    """An emulator's fixed output (udpout:HOST:PORT) as a LinkAddress; ValueError otherwise."""
+    from usvlink.mavlink.wire import parse_link_url
+
+    a = parse_link_url(url)
+    if a.kind != "udpout":
+        raise ValueError("fixed outputs are udpout:HOST:PORT")
+    return a
 
 
 @dataclass(frozen=True)
