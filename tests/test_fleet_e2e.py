@@ -136,7 +136,8 @@ def test_two_processes_one_formation_with_injected_obstacle_and_takeover(tmp_pat
                                    "--zenoh-listen", port_b, "--zenoh-connect", port_a],
                              stderr=open(tmp_path / "b.err", "w"))
         procs.append(b)
-        # when the leader is ~15 m out, a rock appears 20 m ahead of it on the bus, for 3 s (30 vessel s)
+        # when the leader is ~5 m out, a rock is published 40 m ahead of it (the CLI takes ~1 s = 15 m to start),
+        # for 3 s (30 vessel s)
         deadline = time.monotonic() + 60
         while True:
             assert time.monotonic() < deadline, "leader never got under way"
@@ -144,11 +145,11 @@ def test_two_processes_one_formation_with_injected_obstacle_and_takeover(tmp_pat
                 st = json.loads((tmp_path / "a.status").read_text())
             except (OSError, ValueError):
                 st = {}
-            if st.get("leader_to_goal_m") is not None and st["leader_to_goal_m"] < 75:
+            if st.get("leader_to_goal_m") is not None and st["leader_to_goal_m"] < 85:
                 break
             time.sleep(0.02)
         frame = LocalFrame.from_degrees(cfg.origin.lat_deg, cfg.origin.lon_deg)
-        lat, lon = frame.to_global(35.0, 0.0)
+        lat, lon = frame.to_global(45.0, 0.0)
         t_cli = time.time()
         inj = subprocess.run(PY + ["obstacle", "add", "--config", str(cfg_path), "--lat", f"{lat * 1e-7:.8f}",
                                    "--lon", f"{lon * 1e-7:.8f}", "--radius-m", "3", "--ttl-s", "3", "--id", "rock",
@@ -175,13 +176,13 @@ def test_two_processes_one_formation_with_injected_obstacle_and_takeover(tmp_pat
     # the injected rock: in both planners within the CLI's run, avoided, gone after its TTL
     for steps in (sa, sb):
         with_rock = [s for s, obs in zip(steps, obstacles_per_step(steps))
-                     if any(abs(o[0] - 35) < 0.1 and abs(o[1]) < 0.1 and o[2] == 3 for o in obs)]
+                     if any(abs(o[0] - 45) < 0.1 and abs(o[1]) < 0.1 and o[2] == 3 for o in obs)]
         assert with_rock, "the injected obstacle never reached the planner"
         first, last = with_rock[0]["wall_unix"], with_rock[-1]["wall_unix"]
         assert t_cli <= first <= t_cli_end + 0.05, (t_cli, first, t_cli_end)
         assert 2.5 < last - first < 3.3, (first, last)
         assert steps[-1]["wall_unix"] > last + 0.5  # it expired while the run went on
-        rock_clear = min(math.hypot(s["positions"][k][0] - 35, s["positions"][k][1]) - 3
+        rock_clear = min(math.hypot(s["positions"][k][0] - 45, s["positions"][k][1]) - 3
                          for s in with_rock for k in range(6) if s["positions"][k][0] is not None)
         assert rock_clear > 0.4, rock_clear  # while it was there, no boat centre came within half a hull of it
 

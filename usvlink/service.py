@@ -57,6 +57,7 @@ MODE_RETRY_S = 1.0        # vessel seconds between GUIDED requests until the hea
 STATION_RESEND_S = 1.0    # vessel seconds between station-keeping position targets
 STOP_DEADLINE_S = 1.2     # wall seconds to wait for HOLD acknowledgements at shutdown
 PROGRESS_EVERY_S = 1.0    # wall seconds between progress lines
+MIN_TICK_SPACING = 0.25   # periods: a late telemetry burst followed by an on-time one does not wait long
 
 
 def fleet_params(cfg: FleetConfig):
@@ -94,6 +95,7 @@ class Vessel:
     station_xy: Optional[tuple[float, float]] = None
     next_station_vt: float = -math.inf
     last_command: Optional[list] = None
+    next_poll: float = -math.inf  # monotonic: when its link next has timed work
 
     @property
     def uncommandable(self) -> bool:
@@ -106,6 +108,7 @@ class Summary:
     latencies_ms: list = field(default_factory=list)  # trigger datagram arrival -> last command sent
     ages_ms: list = field(default_factory=list)       # every commanded vessel's telemetry age at command time
     step_ms: list = field(default_factory=list)
+    deadline_ticks: int = 0  # ticks not caused by fresh telemetry (a late or silent vessel)
     events: list = field(default_factory=list)
 
 
@@ -151,6 +154,8 @@ class FleetService:
         self._last_obstacles = None
         self._pending_events: list = []
         self._bus_obstacles: set = set()
+        self._tick_latency_ms: Optional[float] = None
+        self._trigger = "none"
         self._wake_r, self._wake_w = os.pipe()  # a signal handler wakes the select loop through it
         os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
@@ -382,8 +387,11 @@ class FleetService:
 
     # ------------------------------------------------------------ one control tick
 
-    def tick(self, now: float, snap) -> None:
+    def tick(self, now: float, snap, trigger: str = "telemetry") -> None:
+        """One control tick; ``trigger`` is "telemetry" (every steered vessel reported a new
+        position) or "deadline" (1.5 periods passed without that)."""
         self.tick_i += 1
+        self._trigger = trigger
         self.summary.ticks += 1
         goals = self.goals()
         rows, lost = self._row_inputs(now, snap)
@@ -439,9 +447,13 @@ class FleetService:
             v.was_row = v in rows
         sent = time.perf_counter()
         step_ms = (sent - t_start) * 1000
-        if trigger_rx is not None and commands:
+        self._tick_latency_ms = None
+        if trigger == "deadline":
+            self.summary.deadline_ticks += 1
+        elif trigger_rx is not None and commands:  # the latency of commands a datagram caused
             done = time.monotonic()
-            self.summary.latencies_ms.append((done - trigger_rx) * 1000)
+            self._tick_latency_ms = round((done - trigger_rx) * 1000, 3)
+            self.summary.latencies_ms.append(self._tick_latency_ms)
             for v in rows:
                 if v.own:
                     self.summary.ages_ms.append((done - v.link.telemetry.rx_monotonic) * 1000)
@@ -602,6 +614,7 @@ class FleetService:
             obstacles=rows_now if changed else None,
             goal=[round(float(goal[0]), 3), round(float(goal[1]), 3)], goal_index=self.goal_index,
             phase=self.phase, commands=commands, status=status, modes=modes, wall_unix=round(time.time(), 4),
+            trigger=self._trigger, latency_ms=self._tick_latency_ms, step_ms=round(self.summary.step_ms[-1], 3) if result else None,
             events=self._pending_events)
         self._pending_events = []
         self.log.write(rec)
@@ -615,7 +628,7 @@ class FleetService:
         s = self.summary
         out = {
             "fleet": self.cfg.fleet, "vessels": [v.id for v in self.own], "speedup": self.speedup,
-            "ticks": s.ticks, "wall_s": round(wall, 3), "vessel_s": round(self.vs(time.monotonic()), 3),
+            "ticks": s.ticks, "deadline_ticks": s.deadline_ticks, "wall_s": round(wall, 3), "vessel_s": round(self.vs(time.monotonic()), 3),
             "cpu_s": round(ru.ru_utime + ru.ru_stime, 3),
             "latency_ms": {"p50": pct(s.latencies_ms, 50), "p99": pct(s.latencies_ms, 99),
                            "max": pct(s.latencies_ms, 100), "n": len(s.latencies_ms)},
@@ -690,10 +703,12 @@ class FleetService:
         snap = None
         while self.stop_reason is None:
             now = time.monotonic()
-            if self.bus is not None:
+            if self.bus is not None and not ready:
                 snap = self.bus.poll(now)
             for v in self.own:
-                v.link.poll(now)
+                if now >= v.next_poll:  # heartbeat, retries: only when due (cheap loop turns)
+                    v.link.poll(now)
+                    v.next_poll = min(v.link.next_deadline(now), now + 0.05)
                 if not ready or v.phase in ("waiting", "arming", "to-guided"):
                     self._startup_step(v, now)
             if not ready:
@@ -714,9 +729,12 @@ class FleetService:
                 due = self.last_tick + 1.5 * self.period_vs / self.speedup
                 steer = [v for v in self.own if v.phase in ("active", "station") and v.link.is_fresh(now)]
                 all_new = steer and all(v.link.telemetry.rx_monotonic > self.last_tick for v in steer)
-                if now >= due or (all_new and now >= self.last_tick + 0.5 * self.period_vs / self.speedup):
+                early = all_new and now >= self.last_tick + MIN_TICK_SPACING * self.period_vs / self.speedup
+                if early or now >= due:
                     self.last_tick = now
-                    self.tick(now, snap)
+                    if self.bus is not None:  # obstacles and peers as of now: they reach this very tick
+                        snap = self.bus.poll(now)
+                    self.tick(now, snap, "telemetry" if all_new else "deadline")
                     if self.exit_at_goal and self.station_settled(now):
                         self.stop_reason = "at goal"
                         break
@@ -726,7 +744,7 @@ class FleetService:
             self._progress(now)
             until = now + 0.05
             for v in self.own:
-                until = min(until, v.link.next_deadline(now))
+                until = min(until, v.next_poll)
             if ready:
                 until = min(until, self.last_tick + 1.5 * self.period_vs / self.speedup)
             self._wait_and_read(until)
