@@ -103,11 +103,12 @@ def test_demo_cleans_up_when_interrupted(tmp_path):
 
 
 def split_config(tmp_path: Path) -> Path:
-    """configs/fleet.yaml with free ports, a straight run east, no static obstacles,
+    """configs/fleet.yaml with free ports, a straight run east through two waypoints, no static obstacles,
     and the operator taking usv5 over (HOLD) at t = 25 s."""
     cfg_path = demo_config(embedded_config_path("fleet.yaml"), tmp_path / "fleet.yaml")
     data = yaml.safe_load(cfg_path.read_text())
-    data["mission"]["goal"] = {"x_m": 90.0, "y_m": 0.0}
+    data["mission"].pop("goal")
+    data["mission"]["waypoints"] = [{"x_m": 60.0, "y_m": 0.0}, {"x_m": 90.0, "y_m": 0.0}]
     data["obstacles"] = []
     data.setdefault("emulator", {})["faults"] = [{"kind": "takeover", "at_s": 25.0, "vessels": ["usv5"],
                                                   "mode": "HOLD"}]
@@ -172,6 +173,13 @@ def test_two_processes_one_formation_with_injected_obstacle_and_takeover(tmp_pat
     underway_b = [s for s in sb if s["phase"] == "underway"]
     assert len(underway_b) > 200 and sum(s["status"]["usv0"] == "row" for s in underway_b) > 0.95 * len(underway_b)
     assert sum(s["status"]["usv2"] == "row" for s in sa if s["phase"] == "underway") > 200  # and A sees B's boats
+
+    # waypoints goal by goal: A advances, B follows the formation's goal index
+    for steps in (sa, sb):
+        idx = [s["goal_index"] for s in steps if s["phase"] == "underway"]
+        assert idx[0] == 0 and idx[-1] == 1 and idx == sorted(idx)
+        assert {tuple(s["goal"]) for s in steps} == {(60.0, 0.0), (90.0, 0.0)}
+    assert any("waypoint 1 of 2 reached" in e["event"] for s in sa for e in s["events"])
 
     # the injected rock: in both planners within the CLI's run, avoided, gone after its TTL
     for steps in (sa, sb):

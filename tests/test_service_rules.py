@@ -155,3 +155,31 @@ def test_operator_rules_against_scripted_boats(tmp_path):
     assert any(abs(o[0] - x1) < 0.5 and abs(o[1] - y1) < 0.5 for o in obstacles)
     assert any(s["status"]["usv2"] == "stale" for s in steps)
     assert all("usv2" not in s["commands"] for s in steps if s["status"]["usv2"] == "stale")
+
+
+def test_station_keeping_loiter_at_the_goal(tmp_path):
+    """At the final goal with station_keeping: loiter, every boat is put in LOITER (our own hand: not
+    hands-off); --exit-at-goal then stops the service, which puts them in HOLD."""
+    base = free_port_block(2)
+    data = yaml.safe_load(open(fleet_yaml(tmp_path, base)))
+    data["vessels"] = data["vessels"][:2]
+    data["mission"] = {"goal": {"x_m": 4.0, "y_m": 0.0}, "station_keeping": "loiter", "arrival_radius_m": 1.0}
+    cfg = tmp_path / "loiter.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0).start(), ScriptedBoat(base + 1, 2, 0, 4, refuse_arms=0).start()]
+    try:
+        r = subprocess.run([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(cfg), "--out",
+                            str(tmp_path / "run"), "--exit-at-goal", "--quiet"], capture_output=True, text=True,
+                           timeout=60, cwd=REPO)
+    finally:
+        for b in boats:
+            b.stop()
+    assert r.returncode == 0, r.stderr
+    for b in boats:
+        modes = [int(m.param2) for m in b.received("COMMAND_LONG") if m.command == MAV_CMD_DO_SET_MODE]
+        assert modes[-2:] == [5, HOLD], modes  # LOITER at the goal, HOLD at the stop
+        assert b.received("SET_POSITION_TARGET_GLOBAL_INT")
+    assert boats[0].x > 2.5  # the leader did drive towards the goal
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["at_goal"] and summary["stop_reason"] == "at goal"
+    assert all(v["phase"] == "station" for v in summary["links"].values())

@@ -82,6 +82,7 @@ class Vessel:
     phase: str = "waiting"  # waiting, arming, to-guided, active, station, hands-off
     hands_off_reason: str = ""
     expected_mode: Optional[int] = None  # the mode we put it in (hands-off when it leaves it)
+    leaving_mode: Optional[int] = None  # the mode we are taking it out of, until the heartbeat confirms
     commanded: bool = False  # we changed its mode or sent it targets: HOLD at shutdown
     next_arm_vt: float = -math.inf
     next_mode_vt: float = -math.inf
@@ -220,6 +221,10 @@ class FleetService:
     def _check_mode(self, v: Vessel, now: float) -> None:
         """Hands-off when a vessel we steer leaves the mode we put it in (someone else's hand)."""
         if v.phase in ("active", "station") and v.link.heartbeat is not None:
+            if v.link.custom_mode == v.expected_mode:
+                v.leaving_mode = None  # our own mode change is confirmed
+            elif v.link.custom_mode == v.leaving_mode:
+                return  # we asked for another mode; its heartbeat has not caught up yet
             if v.link.custom_mode != v.expected_mode or not v.link.armed:
                 got = v.link.mode_name + ("" if v.link.armed else ", disarmed")
                 self.hands_off(v, now, f"left {MODE_NAMES.get(v.expected_mode, v.expected_mode)} by another hand ({got})")
@@ -508,6 +513,7 @@ class FleetService:
             elif v.phase == "active":
                 target = LOITER if mode == "loiter" else HOLD
                 v.link.set_mode(target, now)
+                v.leaving_mode = v.expected_mode
                 v.expected_mode = target
                 v.phase = "station"
                 commands[v.id] = ["mode", MODE_NAMES[target]]
