@@ -28,7 +28,7 @@ from typing import Callable, Optional
 from usvlink.config import MavlinkConfig, VesselConfig
 from usvlink.geo import LocalFrame, compass_to_enu_rad, hdg_cdeg_to_enu_rad, ned_to_enu
 from usvlink.mavlink.transport import Transport, open_transport
-from usvlink.mavlink.wire import FrameParser, mavlink, new_mav
+from usvlink.mavlink.wire import FrameParser, mavlink, new_mav, read_signing_key, signing_timestamp  # noqa: F401
 
 # ArduRover custom modes (mode_table in Rover/mode.h)
 ROVER_MODES = {
@@ -45,29 +45,9 @@ AUTOPILOT_COMPONENT = 1
 TYPE_MASK_VELOCITY = 3559  # vx, vy only: course atan2(vy, vx), speed |v|; times out after GUID_TIMEOUT
 TYPE_MASK_POSITION = 3580  # lat, lon only: drive there at WP_SPEED, then hold; never times out
 FORCE_ARM_MAGIC = 21196
-SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01, the MAVLink 2 signing epoch
 
 MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 MAV_RESULT_IN_PROGRESS = getattr(mavlink, "MAV_RESULT_IN_PROGRESS", 5)
-
-
-def signing_timestamp(unix_s: float) -> int:
-    """The 48-bit signing timestamp: 10 microsecond units since 2015-01-01."""
-    return int(max(unix_s - SIGNING_EPOCH_UNIX, 0) * 100_000) & ((1 << 48) - 1)
-
-
-def read_signing_key(path: str | Path) -> bytes:
-    """A 32-byte key from a file: raw bytes, or 64 hex digits (whitespace ignored)."""
-    data = Path(path).read_bytes()
-    text = data.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(data) == 32:
-        return data
-    raise ValueError("a signing key file holds 32 raw bytes or 64 hex digits")
 
 
 @dataclass

@@ -42,7 +42,29 @@ class Transport:
         self.recv_errors = 0
 
 
-class UdpOutTransport(Transport):
+class _UdpTransport(Transport):
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def _recv_one(self) -> bytes:
+        raise NotImplementedError
+
+    def recv(self) -> list[bytes]:
+        out = []
+        while True:
+            try:
+                out.append(self._recv_one())
+            except BlockingIOError:
+                return out
+            except OSError:  # ICMP port unreachable: the boat is not there (yet)
+                self.recv_errors += 1
+                return out
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class UdpOutTransport(_UdpTransport):
     """Send to HOST:PORT; accept answers from that address only (a connected socket)."""
 
     def __init__(self, addr: LinkAddress):
@@ -52,19 +74,8 @@ class UdpOutTransport(Transport):
         self.sock.setblocking(False)
         self.sock.connect((socket.gethostbyname(addr.host), addr.port))
 
-    def fileno(self) -> int:
-        return self.sock.fileno()
-
-    def recv(self) -> list[bytes]:
-        out = []
-        while True:
-            try:
-                out.append(self.sock.recv(_RECV_SIZE))
-            except BlockingIOError:
-                return out
-            except OSError:  # ICMP port unreachable: the boat is not there (yet)
-                self.recv_errors += 1
-                return out
+    def _recv_one(self) -> bytes:
+        return self.sock.recv(_RECV_SIZE)
 
     def send(self, data: bytes) -> bool:
         try:
@@ -74,11 +85,8 @@ class UdpOutTransport(Transport):
             self.send_errors += 1
             return False
 
-    def close(self) -> None:
-        self.sock.close()
 
-
-class UdpInTransport(Transport):
+class UdpInTransport(_UdpTransport):
     """Bind HOST:PORT; answer the most recent sender (as pymavlink's udpin does)."""
 
     def __init__(self, addr: LinkAddress):
@@ -90,21 +98,9 @@ class UdpInTransport(Transport):
         self.sock.bind((addr.host, addr.port))
         self.peer = None
 
-    def fileno(self) -> int:
-        return self.sock.fileno()
-
-    def recv(self) -> list[bytes]:
-        out = []
-        while True:
-            try:
-                data, peer = self.sock.recvfrom(_RECV_SIZE)
-            except BlockingIOError:
-                return out
-            except OSError:
-                self.recv_errors += 1
-                return out
-            self.peer = peer
-            out.append(data)
+    def _recv_one(self) -> bytes:
+        data, self.peer = self.sock.recvfrom(_RECV_SIZE)
+        return data
 
     def send(self, data: bytes) -> bool:
         if self.peer is None:
@@ -116,9 +112,6 @@ class UdpInTransport(Transport):
         except OSError:
             self.send_errors += 1
             return False
-
-    def close(self) -> None:
-        self.sock.close()
 
 
 class _StreamTransport(Transport):

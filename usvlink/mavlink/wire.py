@@ -15,7 +15,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 mavutil.set_dialect("ardupilotmega")
 
-__all__ = ["mavlink", "mavutil", "FrameParser", "new_mav", "LinkAddress", "parse_link_url"]
+__all__ = ["mavlink", "mavutil", "FrameParser", "new_mav", "LinkAddress", "parse_link_url", "read_signing_key",
+           "signing_timestamp", "SIGNING_EPOCH_UNIX"]
 
 
 def new_mav(src_system: int, src_component: int) -> "mavlink.MAVLink":
@@ -161,3 +162,30 @@ def _serial(device: str, baud: str) -> LinkAddress:
     if not device:
         raise ValueError("serial link needs a device")
     return LinkAddress("serial", device=device, baud=b)
+
+
+# ---------------------------------------------------------------- MAVLink 2 signing (shared by the service and the emulator)
+
+SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01, the MAVLink 2 signing epoch
+
+
+def signing_timestamp(unix_s: float) -> int:
+    """The 48-bit signing timestamp: 10 microsecond units since 2015-01-01."""
+    return int(max(unix_s - SIGNING_EPOCH_UNIX, 0) * 100_000) & ((1 << 48) - 1)
+
+
+def read_signing_key(path) -> bytes:
+    """A 32-byte key from a file: raw bytes, or 64 hex digits (whitespace ignored).
+    Raises OSError if unreadable, ValueError if it is not a key."""
+    from pathlib import Path
+
+    data = Path(path).read_bytes()
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(data) == 32:
+        return data
+    raise ValueError("a signing key file holds 32 raw bytes or 64 hex digits")
