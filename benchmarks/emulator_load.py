@@ -121,14 +121,15 @@ def pin_client() -> None:
         pass
 
 
-def start_emulator(n: int, base: int, speedup: float, control_port: int) -> subprocess.Popen:
+def start_emulator(n: int, base: int, speedup: float, control_port: int, pin: bool) -> subprocess.Popen:
     proc = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "emulate", "--boats", str(n), "--base-port",
                              str(base), "--speedup", str(speedup), "--quiet", "--control-port", str(control_port)],
                             cwd=REPO, stderr=subprocess.PIPE)
-    try:
-        os.sched_setaffinity(proc.pid, {CORES[-1]})  # one core, not the client's
-    except (AttributeError, OSError):
-        pass
+    if pin:
+        try:
+            os.sched_setaffinity(proc.pid, {CORES[-1]})  # one core, not the client's
+        except (AttributeError, OSError):
+            pass
     return proc
 
 
@@ -169,7 +170,7 @@ def progress(text: str) -> None:
 
 def real_time_load(n: int, seconds: float, windows: int) -> dict:
     base, cport = free_port_block(n), free_port_block(1)
-    proc = start_emulator(n, base, 1.0, cport)
+    proc = start_emulator(n, base, 1.0, cport, pin=True)
     fleet = None
     try:
         wait_ready(cport, n)
@@ -195,10 +196,12 @@ def real_time_load(n: int, seconds: float, windows: int) -> dict:
         stop(proc)
 
 
-def max_speedup(n: int, seconds: float, ladder: list[float]) -> dict:
-    """Raise the speed-up at runtime until 6 boats no longer get every 10 Hz message per sim second."""
+def max_speedup(n: int, seconds: float, ladder: list[float], pin: bool) -> dict:
+    """Raise the speed-up at runtime until 6 boats no longer get it: sim time must run at >= 95 % of
+    the asked factor (a loop that falls behind slows the sim clock, as SITL does) with every 10 Hz
+    message there in sim time."""
     base, cport = free_port_block(n), free_port_block(1)
-    proc = start_emulator(n, base, 1.0, cport)
+    proc = start_emulator(n, base, 1.0, cport, pin)
     fleet = None
     results = []
     best = None
@@ -228,11 +231,11 @@ def max_speedup(n: int, seconds: float, ladder: list[float]) -> dict:
             row = {"speedup": s, "gpi_hz_sim_median": statistics.median(hz), "sim_s_per_wall_s": sim_rate,
                    "cpu_percent": 100.0 * (c1 - c0) / (t1 - t0), "skipped_by_emulator": skipped}
             results.append(row)
-            ok = row["gpi_hz_sim_median"] >= 9.5 and row["sim_s_per_wall_s"] >= 0.9 * s
+            ok = row["gpi_hz_sim_median"] >= 9.5 and row["sim_s_per_wall_s"] >= 0.95 * s
             if not ok:
                 break
             best = s
-        return {"boats": n, "max_sustained_speedup": best, "ladder": results, "window_s": seconds}
+        return {"boats": n, "max_sustained_speedup": best, "ladder": results, "window_s": seconds, "pinned": pin}
     finally:
         if fleet:
             fleet.close()
@@ -246,11 +249,14 @@ def main() -> int:
     ap.add_argument("--windows", type=int, default=3)
     ap.add_argument("--speedup-boats", type=int, default=6)
     ap.add_argument("--ladder", default="5,10,20,50,100,150,200,300,500")
+    ap.add_argument("--pin-speedup", action="store_true",
+                    help="pin the emulator to one core for the speed-up ladder too (default: the OS schedules it)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     pin_client()
     load = real_time_load(a.boats, a.seconds, a.windows)
-    speed = max_speedup(a.speedup_boats, max(2.0, a.seconds / 2), [float(x) for x in a.ladder.split(",")])
+    speed = max_speedup(a.speedup_boats, max(2.0, a.seconds / 2), [float(x) for x in a.ladder.split(",")],
+                        a.pin_speedup)
     print(file=sys.stderr)
     out = {"real_time": load, "speedup": speed}
     if a.json:
@@ -260,7 +266,9 @@ def main() -> int:
         print(f"  emulator CPU (median of {load['windows']} x {load['window_s']:g} s): "
               f"{load['cpu_percent_total_median']:.1f} % of a core = {load['cpu_percent_per_boat_median']:.3f} % per boat")
         print(f"  stream rate per boat (median): {load['stream_hz_per_boat_median']:.2f} Hz")
-        print(f"speed-up, {speed['boats']} boats at 10 Hz (sim time): highest sustained x{speed['max_sustained_speedup']}")
+        print(f"speed-up, {speed['boats']} boats at 10 Hz (sim time){' pinned' if speed['pinned'] else ''}: "
+              f"highest sustained (>= 95 % of messages) x{speed['max_sustained_speedup']}")
+        print(f"  machine load average at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
         for row in speed["ladder"]:
             print(f"  x{row['speedup']:<5g} GPI {row['gpi_hz_sim_median']:5.2f} Hz sim, "
                   f"sim/wall {row['sim_s_per_wall_s']:7.1f}, CPU {row['cpu_percent']:5.1f} %, "

@@ -1,8 +1,11 @@
 """The emulator process: every boat in one event loop on one sim clock.
 
-Sim time = speed-up x wall time since start (the speed-up can change at
-runtime; the clock is re-anchored so sim time never jumps). Every boat's
-timeouts, telemetry rates and time_boot_ms run on it. The config's obstacles
+Sim time advances by speed-up x the wall time of each loop iteration, but by
+at most MAX_SIM_STEP_S per iteration: like SITL's --speedup, the factor is a
+ceiling, and a loop that wakes late (a busy host) slows the sim clock instead
+of skipping telemetry or stretching timeouts. The slip is counted. Every
+boat's timeouts, telemetry rates and time_boot_ms run on this clock; the
+speed-up can change at runtime. The config's obstacles
 are ground truth: hull contacts with obstacles and between boats are checked
 at ``contact_check_hz`` sim, logged as they start, and summarised at exit.
 
@@ -40,7 +43,9 @@ from sim.vehicle import Boat, BoatSetup
 SUMMARY_NAME = "emulator-summary.json"
 CONTACTS_NAME = "contacts.jsonl"
 SUMMARY_SCHEMA = "usvlink-emulator-summary/1"
-MAX_WAIT_WALL_S = 0.05
+MAX_WAIT_WALL_S = 0.02
+MAX_SIM_STEP_S = 0.09  # how late (sim s) an iteration may wake before the clock slips: under a 10 Hz period,
+#                        so a 10 Hz stream is never skipped (faster streams may be, at high speed-ups)
 NEAR_M = 2.0        # pairs whose centre-distance bound is below this get exact clearances every check
 FULL_CHECK_S = 1.0  # and every pair once per sim second, for the minimum clearances
 
@@ -110,9 +115,10 @@ class Emulator:
         self.lock = threading.RLock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._sim_anchor = 0.0
-        self._wall_anchor = time.monotonic()
-        self._wall_start = self._wall_anchor
+        self._sim = 0.0
+        self._last_wall = time.monotonic()
+        self._wall_start = self._last_wall
+        self.clock_slip_s = 0.0  # sim time not run because the loop woke late
         self.now = 0.0
         self._next_contact = 0.0
         self._next_full_check = 0.0
@@ -130,14 +136,26 @@ class Emulator:
     # ------------------------------------------------------------ clock and control
 
     def sim_time(self) -> float:
-        return self._sim_anchor + (time.monotonic() - self._wall_anchor) * self.speedup
+        """The sim time now (read-only: the loop owns the clock)."""
+        return self._sim + (time.monotonic() - self._last_wall) * self.speedup
+
+    def _advance_clock(self, planned_s: float = 0.0) -> float:
+        """Advance by speed-up x wall time, but by no more than the planned sleep plus MAX_SIM_STEP_S."""
+        wall = time.monotonic()
+        dt = (wall - self._last_wall) * self.speedup
+        self._last_wall = wall
+        limit = max(planned_s, 0.0) + MAX_SIM_STEP_S
+        if dt > limit:
+            self.clock_slip_s += dt - limit
+            dt = limit
+        self._sim += dt
+        return self._sim
 
     def set_speedup(self, speedup: float) -> None:
         if not (speedup > 0 and math.isfinite(speedup)):
             raise ValueError("speed-up must be > 0")
         with self.lock:
-            self._sim_anchor = self.sim_time()
-            self._wall_anchor = time.monotonic()
+            self._advance_clock()
             self.speedup = float(speedup)
         self._wake()
 
@@ -158,6 +176,7 @@ class Emulator:
     def status(self) -> dict:
         with self.lock:
             return {"sim_time_s": round(self.now, 3), "speedup": self.speedup,
+                    "clock_slip_s": round(self.clock_slip_s, 3),
                     "contacts": len(self.contacts),
                     "boats": [dict(b.status(), endpoint=l.describe(), link=dict(l.stats), signing=l.signing)
                               for b, l in zip(self.boats, self.links)]}
@@ -199,7 +218,7 @@ class Emulator:
                 timeout = self._wait_s()
                 events = self.sel.select(timeout)
                 with self.lock:
-                    now = self.now = self.sim_time()
+                    now = self.now = self._advance_clock(timeout * self.speedup)
                     for key, _ in events:
                         self._dispatch(key, now)
                     self._tick(now)
@@ -215,7 +234,8 @@ class Emulator:
         return summary
 
     def _wait_s(self) -> float:
-        now = self.sim_time()
+        """Wall seconds to sleep: until the next boat has something to send (or a delayed packet is due)."""
+        now = self._sim
         wake = self._next_contact
         for b, link in zip(self.boats, self.links):
             wake = min(wake, b.next_wakeup())
@@ -422,6 +442,7 @@ class Emulator:
             "schema": SUMMARY_SCHEMA,
             "sim_time_s": round(self.now, 3),
             "wall_time_s": round(time.monotonic() - self._wall_start, 3),
+            "clock_slip_s": round(self.clock_slip_s, 3),
             "speedup": self.speedup,
             "hull": {"length_m": self.hull.length_m, "width_m": self.hull.width_m},
             "obstacles": [{"x_m": o.x_m, "y_m": o.y_m, "radius_m": o.radius_m} for o in self.obstacles],
