@@ -45,6 +45,7 @@ class SafeSettings:
     margin_m: float
     hard_margin_m: float
     influence_m: float          # rho_0 beyond the margin
+    boat_influence_m: float     # rho_0 between boats (never reaching into a neighbour's slot)
     hull_radius_m: float        # circumradius of the hull
     full_speed_err: float       # rad
     stop_err: float             # rad
@@ -68,9 +69,19 @@ def settings(params: PlannerParams) -> SafeSettings:
     derived = v_max / omega + 2.0 * v_max * params.dt_s
     influence = s.influence_m if s.influence_m is not None else max(params.influence_m, derived)
     window = max(1, int(math.ceil(s.stall_window_s / params.dt_s)))
+    hull_r = hull_circumradius(params.boat_length_m, params.boat_width_m)
+    # DEPARTURE (boat-boat range): the boats' repulsion must not reach a boat sitting in its slot,
+    # or the slot becomes unreachable (the APF equilibrium sits beside it and the follower dithers
+    # there). The range stops short of the closest pair of slots, whatever the hulls' headings.
+    slots = np.vstack([np.zeros((1, 2)), params.slot_offsets])
+    boat_influence = influence
+    if len(slots) > 1:
+        d = np.linalg.norm(slots[:, None, :] - slots[None, :, :], axis=-1)
+        d_min = float(d[~np.eye(len(slots), dtype=bool)].min())
+        boat_influence = float(np.clip(d_min - 2 * hull_r - s.margin_m - s.hard_margin_m, 0.1 * influence, influence))
     return SafeSettings(
         margin_m=s.margin_m, hard_margin_m=s.hard_margin_m, influence_m=influence,
-        hull_radius_m=hull_circumradius(params.boat_length_m, params.boat_width_m),
+        boat_influence_m=boat_influence, hull_radius_m=hull_r,
         full_speed_err=math.radians(s.full_speed_heading_error_deg),
         stop_err=math.radians(max(s.stop_heading_error_deg, s.full_speed_heading_error_deg + 1e-6)),
         horizon_s=s.prediction_horizon_s, window_steps=window, progress_m=s.stall_progress_m,
@@ -120,6 +131,34 @@ def _vortex(diff: np.ndarray, force: np.ndarray, to_target: np.ndarray, heading_
     return t * (sign * mag)[..., None]
 
 
+def _with_gap_fillers(caps: Capsules, min_gap_m: float, grid_min_pairs: int) -> Capsules:
+    """DEPARTURE (narrow gaps): a gap between two obstacles narrower than ``min_gap_m`` (two hull
+    circumradii plus margins) is filled, for the potential field only, with a circle spanning it.
+    The field would otherwise draw a boat into a gap where it cannot turn and, without reverse,
+    can wedge itself for good. The escape search treats such gaps as closed as well."""
+    m = len(caps)
+    if m < 2:
+        return caps
+    c, r = caps.a, caps.r
+    reach = 2.0 * float(r.max()) + min_gap_m
+    if m * m < grid_min_pairs:
+        i, j = np.triu_indices(m, 1)
+    else:
+        i, j = pairs_within(c, c, reach)
+        keep = i < j
+        i, j = i[keep], j[keep]
+    d = np.linalg.norm(c[j] - c[i], axis=1)
+    gap = d - r[i] - r[j]
+    narrow = (gap > 0) & (gap < min_gap_m)
+    if not narrow.any():
+        return caps
+    i, j, d, gap = i[narrow], j[narrow], d[narrow], gap[narrow]
+    u = (c[j] - c[i]) / d[:, None]
+    mid = c[i] + u * (r[i] + 0.5 * gap)[:, None]
+    fill_r = 0.5 * gap + 0.05
+    return Capsules(np.vstack([caps.a, mid]), np.vstack([caps.b, mid]), np.concatenate([r, fill_r]))
+
+
 def _soft_rho(rho: np.ndarray, st: SafeSettings) -> np.ndarray:
     """rho for Eq 4 inside the margin band: the paper clamps rho at a tiny value there, so every
     obstacle closer than the margin pushes equally hard and a boat between two of them is held in
@@ -152,11 +191,11 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
     hu = np.stack([np.cos(heads), np.sin(heads)], axis=-1)
     reach_extra = st.margin_m + st.influence_m + st.hull_radius_m
 
-    def accumulate(qi, diff, rho, obstacle: np.ndarray | None):
-        near = rho <= st.influence_m
+    def accumulate(qi, diff, rho, obstacle: np.ndarray | None, influence: float):
+        near = rho <= influence
         rho = _soft_rho(rho, st)
         d = np.linalg.norm(diff, axis=-1)
-        fx, fy = _pair_forces(diff[:, 0], diff[:, 1], d, rho, params.k_rep, st.influence_m)   # Eq 4
+        fx, fy = _pair_forces(diff[:, 0], diff[:, 1], d, rho, params.k_rep, influence)   # Eq 4
         f = np.where(near[:, None], np.stack([fx, fy], axis=-1), 0.0)
         v = _vortex(diff, f, to_t[qi], hu[qi])
         for k in range(2):
@@ -177,7 +216,7 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
             keep = gap - st.margin_m <= st.influence_m
             if keep.any():
                 real = cj[keep] < (len(caps) if n_real is None else n_real)
-                accumulate(qi[keep], diff[keep], gap[keep] - st.margin_m, real)
+                accumulate(qi[keep], diff[keep], gap[keep] - st.margin_m, real, st.influence_m)
     if len(others_pos) and n:
         qi, cj = _pairs(n, len(others_pos), pos, others_pos, reach_extra + st.hull_radius_m, params.grid_min_pairs)
         if self_index is not None and len(qi):
@@ -185,9 +224,10 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
             qi, cj = qi[ok], cj[ok]
         if len(qi):
             gap = rect_rect_clearance(pos[qi], heads[qi], others_pos[cj], others_head[cj], L, W)
-            keep = gap - st.margin_m <= st.influence_m
+            keep = gap - st.margin_m <= st.boat_influence_m
             if keep.any():
-                accumulate(qi[keep], pos[qi][keep] - others_pos[cj][keep], gap[keep] - st.margin_m, None)
+                accumulate(qi[keep], pos[qi][keep] - others_pos[cj][keep], gap[keep] - st.margin_m, None,
+                           st.boat_influence_m)
     return force, repelled, tang
 
 
@@ -246,6 +286,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     tight = 0.5 * params.boat_width_m + st.hard_margin_m
     max_speeds = np.full(n, params.follower_max_speed_mps)
     max_speeds[0] = params.leader_speed_mps
+    caps_apf = _with_gap_fillers(caps, 2.0 * inflate, params.grid_min_pairs)
 
     f_att = np.zeros((n, 2))
     f_rep = np.zeros((n, 2))
@@ -277,15 +318,15 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             if line_of_sight(pos[0], goal[None], caps, inflate + st.influence_m)[0]:
                 paths[0] = None                  # the goal is in plain view: the escape is over
             else:
-                target, _ = lookahead_point(pos[0], paths[0], caps, tight)
+                target, _ = lookahead_point(pos[0], paths[0], caps, inflate)
                 reference[0] = "subgoal"
         lead_target = target
         # DEPARTURE (Eq 7): the leader is not repelled by its followers. They keep out of its way
         # (the leader's lane below) and the filter keeps the hulls apart; a leader pushed about by
         # followers packed round it in a pocket can be held in an equilibrium it never leaves.
-        h, v, a, r, rep0 = _propose(params, st, pos[:1], np.array([theta]), target[None], params.k_goal, caps,
+        h, v, a, r, rep0 = _propose(params, st, pos[:1], np.array([theta]), target[None], params.k_goal, caps_apf,
                                     np.zeros((0, 2)), np.zeros(0), None, params.leader_speed_mps,
-                                    np.array([d_goal0]), turn_sign=turn_sign[:1])
+                                    np.array([d_goal0]), n_real=len(caps), turn_sign=turn_sign[:1])
         new_head[0], speeds[0] = h[0], v[0]
         f_att[0], f_rep[0], repelled[0] = a[0], r[0], rep0[0]
     if st.filter_on:
@@ -295,7 +336,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         fr = filter_motions(pos, heads0, prop_h, prop_v, dt_s=dt, length_m=params.boat_length_m,
                             width_m=params.boat_width_m, obstacle_centres=obstacles.centres,
                             obstacle_radii=obstacles.radii, obstacle_velocities=obstacles.velocities,
-                            hard_margin_m=st.hard_margin_m, max_turn_rad=params.max_turn_rad,
+                            hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m, max_turn_rad=params.max_turn_rad,
                             max_speeds=max_speeds)
         new_head[0], speeds[0] = fr.headings[0], fr.speeds[0]
     theta = float(new_head[0]) if d_goal0 > tol else theta
@@ -317,23 +358,23 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         # DEPARTURE (leader's lane): followers keep clear of the stretch of water the leader is about to
         # take (a capsule from its new position towards its attractor). Without it, followers that sit
         # in their slots can box in a leader that must turn back or escape from a pocket.
-        caps_f = caps
+        caps_f = caps_apf
         if d_goal0 > tol:
             lane_dir = lead_target - lead_new
             ln = float(np.hypot(*lane_dir))
             if ln > 1e-9:
                 lane_m = 3.0 * params.boat_length_m + 5.0 * params.leader_speed_mps
                 lane = Capsules(lead_new[None], (lead_new + lane_dir / ln * min(lane_m, ln))[None],
-                                np.array([st.hull_radius_m]))
-                caps_f = Capsules(np.vstack([caps.a, lane.a]), np.vstack([caps.b, lane.b]),
-                                  np.concatenate([caps.r, lane.r]))
+                                np.zeros(1))   # a line: the leader's own hull is a boat, kept apart as boats are
+                caps_f = Capsules(np.vstack([caps_apf.a, lane.a]), np.vstack([caps_apf.b, lane.b]),
+                                  np.concatenate([caps_apf.r, lane.r]))
         targets = push_out(slots[rows], caps_f, inflate)
         for k, i in enumerate(rows):
             if paths[i] is not None:
                 if line_of_sight(pf[k], slots[i][None], caps, inflate + st.influence_m)[0]:
                     paths[i] = None
                 else:
-                    targets[k], _ = lookahead_point(pf[k], paths[i], caps, tight)
+                    targets[k], _ = lookahead_point(pf[k], paths[i], caps, inflate)
                     reference[i] = "subgoal"
         others = np.vstack([lead_new[None], pos[1:]])                           # ERRATA 12
         others_h = np.concatenate([new_head[:1], heads0[1:]])
@@ -349,7 +390,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             fr = filter_motions(pos, heads0, new_head, speeds, dt_s=dt, length_m=params.boat_length_m,
                                 width_m=params.boat_width_m, obstacle_centres=obstacles.centres,
                                 obstacle_radii=obstacles.radii, obstacle_velocities=obstacles.velocities,
-                                hard_margin_m=st.hard_margin_m, max_turn_rad=params.max_turn_rad,
+                                hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m, max_turn_rad=params.max_turn_rad,
                                 max_speeds=max_speeds)
             new_head[rows], speeds[rows] = fr.headings[rows], fr.speeds[rows]
 

@@ -41,7 +41,8 @@ from usvlink.planner.paper import wrap_angle
 
 # Sampling tolerance: path samples are at most this far apart (m of hull-point travel).
 SAMPLE_TOLERANCE_M = 0.05
-# Speed fractions tried, in order, after the proposed speed (then a stop after the turn, then a plain stop).
+# Speed fractions tried, in order, after the proposed speed (then a stop after the turn, a turn on the
+# spot the other way, then a plain stop).
 SLOW_FRACTIONS = (0.5, 0.25)
 # Evasive turns (fractions of the turn limit) tried against moving obstacles when standing still is unsafe.
 EVASIVE_TURNS = (-1.0, -0.5, 0.0, 0.5, 1.0)
@@ -100,11 +101,14 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
                    *, dt_s: float, length_m: float, width_m: float,
                    obstacle_centres: np.ndarray, obstacle_radii: np.ndarray, obstacle_velocities: np.ndarray,
                    hard_margin_m: float, max_turn_rad: float, max_speeds: np.ndarray,
-                   order: np.ndarray | None = None) -> FilterResult:
+                   order: np.ndarray | None = None, soft_margin_m: float | None = None) -> FilterResult:
     """Make every boat's proposed motion (turn to new_headings[i], then go at speeds[i]) contact-free.
 
     Returns the motions actually to be taken. Proposals must respect the turn limit
     and max_speeds (the planner's own limits); the filter never exceeds them either.
+    With ``soft_margin_m`` (> hard margin) a slower motion that keeps that larger
+    margin (or does not go deeper into it) is preferred to a faster one that does
+    not; stopping is never preferred to a motion that keeps the hard margin.
     """
     pos = np.asarray(positions, float).reshape(-1, 2)
     h0 = np.asarray(headings, float).reshape(-1)
@@ -117,6 +121,7 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     ovel = np.asarray(obstacle_velocities, float).reshape(-1, 2)
     order = np.arange(n) if order is None else np.asarray(order)
     rad = hull_circumradius(length_m, width_m)
+    soft = hard_margin_m if soft_margin_m is None else max(soft_margin_m, hard_margin_m)
     n_turn, n_straight = sample_counts(max_turn_rad, float(vmax.max(initial=0.0)) * dt_s, length_m, width_m)
     n_samples = n_turn + n_straight + 1
     tau = np.linspace(0.0, 1.0, n_samples)
@@ -131,11 +136,11 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     obs_speed = np.linalg.norm(ovel, axis=1) * dt_s
     if len(radii):
         gap_obs = np.linalg.norm(pos[:, None, :] - centres[None, :, :], axis=-1) - radii[None, :] - rad
-        near_obs = gap_obs <= reach[:, None] + obs_speed[None, :] + hard_margin_m + 1e-9
+        near_obs = gap_obs <= reach[:, None] + obs_speed[None, :] + soft + 1e-9
     else:
         near_obs = np.zeros((n, 0), bool)
     gap_boat = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1) - 2 * rad
-    near_boat = gap_boat <= reach[:, None] + reach[None, :] + hard_margin_m + 1e-9
+    near_boat = gap_boat <= reach[:, None] + reach[None, :] + soft + 1e-9
     np.fill_diagonal(near_boat, False)
 
     limited = np.zeros(n, bool)
@@ -154,53 +159,64 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
             continue
 
         def evaluate(cand_h: np.ndarray, cand_v: np.ndarray):
-            """Score (C,) = smallest (bound - required) over segments and objects; and the paths."""
+            """Scores (C,) = smallest (bound - required) over segments and objects, at the hard and
+            at the soft margin; and the paths."""
             cp, ch = path_samples(pos[i], h0[i], cand_h, cand_v, dt_s, n_turn, n_straight)   # (C, S, 2), (C, S)
             cm = _segment_moves(cp, ch, rad)                                                  # (C, S-1)
             score = np.full(len(cand_h), np.inf)
+            score_soft = np.full(len(cand_h), np.inf)
             bound_min = np.full(len(cand_h), np.inf)
+            parts = []
             if len(jo):
                 c = rect_circle_clearance(cp[:, :, None, :], ch[:, :, None], length_m, width_m,
                                           obs_path[None, :, jo, :], radii[None, None, jo])    # (C, S, m)
-                b = _segment_bound(c, cm[:, :, None] + obs_moves[None, :, jo])                # (C, S-1, m)
-                need = np.minimum(hard_margin_m, c[:, 0, :])                                 # (C, m)
-                score = np.minimum(score, (b - need[:, None, :]).min(axis=(1, 2)))
-                bound_min = np.minimum(bound_min, b.min(axis=(1, 2)))
+                parts.append((c, _segment_bound(c, cm[:, :, None] + obs_moves[None, :, jo])))  # (C, S-1, m)
             if len(jb):
                 c = rect_rect_clearance(cp[:, :, None, :], ch[:, :, None],
                                         path_pos[None, jb].transpose(0, 2, 1, 3), path_head[None, jb].transpose(0, 2, 1),
                                         length_m, width_m)                                   # (C, S, k)
-                b = _segment_bound(c, cm[:, :, None] + moves[jb].T[None, :, :])
-                need = np.minimum(hard_margin_m, c[:, 0, :])
-                score = np.minimum(score, (b - need[:, None, :]).min(axis=(1, 2)))
-                bound_min = np.minimum(bound_min, b.min(axis=(1, 2)))
-            return score, bound_min, cp, ch, cm
+                parts.append((c, _segment_bound(c, cm[:, :, None] + moves[jb].T[None, :, :])))
+            for c, b in parts:
+                worst = b.min(axis=1)                                                        # (C, objects)
+                score = np.minimum(score, (worst - np.minimum(hard_margin_m, c[:, 0, :])).min(axis=1))
+                score_soft = np.minimum(score_soft, (worst - np.minimum(soft, c[:, 0, :])).min(axis=1))
+                bound_min = np.minimum(bound_min, worst.min(axis=1))
+            return score, score_soft, bound_min, cp, ch, cm
 
         # 1. the proposal itself
         cand_h = np.array([h1[i]])
         cand_v = np.array([v[i]])
-        score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
+        score, soft_score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
         k = 0
-        if not score[0] >= -1e-12:
-            # 2. slower, then stop after the turn, then stop without turning
+        if not soft_score[0] >= -1e-12:
+            # 2. the proposal, slower, then stop after the turn, then turn on the spot the other way (a bow
+            #    pressed against an obstacle may only be able to swing away from it), then stop without
+            #    turning: the first that keeps the soft margin, else the first that keeps the hard one
             fr = np.array(SLOW_FRACTIONS)
-            cand_h = np.concatenate([np.full(len(fr) + 1, h1[i]), [h0[i]]])
-            cand_v = np.concatenate([v[i] * fr, [0.0, 0.0]])
-            score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
+            way = np.sign(wrap_angle(h1[i] - h0[i])) or 1.0
+            back = wrap_angle(h0[i] - way * max_turn_rad)
+            cand_h = np.concatenate([np.full(len(fr) + 2, h1[i]), [back, h0[i]]])
+            cand_v = np.concatenate([[v[i]], v[i] * fr, [0.0, 0.0, 0.0]])
+            score, soft_score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
+            # the soft margin slows a boat down, it does not stop it: a stop is not preferred to a
+            # motion that keeps the hard margin (stopping in a narrow gap can wedge a boat for good)
+            ok_soft = np.nonzero((soft_score >= -1e-12) & (cand_v > 0))[0]
             ok = np.nonzero(score >= -1e-12)[0]
-            if len(ok):
+            if len(ok_soft):
+                k = int(ok_soft[0])
+            elif len(ok):
                 k = int(ok[0])
             else:
                 # 3. a moving obstacle: evasive turns at full and half speed, best score wins
                 turns = wrap_angle(h0[i] + max_turn_rad * np.array(EVASIVE_TURNS))
                 eh = np.concatenate([cand_h, np.repeat(turns, 2)])
                 ev = np.concatenate([cand_v, np.tile([vmax[i], 0.5 * vmax[i]], len(turns))])
-                score, bmin, cp, ch, cm = evaluate(eh, ev)
+                score, soft_score, bmin, cp, ch, cm = evaluate(eh, ev)
                 ok = np.nonzero(score >= -1e-12)[0]
                 k = int(ok[0]) if len(ok) else int(np.argmax(score))
                 unsafe[i] = len(ok) == 0
                 cand_h, cand_v = eh, ev
-            limited[i] = True
+            limited[i] = k != 0
             h1[i], v[i] = cand_h[k], cand_v[k]
         path_pos[i], path_head[i], moves[i] = cp[k], ch[k], cm[k]
         min_bound[i] = bmin[k]

@@ -105,14 +105,15 @@ def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: i
 
 def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: float, cell_m: float,
               pad_m: float | None = None, tight_inflate_m: float | None = None,
-              tight_cost: float = 10.0, partial: bool = False) -> np.ndarray | None:
+              tight_cost: float = 10.0, partial: bool = False, tight_radius_m: float = 1.5) -> np.ndarray | None:
     """A* on an occupancy grid from start to target around capsules grown by inflate_m.
 
-    With ``tight_inflate_m`` (< inflate_m), cells between the two growths are
-    not blocked but cost ``tight_cost`` times more: a boat squeezed into a tight
-    spot can still find its way out, and the search prefers wide passages.
+    With ``tight_inflate_m`` (< inflate_m), cells between the two growths and
+    within ``tight_radius_m`` of a start inside the full growth are not blocked but cost
+    ``tight_cost`` times more: a boat squeezed into a tight spot can still find
+    its way out; everywhere else the path keeps the full growth.
     Returns the path (P, 2) from start to target, shortened by line of sight
-    (at the tight growth), or None when none exists; with ``partial``, the path
+    (at the full growth, so it never cuts through a gap the search kept closed), or None when none exists; with ``partial``, the path
     to the reachable cell nearest the target instead (None only if that is the start).
     The start and target cells count as free (a boat may start inside the grown band).
     """
@@ -122,10 +123,11 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
         # room to go round the largest obstacle on either side of the start-target box; if that is
         # not enough, once more with twice the room before saying there is no way
         pad_m = 10.0 + 2.0 * float(caps.r.max(initial=0.0)) + 2.0 * inflate_m
-        path = grid_path(start, target, caps, inflate_m, cell_m, pad_m, tight_inflate_m, tight_cost, False)
+        path = grid_path(start, target, caps, inflate_m, cell_m, pad_m, tight_inflate_m, tight_cost, False,
+                         tight_radius_m)
         if path is None:
             path = grid_path(start, target, caps, inflate_m, cell_m, 2 * pad_m, tight_inflate_m, tight_cost,
-                             partial)
+                             partial, tight_radius_m)
         return path
     lo = np.minimum(start, target) - pad_m
     hi = np.maximum(start, target) + pad_m
@@ -139,10 +141,14 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
     tight = inflate_m if tight_inflate_m is None else min(tight_inflate_m, inflate_m)
     occupied = np.zeros(len(centres), bool)
     narrow = np.zeros(len(centres), bool)
+    # the tight growth only helps a boat that is squeezed now (its start is inside the full growth)
+    squeezed = len(caps) > 0 and bool(np.min(np.linalg.norm(
+        start - closest_on_segments(start[None], caps.a, caps.b), axis=-1) - caps.r) <= inflate_m)
+    near_start = (np.linalg.norm(centres - start, axis=-1) <= tight_radius_m) & squeezed
     for j in range(len(caps)):
         near = closest_on_segments(centres, caps.a[j], caps.b[j])
         d = np.linalg.norm(centres - near, axis=-1) - caps.r[j]
-        occupied |= d <= tight
+        occupied |= d <= np.where(near_start, tight, inflate_m)
         narrow |= d <= inflate_m
     cost = np.where(narrow & ~occupied, tight_cost, 1.0).reshape(nx, ny)
     occupied = occupied.reshape(nx, ny)
@@ -202,7 +208,7 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
     cells.reverse()
     pts = np.array([[lo[0] + cell * cx, lo[1] + cell * cy] for cx, cy in cells])
     pts[0], pts[-1] = start, target
-    return _shorten(pts, caps, tight)
+    return _shorten(pts, caps, inflate_m)
 
 
 def _shorten(pts: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
