@@ -215,10 +215,10 @@ class Emulator:
         last_status = 0.0
         try:
             while not self._stop.is_set():
-                timeout = self._wait_s()
+                timeout, wake = self._wait_s()
                 events = self.sel.select(timeout)
                 with self.lock:
-                    now = self.now = self._advance_clock(timeout * self.speedup)
+                    now = self.now = self._advance_clock(wake - self._sim)
                     for key, _ in events:
                         self._dispatch(key, now)
                     self._tick(now)
@@ -233,16 +233,20 @@ class Emulator:
             summary = self.finish()
         return summary
 
-    def _wait_s(self) -> float:
-        """Wall seconds to sleep: until the next boat has something to send (or a delayed packet is due)."""
-        now = self._sim
+    def _wait_s(self) -> tuple[float, float]:
+        """(wall seconds to sleep, sim time to wake at): the next time a boat has something to send, a
+        contact check or a delayed packet is due. Sleeps under a millisecond are not taken (the
+        selector rounds them up to one), so high speed-ups do not lose time to rounding."""
         wake = self._next_contact
         for b, link in zip(self.boats, self.links):
             wake = min(wake, b.next_wakeup())
             d = link.next_delayed()
             if d is not None:
                 wake = min(wake, d)
-        return max(0.0, min(MAX_WAIT_WALL_S, (wake - now) / self.speedup))
+        wake = min(wake, self._sim + MAX_WAIT_WALL_S * self.speedup)
+        now = self._sim + (time.monotonic() - self._last_wall) * self.speedup  # work since the clock moved
+        wait = (wake - now) / self.speedup
+        return (wait if wait >= 0.001 else 0.0), wake
 
     def _dispatch(self, key, now: float) -> None:
         data = key.data
