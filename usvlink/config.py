@@ -352,7 +352,7 @@ class ScenarioConfig:
     goal: PointConfig = checked()
     limits: LimitsConfig = checked()
     name: str = checked("", doc="free text shown in reports")
-    planner: Literal["paper", "safe"] = checked("paper", doc="the paper's method, or the production planner")
+    planner: Literal["paper", "safe"] = checked("safe", doc="the production planner (default), or the paper's method as published")
     dt_s: float = checked(1.0, check=positive, doc="one iteration, seconds")
     formation: FormationConfig = checked(default_factory=lambda: FormationConfig(shape="paper-triangle"))
     gains: GainsConfig = checked(default_factory=GainsConfig)
