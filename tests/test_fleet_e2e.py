@@ -104,14 +104,16 @@ def test_demo_cleans_up_when_interrupted(tmp_path):
 
 def split_config(tmp_path: Path) -> Path:
     """configs/fleet.yaml with free ports, a straight run east through two waypoints, no static obstacles,
-    and the operator taking usv5 over (HOLD) at t = 25 s."""
+    the GCS failsafe on, and the operator taking usv5 over (HOLD) at t = 25 s."""
     cfg_path = demo_config(embedded_config_path("fleet.yaml"), tmp_path / "fleet.yaml")
     data = yaml.safe_load(cfg_path.read_text())
     data["mission"].pop("goal")
     data["mission"]["waypoints"] = [{"x_m": 60.0, "y_m": 0.0}, {"x_m": 90.0, "y_m": 0.0}]
     data["obstacles"] = []
-    data.setdefault("emulator", {})["faults"] = [{"kind": "takeover", "at_s": 25.0, "vessels": ["usv5"],
-                                                  "mode": "HOLD"}]
+    emu = data.setdefault("emulator", {})
+    emu["faults"] = [{"kind": "takeover", "at_s": 25.0, "vessels": ["usv5"], "mode": "HOLD"}]
+    # the GCS failsafe on: heartbeats paced by the wall clock would trip it at 10x (1 Hz = 0.1 Hz sim)
+    emu["params"] = {"FS_GCS_ENABLE": 1, "FS_GCS_TIMEOUT": 3.0}
     cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
     load_fleet(cfg_path)
     return cfg_path
@@ -195,9 +197,9 @@ def test_two_processes_one_formation_with_injected_obstacle_and_takeover(tmp_pat
         assert rock_clear > 0.4, rock_clear  # while it was there, no boat centre came within half a hull of it
 
     # the takeover: usv5 hands-off in B, never commanded again, an obstacle for A too
-    t_take = next(e["t_s"] for s in sb for e in s["events"] if e.get("vessel") == "usv5" and "hands-off" in e["event"])
-    assert all("usv5" not in s["commands"] for s in sb if s["t_s"] > t_take)
-    late_a = [s for s in sa if s["t_s"] > t_take + 2 and s["phase"] == "underway"]
+    take = next(s for s in sb for e in s["events"] if e.get("vessel") == "usv5" and "hands-off" in e["event"])
+    assert all("usv5" not in s["commands"] for s in sb if s["i"] >= take["i"])
+    late_a = [s for s in sa if s["wall_unix"] > take["wall_unix"] + 0.3 and s["phase"] == "underway"]
     assert late_a and all(s["status"]["usv5"].startswith("peer-") for s in late_a)
     x5, y5 = late_a[-1]["positions"][5]
     assert any(math.hypot(o[0] - x5, o[1] - y5) < 1.0 for o in obstacles_per_step(sa)[sa.index(late_a[-1])])
@@ -205,6 +207,10 @@ def test_two_processes_one_formation_with_injected_obstacle_and_takeover(tmp_pat
     emu_s = json.loads((tmp_path / "emu" / "emulator-summary.json").read_text())
     assert emu_s["contacts_total"] == 0, emu_s["contacts"]
     final = {bt["id"]: bt["final"] for bt in emu_s["boats"]}
+    # vessel-clock heartbeats kept the GCS failsafe quiet: no boat fell to HOLD by itself while driven
+    # (boats of the process that exits first do trip it while the other still runs: the failsafe working)
+    hands_off = [(e["vessel"], e["event"]) for s in sa + sb for e in s["events"] if "hands-off" in e["event"]]
+    assert [v for v, _ in hands_off] == ["usv5"], hands_off
     assert final["usv5"]["mode"] == "HOLD"
     for k, vid in enumerate(["usv0", "usv1", "usv2", "usv3", "usv4"]):
         steps = sa if k < 2 else sb

@@ -220,6 +220,8 @@ class FleetService:
 
     def _check_mode(self, v: Vessel, now: float) -> None:
         """Hands-off when a vessel we steer leaves the mode we put it in (someone else's hand)."""
+        if self.phase == "stopping":
+            return  # the HOLD we send at shutdown is our own hand
         if v.phase in ("active", "station") and v.link.heartbeat is not None:
             if v.link.custom_mode == v.expected_mode:
                 v.leaving_mode = None  # our own mode change is confirmed
