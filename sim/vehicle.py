@@ -731,8 +731,12 @@ class Boat:
 
     def _b_sys_status(self):
         sensors = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
-                   | M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-        health = sensors if self.ekf_origin_xy is not None else sensors & ~(M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_AHRS)
+                   | M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+                   | M.MAV_SYS_STATUS_PREARM_CHECK)
+        # GPS, AHRS and the pre-arm checks are healthy once the EKF has its origin (what a normal arm waits for)
+        health = sensors if self.ekf_origin_xy is not None else \
+            sensors & ~(M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_PREARM_CHECK)
+        health |= M.MAV_SYS_STATUS_GEOFENCE  # no fence, no breach: ArduPilot reports it healthy
         return M.MAVLink_sys_status_message(sensors, sensors, health, 150, 12600, 120, 90, 0, 0, 0, 0, 0, 0)
 
     def _b_system_time(self):

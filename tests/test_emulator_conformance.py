@@ -75,12 +75,17 @@ def test_heartbeat_fields_and_lat_lon_zero_before_origin(make):
     assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
     gpi = c.wait("GLOBAL_POSITION_INT")
     assert gpi.lat == 0 and gpi.lon == 0
+    ss = c.wait("SYS_STATUS")
+    assert ss.onboard_control_sensors_present & M.MAV_SYS_STATUS_PREARM_CHECK
+    assert not ss.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK  # not ready to arm
     ack = c.arm_ack()
     assert ack.result == M.MAV_RESULT_FAILED
     assert any(t.startswith("Arm: ") for t in c.texts() + c.texts(c.collect(0.2)))
     gpi = c.wait("GLOBAL_POSITION_INT", lambda m: m.lat != 0, timeout=5)
     lat, lon = FRAME.to_global(0, 0)
     assert (gpi.lat, gpi.lon) == (round(lat), round(lon))
+    c.drain()
+    assert c.wait("SYS_STATUS").onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
     assert c.arm_ack().result == M.MAV_RESULT_ACCEPTED
     assert hb_of(c).base_mode & 128
 
