@@ -147,3 +147,70 @@ def test_fleet_with_serial_link_or_busy_port_is_a_config_error(tmp_path):
                            capture_output=True, text=True, timeout=30)
         assert r.returncode == 2 and field in r.stderr and "Traceback" not in r.stderr, r.stderr
     busy.close()
+
+
+def test_done_when_pymavlink_drives_a_real_process_through_the_whole_story(tmp_path):
+    """Arm, GUIDED, a velocity target (moves that way, stops after GUID_TIMEOUT), a position target
+    (arrives, loiters), HOLD, disarm: against `usvlink emulate`, paced by the boat's time_boot_ms."""
+    port = free_port()
+    proc = start("--boats", "1", "--base-port", str(port), f"--home={ORIGIN[0]},{ORIGIN[1]}", "--speedup", "10",
+                 "--quiet", out=tmp_path)
+    frame = LocalFrame.from_degrees(*ORIGIN)
+    try:
+        wait_for_boat(port)
+        c = GcsClient(port)
+        c.heartbeat()
+        c.wait("GLOBAL_POSITION_INT", lambda m: m.lat != 0, timeout=10)
+        for _ in range(20):  # a normal arm, retried until the EKF is ready (as a client must)
+            if c.arm_ack().result == M.MAV_RESULT_ACCEPTED:
+                break
+            time.sleep(0.1)
+        assert c.set_mode_ack(15).result == M.MAV_RESULT_ACCEPTED
+        assert c.set_interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10).result == M.MAV_RESULT_ACCEPTED
+
+        def local(m):
+            return frame.to_local(m.lat, m.lon)
+
+        # velocity target north-east at 1.4 m/s, streamed at 10 Hz of vehicle time for 6 s
+        start_t = c.wait("GLOBAL_POSITION_INT").time_boot_ms
+        t = start_t
+        while t < start_t + 6000:
+            c.velocity(1.0, 1.0)
+            t = c.wait("GLOBAL_POSITION_INT", timeout=2).time_boot_ms
+        moving = c.wait("GLOBAL_POSITION_INT")
+        x, y = local(moving)
+        assert x > 2.0 and y > 2.0 and abs(x - y) < 1.5  # it went that way
+        assert math.hypot(moving.vx, moving.vy) > 120
+        last_target_t = moving.time_boot_ms
+        texts = []
+        stopped = None
+        while stopped is None:
+            m = c.wait("GLOBAL_POSITION_INT", timeout=3)
+            texts += c.texts()
+            if math.hypot(m.vx, m.vy) < 5:
+                stopped = m
+        texts += c.texts()
+        assert "target not received last 3secs, stopping" in texts
+        assert 3000 <= stopped.time_boot_ms - last_target_t <= 6000  # GUID_TIMEOUT, then it brakes
+        # position target 10 m west of where it stopped: arrives once, then loiters
+        sx, sy = local(stopped)
+        lat, lon = frame.to_global(sx - 10.0, sy)
+        reached = 0
+        t0 = stopped.time_boot_ms
+        while True:
+            c.goto(round(lat), round(lon))
+            m = c.wait("GLOBAL_POSITION_INT", timeout=2)
+            reached += sum(1 for x_ in c.inbox if x_.get_type() == "MISSION_ITEM_REACHED")
+            c.inbox = [x_ for x_ in c.inbox if x_.get_type() != "MISSION_ITEM_REACHED"]
+            if m.time_boot_ms - t0 > 30000:
+                break
+        px, py = local(m)
+        assert reached == 1 and math.hypot(px - (sx - 10.0), py - sy) <= 2.0
+        assert c.set_mode_ack(4).result == M.MAV_RESULT_ACCEPTED
+        assert c.arm_ack(False).result == M.MAV_RESULT_ACCEPTED
+        hb = c.wait("HEARTBEAT", lambda m: m.custom_mode == 4)
+        assert not hb.base_mode & 128
+    finally:
+        stop(proc)
+    summary = json.loads((tmp_path / "emulator-summary.json").read_text())
+    assert summary["boats"][0]["final"]["mode"] == "HOLD" and summary["internal_errors"] == 0

@@ -190,10 +190,14 @@ def test_velocity_speed_capped_at_wp_speed():
     assert b.hull.speed_mps == pytest.approx(2.0, abs=0.01)  # WP_SPEED default
 
 
-@pytest.mark.parametrize("mask,kind", [(2535, "heading"), (1511, "turn_rate"),
-                                       (0b110111111011 & ~(1 << 10) | 0b111000, "heading")])
-def test_yaw_and_yaw_rate_targets(mask, kind):
-    b = ready_boat()
+@pytest.mark.parametrize("mask,kind,moving", [
+    (2535, "heading", True),      # velocity + yaw
+    (1511, "turn_rate", True),    # velocity + yaw rate
+    (0x9FF, "heading", False),    # yaw only: turn on the spot (skid steering), speed 0
+    (0x5FF, "turn_rate", False),  # yaw rate only
+])
+def test_yaw_and_yaw_rate_targets(mask, kind, moving):
+    b = ready_boat(heading_rad=math.pi / 2)  # starts pointing north
     msg = Gcs().target(mask, vn=1.0, yaw=math.pi / 2, yaw_rate=0.2)  # compass east, 0.2 rad/s clockwise
     run(b, 4.0, 0.1, msg)
     assert b.guided_kind == kind
@@ -201,6 +205,10 @@ def test_yaw_and_yaw_rate_targets(mask, kind):
         assert b.hull.heading_rad == pytest.approx(0.0, abs=0.05)  # compass east = ENU 0
     else:
         assert b.hull.yaw_rate_rps == pytest.approx(-0.2, abs=0.02)
+    assert (b.hull.speed_mps > 0.5) == moving
+    b.outbox.clear()
+    run(b, 3.5)  # these time out like velocity targets
+    assert "target not received last 3secs, stopping" in texts(b) and b.guided_kind == "loiter"
 
 
 def test_position_target_arrives_reports_once_and_loiters_without_timeout():

@@ -72,7 +72,9 @@ def test_mavsdk_sees_and_drives_an_emulated_boat(tmp_path):
         east0 = frame.to_local(tel.position().latitude_deg * 1e7, tel.position().longitude_deg * 1e7)[0]
         wait_for(lambda: frame.to_local(tel.position().latitude_deg * 1e7,
                                         tel.position().longitude_deg * 1e7)[0] > east0 + 3.0, 10, "moving east")
-        off.stop()
+        off.stop()  # MAVSDK switches an ArduPilot vehicle to HOLD itself; the boat must stop
+        wait_for(lambda: math.hypot(tel.velocity_ned().north_m_s, tel.velocity_ned().east_m_s) < 0.1, 6,
+                 "stopped")
 
         act.hold()
         wait_for(lambda: tel.flight_mode() == FlightMode.HOLD, 3, "HOLD")
