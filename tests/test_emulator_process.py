@@ -214,3 +214,12 @@ def test_done_when_pymavlink_drives_a_real_process_through_the_whole_story(tmp_p
         stop(proc)
     summary = json.loads((tmp_path / "emulator-summary.json").read_text())
     assert summary["boats"][0]["final"]["mode"] == "HOLD" and summary["internal_errors"] == 0
+
+
+def test_the_emulator_never_imports_the_planner():
+    code = ("import sys, sim.cli, sim.runner, sim.vehicle, sim.mavlink_io, sim.faults, sim.motion, sim.params; "
+            "print(sorted(m for m in sys.modules if m.startswith('usvlink')))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=30)
+    loaded = set(eval(r.stdout))
+    assert loaded <= {"usvlink", "usvlink.config", "usvlink.geo", "usvlink.hull", "usvlink.mavlink",
+                      "usvlink.mavlink.wire"}, loaded
