@@ -24,30 +24,22 @@ import time
 from pathlib import Path
 
 from usvlink.config import ConfigError
-from usvlink.mavlink.wire import FrameParser, LinkAddress, mavlink, new_mav
+from usvlink.mavlink.wire import FrameParser, LinkAddress, mavlink, new_mav, read_signing_key, signing_timestamp
 
 from sim.vehicle import Boat
 
 MAX_UDP_CLIENTS = 16
 TCP_SEND_BUFFER_LIMIT = 1 << 20
-SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01
 
 
 def read_key_file(path: str | Path, field: str) -> bytes:
-    """A 32-byte signing key: raw bytes or 64 hex digits. Errors name the config field."""
+    """wire.read_signing_key, with its errors as a ConfigError naming the config field."""
     try:
-        data = Path(path).read_bytes()
+        return read_signing_key(path)
     except OSError as e:
         raise ConfigError(field, f"cannot read signing key file {path}: {e.strerror}") from None
-    text = data.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(data) == 32:
-        return data
-    raise ConfigError(field, "a signing key file holds 32 raw bytes or 64 hex digits")
+    except ValueError as e:
+        raise ConfigError(field, str(e)) from None
 
 
 def serve_address(vessel_link: LinkAddress) -> LinkAddress:
@@ -166,8 +158,7 @@ class BoatLink:
         sig.sign_outgoing = True
         sig.allow_unsigned_callback = lambda mav, msgid: msgid == mavlink.MAVLINK_MSG_ID_RADIO_STATUS
         sig.link_id = 0
-        now = int(max(time.time() - SIGNING_EPOCH_UNIX, 0) * 100_000)
-        sig.timestamp = max(now, initial_timestamp or 0)
+        sig.timestamp = max(signing_timestamp(time.time()), initial_timestamp or 0)
 
     def disable_signing(self) -> None:
         sig = self.mav.signing
