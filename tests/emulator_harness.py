@@ -8,10 +8,9 @@ from __future__ import annotations
 import socket
 import time
 
-from usvlink.mavlink.wire import FrameParser, mavlink, new_mav
+from usvlink.mavlink.wire import FrameParser, mavlink, new_mav, signing_timestamp
 
 M = mavlink
-SIGNING_EPOCH_UNIX = 1420070400
 
 
 class GcsClient:
@@ -40,7 +39,7 @@ class GcsClient:
         sig.secret_key = key
         sig.sign_outgoing = True
         sig.link_id = 1
-        sig.timestamp = int((time.time() - SIGNING_EPOCH_UNIX) * 100_000)
+        sig.timestamp = signing_timestamp(time.time())
         sig.allow_unsigned_callback = lambda mav, msgid: True  # we read the boat's messages either way
 
     def close(self) -> None:

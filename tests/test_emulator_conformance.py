@@ -16,7 +16,7 @@ from conftest import free_port, free_port_block
 from emulator_harness import GcsClient, M
 from usvlink.config import EmulatorConfig
 from usvlink.geo import LocalFrame
-from usvlink.mavlink.wire import LinkAddress
+from usvlink.mavlink.wire import LinkAddress, signing_timestamp
 
 from sim.runner import Emulator, ServedBoat
 from sim.vehicle import GUIDED, HOLD, LOITER, MANUAL, BoatSetup
@@ -362,7 +362,7 @@ def test_setup_signing_turns_signing_on_and_zero_key_off(make):
     e, port = make()
     c = GcsClient(port)
     ready(c, arm=False, mode=None)
-    ts = int((time.time() - 1420070400) * 100_000)
+    ts = signing_timestamp(time.time())
     c.send(M.MAVLink_setup_signing_message(1, 1, list(KEY), ts))
     time.sleep(0.1)
     assert e.link("b1").signing
