@@ -104,7 +104,7 @@ def test_demo_cleans_up_when_interrupted(tmp_path):
 
 def split_config(tmp_path: Path) -> Path:
     """configs/fleet.yaml with free ports, a straight run east through two waypoints, no static obstacles,
-    the GCS failsafe on, and the operator taking usv5 over (HOLD) at t = 25 s."""
+    the GCS failsafe on, MAVLink 2 signing on, and the operator taking usv5 over (HOLD) at t = 25 s."""
     cfg_path = demo_config(embedded_config_path("fleet.yaml"), tmp_path / "fleet.yaml")
     data = yaml.safe_load(cfg_path.read_text())
     data["mission"].pop("goal")
@@ -114,6 +114,10 @@ def split_config(tmp_path: Path) -> Path:
     emu["faults"] = [{"kind": "takeover", "at_s": 25.0, "vessels": ["usv5"], "mode": "HOLD"}]
     # the GCS failsafe on: heartbeats paced by the wall clock would trip it at 10x (1 Hz = 0.1 Hz sim)
     emu["params"] = {"FS_GCS_ENABLE": 1, "FS_GCS_TIMEOUT": 3.0}
+    # MAVLink 2 signing on every link: the emulator (same key file) rejects anything unsigned
+    key = tmp_path / "mavlink.key"
+    key.write_text(bytes(range(100, 132)).hex())
+    data["mavlink"]["signing_key_file"] = str(key)
     cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
     load_fleet(cfg_path)
     return cfg_path
@@ -207,6 +211,11 @@ def test_two_processes_one_formation_with_injected_obstacle_and_takeover(tmp_pat
     emu_s = json.loads((tmp_path / "emu" / "emulator-summary.json").read_text())
     assert emu_s["contacts_total"] == 0, emu_s["contacts"]
     final = {bt["id"]: bt["final"] for bt in emu_s["boats"]}
+    for bt in emu_s["boats"]:  # every link was signed, the boats accepted our signatures and we theirs
+        assert bt["signing"] and bt["link"]["signing_rejected"] == 0 and bt["link"]["rx_messages"] > 300, bt
+    for run in ("a", "b"):
+        links = json.loads((tmp_path / run / "summary.json").read_text())["links"]
+        assert all(lk["bad_frames"] == 0 and lk["rx_messages"] > 500 for lk in links.values()), links
     # vessel-clock heartbeats kept the GCS failsafe quiet: no boat fell to HOLD by itself while driven
     # (boats of the process that exits first do trip it while the other still runs: the failsafe working)
     hands_off = [(e["vessel"], e["event"]) for s in sa + sb for e in s["events"] if "hands-off" in e["event"]]
