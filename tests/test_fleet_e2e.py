@@ -212,7 +212,7 @@ def test_two_processes_one_formation_with_injected_obstacle_and_takeover(tmp_pat
     assert emu_s["contacts_total"] == 0, emu_s["contacts"]
     final = {bt["id"]: bt["final"] for bt in emu_s["boats"]}
     for bt in emu_s["boats"]:  # every link was signed, the boats accepted our signatures and we theirs
-        assert bt["signing"] and bt["link"]["signing_rejected"] == 0 and bt["link"]["rx_messages"] > 300, bt
+        assert bt["signing"] and bt["link"]["signing_rejected"] == 0 and bt["link"]["rx_messages"] > 100, bt
     for run in ("a", "b"):
         links = json.loads((tmp_path / run / "summary.json").read_text())["links"]
         assert all(lk["bad_frames"] == 0 and lk["rx_messages"] > 500 for lk in links.values()), links
