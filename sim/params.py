@@ -36,6 +36,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("GUID_TIMEOUT", 3.0, REAL32, lo=0.1, hi=3600.0),
     ParamSpec("FS_GCS_ENABLE", 0, INT8, lo=0, hi=2),
     ParamSpec("FS_GCS_TIMEOUT", 5.0, REAL32, lo=0.0, hi=3600.0),
+    ParamSpec("FS_TIMEOUT", 1.5, REAL32, lo=0.0, hi=3600.0),  # a failsafe must last this long to act
     ParamSpec("FS_ACTION", 2, INT8, lo=0, hi=6),
     ParamSpec("SYSID_THISMAV", 1, INT16, aliases=("MAV_SYSID",), lo=1, hi=255),
     ParamSpec("SYSID_MYGCS", 255, INT16, aliases=("MAV_GCS_SYSID",), lo=1, hi=255),

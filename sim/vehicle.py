@@ -119,6 +119,7 @@ class Boat:
         self.armed = False
         self.ekf_failsafe = False
         self.gcs_failsafe = False
+        self.gcs_lost_since: float | None = None
         self.last_gcs_heartbeat: float | None = None
 
         # GUIDED state (mode_guided.cpp): "wp", "heading", "turn_rate" or "loiter"
@@ -192,25 +193,26 @@ class Boat:
         self._gcs_failsafe_check(t)
 
     def _gcs_failsafe_check(self, t: float) -> None:
-        """Rover::gcs_failsafe_check: only heartbeats from SYSID_MYGCS count; nothing before the first one."""
-        if not self.params["FS_GCS_ENABLE"] or self.last_gcs_heartbeat is None:
+        """Rover::gcs_failsafe_check + failsafe_trigger: only heartbeats from SYSID_MYGCS count, nothing
+        happens before the first one; lost for FS_GCS_TIMEOUT, then FS_TIMEOUT more, and not in RTL or
+        HOLD, it triggers FS_ACTION. When heartbeats return it clears, and the mode stays."""
+        lost = bool(self.params["FS_GCS_ENABLE"]) and self.last_gcs_heartbeat is not None and \
+            t - self.last_gcs_heartbeat >= self.params["FS_GCS_TIMEOUT"]
+        if not lost:
+            self.gcs_lost_since = None
             if self.gcs_failsafe:
-                self._clear_gcs_failsafe()
+                self.gcs_failsafe = False
+                self.text(M.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
             return
-        lost = t - self.last_gcs_heartbeat >= self.params["FS_GCS_TIMEOUT"]
-        if lost and not self.gcs_failsafe:
+        if self.gcs_lost_since is None:
+            self.gcs_lost_since = t
+        if not self.gcs_failsafe and t - self.gcs_lost_since > self.params["FS_TIMEOUT"] \
+                and self.mode not in (HOLD, RTL):
             self.gcs_failsafe = True
-            self.text(M.MAV_SEVERITY_WARNING, "Failsafe: GCS")
+            self.text(M.MAV_SEVERITY_WARNING, "GCS Failsafe")
             action = FS_ACTIONS.get(int(self.params["FS_ACTION"]))
-            if action is not None and self.mode not in (HOLD, RTL, SMART_RTL):
-                if not self.set_mode(action, quiet=True) and action != HOLD:
-                    self.set_mode(HOLD, quiet=True)
-        elif not lost and self.gcs_failsafe:
-            self._clear_gcs_failsafe()
-
-    def _clear_gcs_failsafe(self) -> None:
-        self.gcs_failsafe = False
-        self.text(M.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")  # the mode stays as the failsafe left it
+            if action is not None and not self.set_mode(action) and action != HOLD:
+                self.set_mode(HOLD)
 
     # ------------------------------------------------------------ navigation
 
@@ -296,7 +298,7 @@ class Boat:
 
     # ------------------------------------------------------------ modes and arming
 
-    def set_mode(self, mode: int, quiet: bool = False) -> bool:
+    def set_mode(self, mode: int) -> bool:
         """Rover::set_mode. Returns False (and says why) for a mode it refuses."""
         name = MODE_NAMES.get(mode)
         if name is None:
@@ -350,7 +352,7 @@ class Boat:
 
     def takeover(self, mode_name: str) -> None:
         """The operator's RC switch: a mode change nobody asked for over MAVLink."""
-        self.set_mode(MODES[mode_name], quiet=True)
+        self.set_mode(MODES[mode_name])
 
     # ------------------------------------------------------------ receiving
 

@@ -222,7 +222,7 @@ def test_parameter_protocol(make):
     msgs = [m for m in c.collect(0.5) if m.get_type() == "PARAM_VALUE"]
     names = {m.param_id for m in msgs}
     assert {"WP_SPEED", "WP_RADIUS", "LOIT_RADIUS", "GUID_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_ACTION",
-            "SYSID_THISMAV", "SYSID_MYGCS", "MAV_SYSID", "MAV_GCS_SYSID", "ARMING_CHECK"} == names
+            "SYSID_THISMAV", "SYSID_MYGCS", "MAV_SYSID", "MAV_GCS_SYSID", "ARMING_CHECK", "FS_TIMEOUT"} == names
     assert all(m.param_count == len(names) for m in msgs)
     assert sorted(m.param_index for m in msgs) == list(range(len(names)))
     sysid = next(m for m in msgs if m.param_id == "MAV_SYSID")
@@ -323,7 +323,7 @@ def test_gcs_failsafe_by_sim_time(make):
     c.drain()
     last = time.monotonic()
     hb = c.wait("HEARTBEAT", lambda m: m.custom_mode == HOLD, timeout=3)
-    assert 0.4 < time.monotonic() - last < 1.0  # ~5 sim s
+    assert 0.5 < time.monotonic() - last < 1.2  # FS_GCS_TIMEOUT 5 + FS_TIMEOUT 1.5 sim s
     assert hb.system_status == M.MAV_STATE_CRITICAL
     for _ in range(5):
         c.heartbeat()

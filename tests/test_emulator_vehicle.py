@@ -290,12 +290,26 @@ def test_gcs_failsafe_holds_and_stays_in_hold_when_heartbeats_return():
     g = Gcs()
     run(b, 10.0, 1.0, g.heartbeat())  # the last one 1 s before the end
     assert b.mode == GUIDED  # heartbeats at 1 Hz keep it alive
-    run(b, 3.8)
-    assert b.mode == GUIDED
+    run(b, 5.3)  # FS_GCS_TIMEOUT 5 s + FS_TIMEOUT 1.5 s after the last heartbeat
+    assert b.mode == GUIDED and not b.gcs_failsafe
     run(b, 0.4)
-    assert b.mode == HOLD and b.gcs_failsafe and "Failsafe: GCS" in texts(b)
+    assert b.mode == HOLD and b.gcs_failsafe and "GCS Failsafe" in texts(b)
+    assert b.system_status() == M.MAV_STATE_CRITICAL
+    b.outbox.clear()
     run(b, 3.0, 1.0, g.heartbeat())
-    assert not b.gcs_failsafe and b.mode == HOLD
+    assert not b.gcs_failsafe and b.mode == HOLD and "GCS Failsafe Cleared" in texts(b)
+
+
+def test_gcs_failsafe_does_not_act_in_hold_and_fs_action_rtl():
+    emu = EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0,
+                         params={"FS_GCS_ENABLE": 1, "FS_ACTION": 1})
+    b = ready_boat(emu, mode=HOLD)
+    b.receive(Gcs().heartbeat(), b.t)
+    run(b, 10.0)
+    assert b.mode == HOLD and not b.gcs_failsafe  # already stopped: nothing to do
+    b.set_mode(GUIDED)
+    run(b, 2.0)
+    assert b.mode == RTL and b.gcs_failsafe
 
 
 def test_heartbeats_from_another_sysid_do_not_count():
