@@ -5,18 +5,17 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import yaml
 
-from conftest import REPO, free_port
+from conftest import free_port
 from usvlink.config import embedded_config_path, load_fleet
 from usvlink.demo import demo_config
 from usvlink.geo import LocalFrame
@@ -127,7 +126,7 @@ def test_two_processes_one_formation_with_injected_obstacle_and_takeover(tmp_pat
     cfg_path = split_config(tmp_path)
     cfg = load_fleet(cfg_path)
     port_a = cfg.zenoh.listen[0]
-    port_b = f"tcp/127.0.0.1:{free_port(__import__('socket').SOCK_STREAM)}"
+    port_b = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     procs = []
     try:
         emu = subprocess.Popen(PY + ["emulate", "--config", str(cfg_path), "--speedup", SPEEDUP, "--quiet",

@@ -13,9 +13,8 @@ import pytest
 from conftest import free_port
 from mavboat import HOME, TinyBoat
 from usvlink.config import MavlinkConfig, VesselConfig
-from usvlink.mavlink.link import (FORCE_ARM_MAGIC, GUIDED, TYPE_MASK_POSITION, TYPE_MASK_VELOCITY, VesselLink,
-                                  read_signing_key, signing_timestamp)
-from usvlink.mavlink.wire import FrameParser, mavlink, new_mav
+from usvlink.mavlink.link import FORCE_ARM_MAGIC, GUIDED, TYPE_MASK_POSITION, TYPE_MASK_VELOCITY, VesselLink
+from usvlink.mavlink.wire import FrameParser, mavlink, new_mav, read_signing_key, signing_timestamp
 
 
 def make_link(port, sysid=1, speedup=1.0, **kw):

@@ -12,7 +12,6 @@ every exit path (normal, error, Ctrl-C, SIGTERM).
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess

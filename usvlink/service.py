@@ -36,7 +36,7 @@ import select
 import signal
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
@@ -46,7 +46,8 @@ from usvlink import planner as planner_pkg
 from usvlink.config import ConfigError, FleetConfig, GeoPointConfig, load_fleet
 from usvlink.geo import LocalFrame, compass_to_enu_rad, enu_to_compass_rad
 from usvlink.hull import hull_circumradius
-from usvlink.mavlink.link import GUIDED, HOLD, LOITER, MODE_NAMES, VesselLink, read_signing_key
+from usvlink.mavlink.link import GUIDED, HOLD, LOITER, MODE_NAMES, VesselLink
+from usvlink.mavlink.wire import read_signing_key
 from usvlink.planner.formation import world_slots
 from usvlink.planner.model import FleetState, Obstacles
 from usvlink.planner.params import params_from_fleet

@@ -21,14 +21,14 @@ from __future__ import annotations
 import math
 import struct
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional
 
 from usvlink.config import MavlinkConfig, VesselConfig
 from usvlink.geo import LocalFrame, compass_to_enu_rad, hdg_cdeg_to_enu_rad, ned_to_enu
 from usvlink.mavlink.transport import Transport, open_transport
-from usvlink.mavlink.wire import FrameParser, mavlink, new_mav, read_signing_key, signing_timestamp  # noqa: F401
+from usvlink.mavlink.wire import FrameParser, mavlink, new_mav, signing_timestamp
 
 # ArduRover custom modes (mode_table in Rover/mode.h)
 ROVER_MODES = {
