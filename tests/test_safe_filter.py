@@ -126,16 +126,17 @@ def test_free_boat_is_left_alone():
 
 
 def test_boat_heading_into_a_wall_slows_then_stops():
-    # bow 0.2 m from the circle's edge: 0.2 m/s would end 0.0 m away (< hard margin); half speed is fine
-    centre = np.array([[0.5 + 0.2 + 1.0, 0.0]])
+    # bow 0.34 m from the circle's edge: the circle round the hull (radius 0.64) is 0.2 m from it, so
+    # 0.2 m/s would leave it 0.0 m away (< hard margin); half speed leaves 0.1 m: fine
+    centre = np.array([[0.5 + 0.34 + 1.0, 0.0]])
     res = _filter(np.zeros((1, 2)), np.zeros(1), np.zeros(1), np.array([0.2]), centre, np.array([1.0]),
                   np.zeros((1, 2)), np.array([0.2]))
     assert res.limited[0]
     assert 0 < res.speeds[0] < 0.2
     end = np.array([[res.speeds[0], 0.0]])
     assert hull_obstacle_clearance(end, res.headings, L, W, centre, np.array([1.0]))[0, 0] >= HARD - 1e-9
-    # 0.06 m from the edge: any forward motion breaks the margin -> stop
-    centre = np.array([[0.5 + 0.06 + 1.0, 0.0]])
+    # bow 0.2 m from the edge (circle 0.06 m): any forward motion breaks the margin -> stop
+    centre = np.array([[0.5 + 0.2 + 1.0, 0.0]])
     res = _filter(np.zeros((1, 2)), np.zeros(1), np.zeros(1), np.array([0.2]), centre, np.array([1.0]),
                   np.zeros((1, 2)), np.array([0.2]))
     assert res.speeds[0] == 0.0

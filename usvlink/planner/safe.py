@@ -287,6 +287,11 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     max_speeds = np.full(n, params.follower_max_speed_mps)
     max_speeds[0] = params.leader_speed_mps
     caps_apf = _with_gap_fillers(caps, 2.0 * inflate, params.grid_min_pairs)
+    # DEPARTURE (moving obstacles, filter): the filter keeps each boat clear of a moving obstacle grown
+    # by how far it moves while the boat turns round (pi / omega_m) and takes two steps, so that a boat
+    # is warned while it can still turn away; it contains the obstacle, so the guarantee is kept.
+    t_turn = math.pi / max(params.max_turn_rate_rad_s, 1e-9) + 2.0 * dt
+    filter_radii = obstacles.radii + np.linalg.norm(obstacles.velocities, axis=1) * t_turn
 
     f_att = np.zeros((n, 2))
     f_rep = np.zeros((n, 2))
@@ -335,7 +340,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         prop_h[0], prop_v[0] = new_head[0], speeds[0]
         fr = filter_motions(pos, heads0, prop_h, prop_v, dt_s=dt, length_m=params.boat_length_m,
                             width_m=params.boat_width_m, obstacle_centres=obstacles.centres,
-                            obstacle_radii=obstacles.radii, obstacle_velocities=obstacles.velocities,
+                            obstacle_radii=filter_radii, obstacle_velocities=obstacles.velocities,
                             hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m, max_turn_rad=params.max_turn_rad,
                             max_speeds=max_speeds)
         new_head[0], speeds[0] = fr.headings[0], fr.speeds[0]
@@ -389,7 +394,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         if st.filter_on:
             fr = filter_motions(pos, heads0, new_head, speeds, dt_s=dt, length_m=params.boat_length_m,
                                 width_m=params.boat_width_m, obstacle_centres=obstacles.centres,
-                                obstacle_radii=obstacles.radii, obstacle_velocities=obstacles.velocities,
+                                obstacle_radii=filter_radii, obstacle_velocities=obstacles.velocities,
                                 hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m, max_turn_rad=params.max_turn_rad,
                                 max_speeds=max_speeds)
             new_head[rows], speeds[rows] = fr.headings[rows], fr.speeds[rows]
@@ -408,9 +413,12 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     leader_at_goal = dist_end[0] <= tol
     arrived = mem.arrived_steps + 1 if leader_at_goal else 0
     for i in range(n):
-        watched = (not leader_at_goal) if i == 0 else dist_end[i] > max(FOLLOWER_WATCH_M, params.slot_tolerance_m)
-        if i > 0 and leader_at_goal:
-            watched = dist_end[i] > params.slot_tolerance_m
+        # the leader until it is at the goal; a follower while clearly out of its slot, or, once the
+        # leader has arrived, until it is in its slot
+        if i == 0:
+            watched = not leader_at_goal
+        else:
+            watched = dist_end[i] > (params.slot_tolerance_m if leader_at_goal else FOLLOWER_WATCH_M)
         if not watched:
             progress[i] = Progress()
             esc[i] = 0

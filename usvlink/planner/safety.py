@@ -15,7 +15,10 @@ circumradius), and a circle at most |v| dt dtau. A clearance is 1-Lipschitz in
 such displacements, so on a segment whose end clearances are c_k, c_k+1 and
 whose combined displacement bound is delta, the clearance never falls below
 (c_k + c_k+1 - delta) / 2. A motion is admissible when that bound stays at or
-above ``min(hard_margin, clearance now)`` for every obstacle and boat.
+above ``min(hard_margin, clearance now)`` for every obstacle and boat, and, for
+obstacles, the same holds for the circle round the hull (so that a boat that
+has room to turn on the spot keeps it: without reverse, a bow pressed into a
+pocket could never get out).
 
 Order: boats are filtered one at a time (leader first, then followers in row
 order). Boat i is checked against the committed (already filtered) motions of
@@ -167,10 +170,17 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
             score_soft = np.full(len(cand_h), np.inf)
             bound_min = np.full(len(cand_h), np.inf)
             parts = []
+            circles = []
             if len(jo):
                 c = rect_circle_clearance(cp[:, :, None, :], ch[:, :, None], length_m, width_m,
                                           obs_path[None, :, jo, :], radii[None, None, jo])    # (C, S, m)
                 parts.append((c, _segment_bound(c, cm[:, :, None] + obs_moves[None, :, jo])))  # (C, S-1, m)
+                # room to turn: the circle round the hull keeps the margin too (where it does now), so a
+                # boat can always turn on the spot; without reverse, a bow pressed into a pocket is stuck
+                cc = (np.linalg.norm(cp[:, :, None, :] - obs_path[None, :, jo, :], axis=-1)
+                      - radii[None, None, jo] - rad)
+                dp = np.linalg.norm(np.diff(cp, axis=1), axis=-1)
+                circles.append((cc, _segment_bound(cc, dp[:, :, None] + obs_moves[None, :, jo])))
             if len(jb):
                 c = rect_rect_clearance(cp[:, :, None, :], ch[:, :, None],
                                         path_pos[None, jb].transpose(0, 2, 1, 3), path_head[None, jb].transpose(0, 2, 1),
@@ -181,6 +191,10 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
                 score = np.minimum(score, (worst - np.minimum(hard_margin_m, c[:, 0, :])).min(axis=1))
                 score_soft = np.minimum(score_soft, (worst - np.minimum(soft, c[:, 0, :])).min(axis=1))
                 bound_min = np.minimum(bound_min, worst.min(axis=1))
+            for c, b in circles:
+                worst = (b.min(axis=1) - np.minimum(hard_margin_m, c[:, 0, :])).min(axis=1)
+                score = np.minimum(score, worst)
+                score_soft = np.minimum(score_soft, worst)
             return score, score_soft, bound_min, cp, ch, cm
 
         # 1. the proposal itself

@@ -230,8 +230,9 @@ def lookahead_point(p: np.ndarray, path: np.ndarray, caps: Capsules, inflate_m: 
     seen = line_of_sight(p, path, caps, inflate_m)
     vis = np.nonzero(seen)[0]
     if len(vis) == 0:
-        # nothing visible (pushed off the path): head back to the nearest path point
-        k = int(np.argmin(np.linalg.norm(path - p, axis=1)))
+        # nothing visible (squeezed, or pushed off the path): the path point after the nearest one
+        # (the nearest may be where the boat already is, which would hold it there)
+        k = min(int(np.argmin(np.linalg.norm(path - p, axis=1))) + 1, len(path) - 1)
         return path[k], k
     k = int(vis.max())
     return path[k], k
@@ -247,7 +248,8 @@ class Progress:
 
 
 def update_progress(prog: Progress, distance_m: float, moved_m: float, progress_m: float) -> Progress:
-    if distance_m < prog.best_m - progress_m or not math.isfinite(prog.best_m):
+    """Progress is getting progress_m closer than ever before, or halving the distance left."""
+    if not math.isfinite(prog.best_m) or distance_m < prog.best_m - min(progress_m, 0.5 * prog.best_m):
         return Progress(distance_m, 0, 0.0)
     return Progress(prog.best_m, prog.steps + 1, prog.travelled_m + moved_m)
 
