@@ -93,8 +93,9 @@ class Emulator:
         except OSError as e:
             for link in self.links:
                 link.close()
-            raise ConfigError("vessels" if len(boats) > 1 else "link",
-                              f"cannot serve {boats[len(self.links)].serve}: {e.strerror}") from None
+            i = len(self.links)
+            raise ConfigError(f"vessels[{i}].link",
+                              f"cannot serve {boats[i].setup.vessel_id} on {boats[i].serve}: {e.strerror}") from None
         self.by_id = {b.vessel_id: b for b in self.boats}
         self.sel = selectors.DefaultSelector()
         for link in self.links:
