@@ -51,7 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="fleet YAML: one boat per vessel, served where its link points")
     p.add_argument("--boats", type=int, help="without --config: number of boats")
     p.add_argument("--base-port", type=int, default=14551, help="boat i on UDP/TCP port P + i (default 14551)")
-    p.add_argument("--home", default="-35.363261,149.165230", help="LAT,LON of boat 1 (default: ArduPilot SITL home)")
+    p.add_argument("--home", default="-35.363261,149.165230",
+                   help="LAT,LON of the local origin, where boat 1 starts (default: ArduPilot SITL home); "
+                        "write --home=-35.36,149.16 when LAT is negative")
     p.add_argument("--tcp", action="store_true", help="serve TCP instead of UDP")
     p.add_argument("--speedup", type=float, help="sim seconds per wall second (overrides the config)")
     p.add_argument("--out", help="folder for the contact log and exit summary")
