@@ -1,0 +1,12 @@
+"""The bundled MAVLink boat emulator behind `usvlink emulate`: ArduRover-like boats on loopback.
+
+vehicle.py   one boat: modes, arming, GUIDED targets, failsafe, parameters, telemetry (pure, sim time)
+motion.py    the hull: surge and yaw-rate dynamics, drift, steering to a point, loiter (pure)
+params.py    the parameters it honours, old and new names
+faults.py    scheduled and injected faults
+mavlink_io.py one boat's endpoint: UDP/TCP sockets, per-datagram parsing, signing, link faults
+runner.py    all boats in one event loop on one sim clock; contacts; control port; summary
+cli.py       `usvlink emulate` arguments -> Emulator
+
+It imports only usvlink.geo, usvlink.hull, usvlink.mavlink.wire and usvlink.config, never the planner.
+"""
