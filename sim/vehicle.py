@@ -141,7 +141,7 @@ class Boat:
         self.next_due: dict[int, float] = {}
         self.distance_m = 0.0
         self.counters = {"position_targets": 0, "targets_ignored": 0, "commands": 0, "unsupported": 0,
-                         "telemetry_skipped": 0}
+                         "telemetry_skipped": 0, "malformed": 0}
 
     # ------------------------------------------------------------ time
 
@@ -372,7 +372,10 @@ class Boat:
         target = getattr(msg, "target_system", None)
         if target is not None and target not in (0, self.sysid):
             return
-        handler(self, msg, now)
+        try:
+            handler(self, msg, now)
+        except (ValueError, OverflowError):  # NaN or infinity where a number must be one: dropped, counted
+            self.counters["malformed"] += 1
 
     def _on_set_mode(self, msg, now):
         ok = bool(msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) and self.set_mode(int(msg.custom_mode))
@@ -395,7 +398,11 @@ class Boat:
             self.counters["unsupported"] += 1
             result = M.MAV_RESULT_UNSUPPORTED
         else:
-            result = fn(self, p, frame, x, y, z)
+            try:
+                result = fn(self, p, frame, x, y, z)
+            except (ValueError, OverflowError):  # int(NaN) and the like: a malformed command
+                self.counters["malformed"] += 1
+                result = M.MAV_RESULT_DENIED
         self._ack(command, result, msg)
 
     def _ack(self, command: int, result: int, msg) -> None:
@@ -417,6 +424,8 @@ class Boat:
 
     def _cmd_set_message_interval(self, p, frame, x, y, z):
         msgid, us = int(p[0]), p[1]
+        if not math.isfinite(us):
+            return M.MAV_RESULT_DENIED
         if msgid not in STREAMABLE:
             return M.MAV_RESULT_FAILED
         if us < 0:
@@ -463,7 +472,7 @@ class Boat:
     def _cmd_change_speed(self, p, frame, x, y, z):
         if int(p[0]) in (2, 3):  # climb / descent speed
             return M.MAV_RESULT_DENIED
-        if p[1] < 0 or self.mode not in AUTOPILOT_MODES:
+        if not math.isfinite(p[1]) or p[1] < 0 or self.mode not in AUTOPILOT_MODES:
             return M.MAV_RESULT_FAILED
         self.guided_speed = float(p[1])
         return M.MAV_RESULT_ACCEPTED
@@ -481,7 +490,7 @@ class Boat:
             return M.MAV_RESULT_DENIED
         if self.mode != GUIDED and not self.set_mode(GUIDED):
             return M.MAV_RESULT_FAILED
-        if p[0] > 0:
+        if math.isfinite(p[0]) and p[0] > 0:
             self.guided_speed = float(p[0])
         if not self._set_wp(self.frame.to_local(lat_e7, lon_e7)):
             return M.MAV_RESULT_FAILED
@@ -554,6 +563,11 @@ class Boat:
         turn_rate_cw = 0.0 if rate_ignore else msg.yaw_rate
         if not vel_ignore and (not yaw_ignore or not rate_ignore) and vx < 0:
             speed = -speed
+        used = ([vx, vy] if not vel_ignore else []) + ([msg.yaw] if not yaw_ignore else []) + \
+            ([msg.yaw_rate] if not rate_ignore else []) + (list(pos_xy) if pos_xy is not None else [])
+        if not all(math.isfinite(v) for v in used):
+            self.counters["malformed"] += 1  # a NaN target must never move a boat
+            return
         if not mask & ACC_IGNORE:
             self.counters["targets_ignored"] += 1
             self.text(M.MAV_SEVERITY_INFO, f"Ignoring {name}; set ACC_IGNORE in mask")

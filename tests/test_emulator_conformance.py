@@ -550,3 +550,29 @@ def test_signing_key_from_config_file(tmp_path):
     with pytest.raises(ConfigError) as err:
         build(args)
     assert err.value.path == "mavlink.signing_key_file"
+
+
+def test_nan_and_infinity_in_valid_frames_never_move_or_break_a_boat(make):
+    e, port = make()
+    c = GcsClient(port)
+    ready(c)
+    nan, inf = float("nan"), float("inf")
+    bad = [
+        M.MAVLink_set_position_target_global_int_message(0, 1, 1, 6, 3559, 0, 0, 0, nan, 1.0, 0, 0, 0, 0, 0, 0),
+        M.MAVLink_set_position_target_global_int_message(0, 1, 1, 6, 2535, 0, 0, 0, 1.0, 0.0, 0, 0, 0, 0, inf, 0),
+        M.MAVLink_set_position_target_local_ned_message(0, 1, 1, 1, 3580, nan, 1.0, 0, 0, 0, 0, 0, 0, 0, 0, 0),
+        M.MAVLink_command_long_message(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 33, nan, 0, 0, 0, 0, 0),
+        M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_SET_MODE, 0, nan, inf, 0, 0, 0, 0, 0),
+        M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_CHANGE_SPEED, 0, 1, nan, 0, 0, 0, 0, 0),
+        M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, nan, 0, 0, 0, 0, 0),
+        M.MAVLink_param_set_message(1, 1, b"WP_SPEED", nan, M.MAV_PARAM_TYPE_REAL32),
+    ]
+    for m in bad:
+        c.send(m)
+    time.sleep(0.3)
+    b = e.boat("b1")
+    assert b.hull.speed_mps == 0.0 and math.isfinite(b.hull.x_m) and b.params["WP_SPEED"] == 2.0
+    assert b.counters["malformed"] >= 4
+    c.drain()
+    assert c.set_interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5).result == M.MAV_RESULT_ACCEPTED
+    assert c.wait("GLOBAL_POSITION_INT").lat != 0  # still streaming, still answering
