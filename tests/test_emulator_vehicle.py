@@ -370,3 +370,23 @@ def test_wind_drifts_by_windage():
     y0 = b.hull.y_m
     run(b, 10.0)
     assert b.hull.y_m - y0 == pytest.approx(5.0, rel=0.01)
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+angles = st.floats(-10.0, 10.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(heading=angles, target=angles, speed=st.floats(-3.0, 3.0), demand=st.floats(-10.0, 10.0),
+       rate=st.floats(-2.0, 2.0), dt=st.floats(0.001, 0.5))
+def test_motion_limits_hold_for_any_state_and_demand(heading, target, speed, demand, rate, dt):
+    m = MotionConfig(max_speed_mps=3.0, accel_mps2=1.0, decel_mps2=1.5, max_turn_rate_dps=60.0)
+    s = HullState(0.0, 0.0, heading, speed_mps=speed, yaw_rate_rps=max(-1.0, min(1.0, rate)))
+    v0 = s.speed_mps
+    step(s, Demand(demand, heading_rad=target), m, (0.0, 0.0), dt)
+    assert abs(s.yaw_rate_rps) <= math.radians(60.0) + 1e-12
+    assert -math.pi < s.heading_rad <= math.pi
+    assert abs(s.speed_mps) <= 3.0 + 1e-12
+    assert abs(s.speed_mps - v0) <= 1.5 * dt + 1e-9
+    assert math.hypot(s.x_m, s.y_m) <= 3.0 * dt + 1e-9
