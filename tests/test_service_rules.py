@@ -52,7 +52,9 @@ def test_operator_rules_against_scripted_boats(tmp_path):
     cfg = fleet_yaml(tmp_path, base)
     out = tmp_path / "run"
     err = (tmp_path / "stderr.txt").open("w")
-    svc = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "fleet", "--config", cfg, "--out", str(out)],
+    status = tmp_path / "status.json"
+    svc = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "fleet", "--config", cfg, "--out", str(out),
+                            "--status-file", str(status)],
                            stderr=err, stdout=subprocess.DEVNULL, cwd=REPO)
     boats = []
     try:
@@ -66,6 +68,14 @@ def test_operator_rules_against_scripted_boats(tmp_path):
             b.garbage = True
         wait_for(lambda: all(b.received("SET_POSITION_TARGET_GLOBAL_INT") for b in boats), 20, "velocity targets")
         assert svc.poll() is None
+
+        # the health status for Docker's HEALTHCHECK (usvlink.health)
+        time.sleep(1.1)
+        health = subprocess.run([sys.executable, "-m", "usvlink.health", "--file", str(status), "--max-age-s", "3"],
+                                capture_output=True, text=True, timeout=30)
+        assert health.returncode == 0, health.stderr
+        st = json.loads(status.read_text())
+        assert st["state"] == "running" and st["vessels"]["usv0"]["phase"] == "active" and st["ticks"] > 0
 
         # the leader refused one normal arm ("EKF not ready"), the service retried; never forced
         arms = [m for m in boats[0].received("COMMAND_LONG") if m.command == 400]
