@@ -65,6 +65,11 @@ def test_cli_bad_config_and_bad_vessels_argument(tmp_path):
     assert r.returncode == 2 and "vessels[1].link" in r.stderr and "Traceback" not in r.stderr
     r = run_fleet(tmp_path, base(), "--vessels", "usv0,usv9")
     assert r.returncode == 2 and "--vessels" in r.stderr and "usv9" in r.stderr and "Traceback" not in r.stderr
+    # a link that cannot be opened (a host that does not resolve) is the config's fault too
+    d = base()
+    d["vessels"][2]["link"] = "udpout:no-such-host.invalid:14553"
+    r = run_fleet(tmp_path, d)
+    assert r.returncode == 2 and "vessels[2].link" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def test_vessel_selection():

@@ -193,3 +193,43 @@ def test_station_keeping_loiter_at_the_goal(tmp_path):
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["at_goal"] and summary["stop_reason"] == "at goal"
     assert all(v["phase"] == "station" for v in summary["links"].values())
+
+
+def test_fatal_error_still_puts_every_commanded_vessel_in_hold(tmp_path, monkeypatch, capsys):
+    """A crash inside the control loop (here: the planner raises) ends with HOLD to every boat, exit 1."""
+    import argparse
+
+    from usvlink import planner, service
+
+    base = free_port_block(2)
+    data = yaml.safe_load(open(fleet_yaml(tmp_path, base)))
+    data["vessels"] = data["vessels"][:2]
+    cfg = tmp_path / "crash.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    calls = {"n": 0}
+    real_step = planner.step
+
+    def failing_step(*a, **kw):
+        calls["n"] += 1
+        if calls["n"] > 10:
+            raise RuntimeError("planner bug")
+        return real_step(*a, **kw)
+
+    monkeypatch.setattr(planner, "step", failing_step)
+    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0).start(), ScriptedBoat(base + 1, 2, 0, 4, refuse_arms=0).start()]
+    args = argparse.Namespace(config=str(cfg), vessels=None, out=str(tmp_path / "run"), speedup=1.0, quiet=True,
+                              exit_at_goal=False, max_duration_s=30.0, status_file=None,
+                              zenoh_listen=None, zenoh_connect=None)
+    try:
+        rc = service.main(args)
+    finally:
+        for b in boats:
+            b.stop()
+    assert rc == 1 and calls["n"] == 11
+    assert "planner bug" in capsys.readouterr().err
+    for b in boats:
+        assert b.received("SET_POSITION_TARGET_GLOBAL_INT")
+        modes = [int(m.param2) for m in b.received("COMMAND_LONG") if m.command == MAV_CMD_DO_SET_MODE]
+        assert modes[-1] == HOLD and b.mode == HOLD
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["stop_reason"].startswith("fatal error: RuntimeError")

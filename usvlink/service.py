@@ -170,8 +170,15 @@ class FleetService:
             except (OSError, ValueError) as e:
                 raise ConfigError("mavlink.signing_key_file", str(e)) from None
         for v in self.own:
-            v.link = VesselLink(cfg.vessels[v.index], cfg.mavlink, speedup=speedup, frame=self.frame,
-                                tlog_path=self.out / "tlogs" / f"{v.id}.tlog", signing_key=key)
+            try:
+                v.link = VesselLink(cfg.vessels[v.index], cfg.mavlink, speedup=speedup, frame=self.frame,
+                                    tlog_path=self.out / "tlogs" / f"{v.id}.tlog", signing_key=key)
+            except OSError as e:  # an unknown host, a port in use: the config's fault, before anything moved
+                for w in self.own:
+                    if w.link is not None:
+                        w.link.close()
+                raise ConfigError(f"vessels[{v.index}].link", f"cannot open {cfg.vessels[v.index].link}: "
+                                                              f"{e.strerror or e}") from None
 
     # ------------------------------------------------------------ clocks and events
 
@@ -822,8 +829,16 @@ def main(args) -> int:
                        exit_at_goal=getattr(args, "exit_at_goal", False),
                        max_duration_s=getattr(args, "max_duration_s", None),
                        status_file=getattr(args, "status_file", None))
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda s, f: svc.request_stop(signal.Signals(s).name))
+    old_handlers = {sig: signal.signal(sig, lambda s, f: svc.request_stop(signal.Signals(s).name))
+                    for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return _serve(svc, cfg, own, args, out)
+    finally:
+        for sig, h in old_handlers.items():
+            signal.signal(sig, h)
+
+
+def _serve(svc: FleetService, cfg: FleetConfig, own: list[str], args, out: Path) -> int:
     try:
         if cfg.zenoh.enabled:
             from usvlink.bus import FleetBus
