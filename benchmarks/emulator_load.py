@@ -168,15 +168,32 @@ def progress(text: str) -> None:
     print(f"\r{text:<78}", end="", file=sys.stderr, flush=True)
 
 
+class Running:
+    """An emulator process with n boats, and this script's client fleet streaming at 10 Hz from it."""
+
+    def __init__(self, n: int, pin: bool):
+        self.base, self.cport = free_port_block(n), free_port_block(1)
+        self.proc = start_emulator(n, self.base, 1.0, self.cport, pin)
+        self.fleet = None
+        try:
+            wait_ready(self.cport, n)
+            self.fleet = Fleet(self.base, n)
+            self.fleet.heartbeat()
+            self.fleet.set_rates(10.0)
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        if self.fleet:
+            self.fleet.close()
+        stop(self.proc)
+
+
 def real_time_load(n: int, seconds: float, windows: int) -> dict:
-    base, cport = free_port_block(n), free_port_block(1)
-    proc = start_emulator(n, base, 1.0, cport, pin=True)
-    fleet = None
+    run = Running(n, pin=True)
+    proc, fleet = run.proc, run.fleet
     try:
-        wait_ready(cport, n)
-        fleet = Fleet(base, n)
-        fleet.heartbeat()
-        fleet.set_rates(10.0)
         fleet.pump(1.0, 1.0)  # settle
         cpu_pct, rates = [], []
         for w in range(windows):
@@ -191,25 +208,18 @@ def real_time_load(n: int, seconds: float, windows: int) -> dict:
                 "cpu_percent_per_boat_median": statistics.median(cpu_pct) / n,
                 "stream_hz_per_boat_median": statistics.median(rates), "windows": windows, "window_s": seconds}
     finally:
-        if fleet:
-            fleet.close()
-        stop(proc)
+        run.close()
 
 
 def max_speedup(n: int, seconds: float, ladder: list[float], pin: bool) -> dict:
     """Raise the speed-up at runtime until 6 boats no longer get it: sim time must run at >= 95 % of
     the asked factor (a loop that falls behind slows the sim clock, as SITL does) with every 10 Hz
     message there in sim time."""
-    base, cport = free_port_block(n), free_port_block(1)
-    proc = start_emulator(n, base, 1.0, cport, pin)
-    fleet = None
+    run = Running(n, pin)
+    proc, fleet, cport = run.proc, run.fleet, run.cport
     results = []
     best = None
     try:
-        wait_ready(cport, n)
-        fleet = Fleet(base, n)
-        fleet.heartbeat()
-        fleet.set_rates(10.0)
         for s in ladder:
             progress(f"speed-up, {n} boats: x{s:g}")
             control(cport, {"cmd": "speedup", "value": s})
@@ -237,9 +247,7 @@ def max_speedup(n: int, seconds: float, ladder: list[float], pin: bool) -> dict:
             best = s
         return {"boats": n, "max_sustained_speedup": best, "ladder": results, "window_s": seconds, "pinned": pin}
     finally:
-        if fleet:
-            fleet.close()
-        stop(proc)
+        run.close()
 
 
 def main() -> int:
