@@ -158,6 +158,8 @@ class FleetService:
         self._bus_obstacles: set = set()
         self._tick_latency_ms: Optional[float] = None
         self._trigger = "none"
+        self._goals: Optional[list] = None
+        self._static: Optional[tuple] = None
         self._wake_r, self._wake_w = os.pipe()  # a signal handler wakes the select loop through it
         os.set_blocking(self._wake_r, False)
         os.set_blocking(self._wake_w, False)
@@ -368,11 +370,11 @@ class FleetService:
         return rows, lost
 
     def _obstacles(self, now: float, snap, lost: list) -> Obstacles:
-        c, r, vel = [], [], []
-        for o in self.cfg.obstacles:
-            c.append(point_to_local(o, self.frame))
-            r.append(o.radius_m)
-            vel.append((0.0, 0.0))
+        if self._static is None:  # the config's obstacles in the local frame, once
+            self._static = ([tuple(point_to_local(o, self.frame)) for o in self.cfg.obstacles],
+                            [o.radius_m for o in self.cfg.obstacles])
+        c, r = list(self._static[0]), list(self._static[1])
+        vel = [(0.0, 0.0)] * len(c)
         if snap is not None:
             keys = {ao.key for ao in snap.obstacles}
             for ao in snap.obstacles:
@@ -396,9 +398,12 @@ class FleetService:
         return Obstacles(np.array(c, float), np.array(r, float), np.array(vel, float))
 
     def goals(self) -> list[np.ndarray]:
-        m = self.cfg.mission
-        pts = (m.goal,) if m.goal is not None else m.waypoints
-        return [point_to_local(p, self.frame) for p in pts]
+        """The mission's goals in the local frame (converted once, when the frame is known)."""
+        if self._goals is None:
+            m = self.cfg.mission
+            pts = (m.goal,) if m.goal is not None else m.waypoints
+            self._goals = [point_to_local(p, self.frame) for p in pts]
+        return self._goals
 
     # ------------------------------------------------------------ one control tick
 
