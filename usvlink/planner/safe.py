@@ -370,7 +370,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             if ln > 1e-9:
                 lane_m = 3.0 * params.boat_length_m + 5.0 * params.leader_speed_mps
                 lane = Capsules(lead_new[None], (lead_new + lane_dir / ln * min(lane_m, ln))[None],
-                                np.zeros(1))   # a line: the leader's own hull is a boat, kept apart as boats are
+                                np.array([st.hull_radius_m]))
                 caps_f = Capsules(np.vstack([caps_apf.a, lane.a]), np.vstack([caps_apf.b, lane.b]),
                                   np.concatenate([caps_apf.r, lane.r]))
         targets = push_out(slots[rows], caps_f, inflate)
@@ -447,6 +447,12 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                 final = i == 0 or leader_at_goal
                 path = grid_path(new_pos[i], end, caps, inflate, st.grid_cell_m, tight_inflate_m=tight,
                                  partial=not final)
+                if path is None and np.any(obstacles.velocities != 0):
+                    # the predicted sweep of a moving obstacle may close the way only for a while:
+                    # take the way past where the obstacles are now, and look again later
+                    now = Capsules(caps.a, caps.a, caps.r)
+                    path = grid_path(new_pos[i], end, now, inflate, st.grid_cell_m, tight_inflate_m=tight,
+                                     partial=True)
                 if path is None and final:
                     reason = (f"{who}: {kind}, and no free path to {what} on the {st.grid_cell_m:g} m grid "
                               f"(obstacles grown by hull and margin)")

@@ -141,9 +141,10 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
     tight = inflate_m if tight_inflate_m is None else min(tight_inflate_m, inflate_m)
     occupied = np.zeros(len(centres), bool)
     narrow = np.zeros(len(centres), bool)
-    # the tight growth only helps a boat that is squeezed now (its start is inside the full growth)
+    # the tight growth only helps a boat that is squeezed now (its start is inside the full growth,
+    # or so near it that the cells round it are)
     squeezed = len(caps) > 0 and bool(np.min(np.linalg.norm(
-        start - closest_on_segments(start[None], caps.a, caps.b), axis=-1) - caps.r) <= inflate_m)
+        start - closest_on_segments(start[None], caps.a, caps.b), axis=-1) - caps.r) <= inflate_m + SQRT2 * cell)
     near_start = (np.linalg.norm(centres - start, axis=-1) <= tight_radius_m) & squeezed
     for j in range(len(caps)):
         near = closest_on_segments(centres, caps.a[j], caps.b[j])
