@@ -421,7 +421,7 @@ class VesselConfig:
     id: str = checked(check=_vessel_id, doc="name used in logs and on the Zenoh bus")
     link: str = checked(doc="pymavlink URL: udpout:127.0.0.1:14551, udpin:0.0.0.0:14550, tcp:HOST:PORT, /dev/ttyUSB0,57600")
     sysid: int = checked(check=in_range(1, 254), doc="the autopilot's MAVLink system id")
-    start: Optional[PoseConfig] = checked(None, doc="emulator only: start pose in the local frame (default: its slot)")
+    start: Optional[PoseConfig] = checked(None, doc="emulator only: start pose in the local frame (default: a column astern of the origin, see README)")
 
     def _validate(self, path: str) -> None:
         from usvlink.mavlink.wire import parse_link_url
