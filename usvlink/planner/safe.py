@@ -36,6 +36,9 @@ VORTEX_GAIN = 1.0
 SIDE_HEADING_WEIGHT = 0.5
 # A follower counts as out of formation (its progress is watched) beyond this many metres from its slot.
 FOLLOWER_WATCH_M = 1.0
+# The leader's track is kept as points this far apart, this far back beyond the farthest slot.
+TRAIL_STEP_M = 0.25
+TRAIL_EXTRA_M = 10.0
 
 
 # ---------------------------------------------------------------- derived settings
@@ -101,6 +104,7 @@ class SafeMemory:
     stall_reason: str | None = None
     arrived_steps: int = 0                     # steps since the leader reached the goal
     turn_sign: np.ndarray | None = None        # (N,) -1, 0, +1: the way each boat turned last step
+    trail: np.ndarray | None = None            # (K, 2) the leader's recent track, oldest first
 
     @classmethod
     def fresh(cls, n: int) -> "SafeMemory":
@@ -374,6 +378,25 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                 caps_f = Capsules(np.vstack([caps_apf.a, lane.a]), np.vstack([caps_apf.b, lane.b]),
                                   np.concatenate([caps_apf.r, lane.r]))
         targets = push_out(slots[rows], caps_f, inflate)
+        # DEPARTURE (Eq 24, the reference of a repelled follower): a follower whose slot is blocked
+        # (inside an obstacle grown by hull and margin, or out of sight behind one) follows the
+        # leader's track instead, to the point of it about as far behind the leader as its slot is,
+        # and rejoins its slot as soon as it is free and in sight. The paper sends it to the goal,
+        # out of the formation and across its neighbours' paths; the track is water the leader has
+        # just crossed safely, and a follower on it does not box the leader in.
+        trail = mem.trail
+        if trail is not None and len(trail):
+            blocked = ~np.array([line_of_sight(pf[k], slots[i][None], caps_f, inflate)[0] for k, i in enumerate(rows)])
+            if blocked.any():
+                pts = np.vstack([trail, lead_new[None]])[::-1]                   # newest (leader) first
+                behind = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+                for k in np.nonzero(blocked)[0]:
+                    seen = line_of_sight(pf[k], pts, caps_f, inflate)
+                    if seen.any():
+                        want = float(np.hypot(*offsets[k]))
+                        j = np.nonzero(seen)[0][np.argmin(np.abs(behind[seen] - want))]
+                        targets[k] = pts[j]
+                        reference[rows[k]] = "trail"
         for k, i in enumerate(rows):
             if paths[i] is not None:
                 if line_of_sight(pf[k], slots[i][None], caps, inflate + st.influence_m)[0]:
@@ -463,7 +486,11 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     # the turn direction is remembered only while turning on the spot (speed well below its cap)
     spot = speeds < 0.5 * max_speeds
     new_sign = np.where(spot & (np.abs(dh) > 1e-9), np.sign(dh), 0.0)
-    new_mem = SafeMemory(tuple(progress), tuple(paths), tuple(esc), reason, arrived, new_sign)
+    trail = mem.trail if mem.trail is not None else np.zeros((0, 2))
+    if not len(trail) or np.hypot(*(new_pos[0] - trail[-1])) >= TRAIL_STEP_M:
+        keep = int((float(np.linalg.norm(offsets, axis=1).max(initial=0.0)) + TRAIL_EXTRA_M) / TRAIL_STEP_M) + 1
+        trail = np.vstack([trail, new_pos[:1]])[-keep:]
+    new_mem = SafeMemory(tuple(progress), tuple(paths), tuple(esc), reason, arrived, new_sign, trail)
     if reason is not None:
         new_mem = replace(new_mem, escape_steps=(0,) * n)
     return _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_att, f_rep, repelled,
