@@ -117,6 +117,19 @@ def test_operator_rules_against_scripted_boats(tmp_path):
         gaps = [t for t, m in boats[0].log if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT" and t > t_takeover]
         assert len(gaps) > 30 and max(b - a for a, b in zip(gaps, gaps[1:])) < 0.5
 
+        # the leader lost: the remaining follower holds station where it is (position targets), then resumes
+        boats[0].silent = True
+        t_lost = time.monotonic()
+        time.sleep(2.0)
+        boats[0].silent = False
+        t_found = time.monotonic()
+        time.sleep(1.0)
+        held = [m for t, m in boats[2].log if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT" and
+                t_lost + 1.3 < t < t_found]
+        assert held and all(m.type_mask == 3580 for m in held), [m.type_mask for m in held]
+        resumed = boats[2].received("SET_POSITION_TARGET_GLOBAL_INT", t_found + 0.5)
+        assert len(resumed) >= 3 and all(m.type_mask == 3559 for m in resumed)
+
         # SIGTERM: every commanded vessel to HOLD, exit 0 within 2 s; the hands-off one is left alone
         t_term = time.monotonic()
         svc.send_signal(signal.SIGTERM)
@@ -149,6 +162,7 @@ def test_operator_rules_against_scripted_boats(tmp_path):
     assert links["usv1"]["phase"] == "hands-off" and "MANUAL" in links["usv1"]["hands_off_reason"]
     events = " | ".join(e["event"] for e in summary["events"])
     assert "hands-off" in events and "stale" in events and "fresh again" in events
+    assert "leader lost" in events and "leader back" in events
 
     # the run log: the hands-off boat is an obstacle at its position, the stale one while it was stale
     steps = [json.loads(line) for line in (out / "run.jsonl").read_text().splitlines()[1:]]

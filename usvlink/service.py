@@ -96,12 +96,7 @@ class Vessel:
     last_speed: float = 0.0
     station_xy: Optional[tuple[float, float]] = None
     next_station_vt: float = -math.inf
-    last_command: Optional[list] = None
     next_poll: float = -math.inf  # monotonic: when its link next has timed work
-
-    @property
-    def uncommandable(self) -> bool:
-        return self.phase == "hands-off"
 
 
 @dataclass
