@@ -295,7 +295,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     # by how far it moves while the boat turns round (pi / omega_m) and takes two steps, so that a boat
     # is warned while it can still turn away; it contains the obstacle, so the guarantee is kept.
     t_turn = math.pi / max(params.max_turn_rate_rad_s, 1e-9) + 2.0 * dt
-    filter_radii = obstacles.radii + np.linalg.norm(obstacles.velocities, axis=1) * t_turn
+    filter_growth = np.linalg.norm(obstacles.velocities, axis=1) * t_turn
 
     f_att = np.zeros((n, 2))
     f_rep = np.zeros((n, 2))
@@ -344,7 +344,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         prop_h[0], prop_v[0] = new_head[0], speeds[0]
         fr = filter_motions(pos, heads0, prop_h, prop_v, dt_s=dt, length_m=params.boat_length_m,
                             width_m=params.boat_width_m, obstacle_centres=obstacles.centres,
-                            obstacle_radii=filter_radii, obstacle_velocities=obstacles.velocities,
+                            obstacle_radii=obstacles.radii, obstacle_growth_m=filter_growth, obstacle_velocities=obstacles.velocities,
                             hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m, max_turn_rad=params.max_turn_rad,
                             max_speeds=max_speeds)
         new_head[0], speeds[0] = fr.headings[0], fr.speeds[0]
@@ -417,7 +417,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         if st.filter_on:
             fr = filter_motions(pos, heads0, new_head, speeds, dt_s=dt, length_m=params.boat_length_m,
                                 width_m=params.boat_width_m, obstacle_centres=obstacles.centres,
-                                obstacle_radii=filter_radii, obstacle_velocities=obstacles.velocities,
+                                obstacle_radii=obstacles.radii, obstacle_growth_m=filter_growth, obstacle_velocities=obstacles.velocities,
                                 hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m, max_turn_rad=params.max_turn_rad,
                                 max_speeds=max_speeds)
             new_head[rows], speeds[rows] = fr.headings[rows], fr.speeds[rows]

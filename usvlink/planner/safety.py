@@ -104,7 +104,8 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
                    *, dt_s: float, length_m: float, width_m: float,
                    obstacle_centres: np.ndarray, obstacle_radii: np.ndarray, obstacle_velocities: np.ndarray,
                    hard_margin_m: float, max_turn_rad: float, max_speeds: np.ndarray,
-                   order: np.ndarray | None = None, soft_margin_m: float | None = None) -> FilterResult:
+                   order: np.ndarray | None = None, soft_margin_m: float | None = None,
+                   obstacle_growth_m: np.ndarray | None = None) -> FilterResult:
     """Make every boat's proposed motion (turn to new_headings[i], then go at speeds[i]) contact-free.
 
     Returns the motions actually to be taken. Proposals must respect the turn limit
@@ -112,6 +113,11 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     With ``soft_margin_m`` (> hard margin) a slower motion that keeps that larger
     margin (or does not go deeper into it) is preferred to a faster one that does
     not; stopping is never preferred to a motion that keeps the hard margin.
+    With ``obstacle_growth_m`` (M,), obstacles count as that much larger (a moving
+    obstacle grown by how far it moves while a boat turns round, so the boat is
+    warned in time); when no motion keeps clear of the grown obstacle, the motion
+    that keeps the hard margin to the real one and turns the boat most away from
+    the threat is taken.
     """
     pos = np.asarray(positions, float).reshape(-1, 2)
     h0 = np.asarray(headings, float).reshape(-1)
@@ -122,6 +128,7 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     centres = np.asarray(obstacle_centres, float).reshape(-1, 2)
     radii = np.asarray(obstacle_radii, float).reshape(-1)
     ovel = np.asarray(obstacle_velocities, float).reshape(-1, 2)
+    growth = np.zeros(len(radii)) if obstacle_growth_m is None else np.asarray(obstacle_growth_m, float).reshape(-1)
     order = np.arange(n) if order is None else np.asarray(order)
     rad = hull_circumradius(length_m, width_m)
     soft = hard_margin_m if soft_margin_m is None else max(soft_margin_m, hard_margin_m)
@@ -138,7 +145,7 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     reach = vmax * dt_s
     obs_speed = np.linalg.norm(ovel, axis=1) * dt_s
     if len(radii):
-        gap_obs = np.linalg.norm(pos[:, None, :] - centres[None, :, :], axis=-1) - radii[None, :] - rad
+        gap_obs = np.linalg.norm(pos[:, None, :] - centres[None, :, :], axis=-1) - radii[None, :] - growth[None, :] - rad
         near_obs = gap_obs <= reach[:, None] + obs_speed[None, :] + soft + 1e-9
     else:
         near_obs = np.zeros((n, 0), bool)
@@ -162,58 +169,58 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
             continue
 
         def evaluate(cand_h: np.ndarray, cand_v: np.ndarray):
-            """Scores (C,) = smallest (bound - required) over segments and objects, at the hard and
-            at the soft margin; and the paths."""
+            """Scores (C,): the smallest (bound - required) over segments and objects, at the hard
+            margin, at the soft margin (both with obstacles grown), and at the hard margin to the
+            real obstacles; the nearest grown obstacle at the end; and the paths."""
             cp, ch = path_samples(pos[i], h0[i], cand_h, cand_v, dt_s, n_turn, n_straight)   # (C, S, 2), (C, S)
             cm = _segment_moves(cp, ch, rad)                                                  # (C, S-1)
-            score = np.full(len(cand_h), np.inf)
-            score_soft = np.full(len(cand_h), np.inf)
-            bound_min = np.full(len(cand_h), np.inf)
-            parts = []
-            circles = []
+            inf = np.full(len(cand_h), np.inf)
+            score, score_soft, score_real, bound_min = inf.copy(), inf.copy(), inf.copy(), inf.copy()
+            parts = []      # (clearance (C, S, k), bound (C, S-1, k), growth (k,), is_circle)
             if len(jo):
                 c = rect_circle_clearance(cp[:, :, None, :], ch[:, :, None], length_m, width_m,
                                           obs_path[None, :, jo, :], radii[None, None, jo])    # (C, S, m)
-                parts.append((c, _segment_bound(c, cm[:, :, None] + obs_moves[None, :, jo])))  # (C, S-1, m)
+                parts.append((c, _segment_bound(c, cm[:, :, None] + obs_moves[None, :, jo]), growth[jo], False))
                 # room to turn: the circle round the hull keeps the margin too (where it does now), so a
                 # boat can always turn on the spot; without reverse, a bow pressed into a pocket is stuck
                 cc = (np.linalg.norm(cp[:, :, None, :] - obs_path[None, :, jo, :], axis=-1)
                       - radii[None, None, jo] - rad)
                 dp = np.linalg.norm(np.diff(cp, axis=1), axis=-1)
-                circles.append((cc, _segment_bound(cc, dp[:, :, None] + obs_moves[None, :, jo])))
+                parts.append((cc, _segment_bound(cc, dp[:, :, None] + obs_moves[None, :, jo]), growth[jo], True))
             if len(jb):
                 c = rect_rect_clearance(cp[:, :, None, :], ch[:, :, None],
                                         path_pos[None, jb].transpose(0, 2, 1, 3), path_head[None, jb].transpose(0, 2, 1),
                                         length_m, width_m)                                   # (C, S, k)
-                parts.append((c, _segment_bound(c, cm[:, :, None] + moves[jb].T[None, :, :])))
-            for c, b in parts:
-                worst = b.min(axis=1)                                                        # (C, objects)
-                score = np.minimum(score, (worst - np.minimum(hard_margin_m, c[:, 0, :])).min(axis=1))
-                score_soft = np.minimum(score_soft, (worst - np.minimum(soft, c[:, 0, :])).min(axis=1))
-                bound_min = np.minimum(bound_min, worst.min(axis=1))
-            for c, b in circles:
-                worst = (b.min(axis=1) - np.minimum(hard_margin_m, c[:, 0, :])).min(axis=1)
-                score = np.minimum(score, worst)
-                score_soft = np.minimum(score_soft, worst)
-            return score, score_soft, bound_min, cp, ch, cm
+                parts.append((c, _segment_bound(c, cm[:, :, None] + moves[jb].T[None, :, :]), np.zeros(len(jb)), False))
+            for c, b, g, circle in parts:
+                worst = b.min(axis=1)                                                        # (C, k)
+                real = (worst - np.minimum(hard_margin_m, c[:, 0, :])).min(axis=1)
+                score_real = np.minimum(score_real, real)
+                cg, wg = c - g, worst - g                                                    # grown
+                hard = (wg - np.minimum(hard_margin_m, cg[:, 0, :])).min(axis=1)
+                score = np.minimum(score, hard)
+                score_soft = np.minimum(score_soft, hard if circle else
+                                        (wg - np.minimum(soft, cg[:, 0, :])).min(axis=1))
+                if not circle:
+                    bound_min = np.minimum(bound_min, worst.min(axis=1))
+            return score, score_soft, score_real, bound_min, cp, ch, cm
 
         # 1. the proposal itself
         cand_h = np.array([h1[i]])
         cand_v = np.array([v[i]])
-        score, soft_score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
+        score, soft_score, real_score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
         k = 0
         if not soft_score[0] >= -1e-12:
             # 2. the proposal, slower, then stop after the turn, then turn on the spot the other way (a bow
             #    pressed against an obstacle may only be able to swing away from it), then stop without
-            #    turning: the first that keeps the soft margin, else the first that keeps the hard one
+            #    turning: the first that keeps the soft margin while moving, else the first that keeps
+            #    the hard one (the soft margin slows a boat down; stopping in a narrow gap can wedge it)
             fr = np.array(SLOW_FRACTIONS)
             way = np.sign(wrap_angle(h1[i] - h0[i])) or 1.0
             back = wrap_angle(h0[i] - way * max_turn_rad)
             cand_h = np.concatenate([np.full(len(fr) + 2, h1[i]), [back, h0[i]]])
             cand_v = np.concatenate([[v[i]], v[i] * fr, [0.0, 0.0, 0.0]])
-            score, soft_score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
-            # the soft margin slows a boat down, it does not stop it: a stop is not preferred to a
-            # motion that keeps the hard margin (stopping in a narrow gap can wedge a boat for good)
+            score, soft_score, real_score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
             ok_soft = np.nonzero((soft_score >= -1e-12) & (cand_v > 0))[0]
             ok = np.nonzero(score >= -1e-12)[0]
             if len(ok_soft):
@@ -221,14 +228,25 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
             elif len(ok):
                 k = int(ok[0])
             else:
-                # 3. a moving obstacle: evasive turns at full and half speed, best score wins
+                # 3. a moving obstacle too near: turns on the spot and evasive turns at full and half
+                #    speed; of those that keep the hard margin to the real obstacles, the one that turns
+                #    the boat most away from the nearest obstacle; else the best score
                 turns = wrap_angle(h0[i] + max_turn_rad * np.array(EVASIVE_TURNS))
-                eh = np.concatenate([cand_h, np.repeat(turns, 2)])
-                ev = np.concatenate([cand_v, np.tile([vmax[i], 0.5 * vmax[i]], len(turns))])
-                score, soft_score, bmin, cp, ch, cm = evaluate(eh, ev)
-                ok = np.nonzero(score >= -1e-12)[0]
-                k = int(ok[0]) if len(ok) else int(np.argmax(score))
-                unsafe[i] = len(ok) == 0
+                eh = np.concatenate([cand_h, np.repeat(turns, 3)])
+                ev = np.concatenate([cand_v, np.tile([vmax[i], 0.5 * vmax[i], 0.0], len(turns))])
+                score, soft_score, real_score, bmin, cp, ch, cm = evaluate(eh, ev)
+                ok_real = np.nonzero(real_score >= -1e-12)[0]
+                if len(ok_real) and len(jo):
+                    g = np.linalg.norm(centres[jo] - pos[i], axis=1) - radii[jo] - growth[jo]
+                    threat = centres[jo[int(np.argmin(g))]]
+                    away = math.atan2(pos[i][1] - threat[1], pos[i][0] - threat[0])
+                    align = np.cos(wrap_angle(eh[ok_real] - away)) + 1e-3 * ev[ok_real]
+                    k = int(ok_real[int(np.argmax(align))])
+                elif len(ok_real):
+                    k = int(ok_real[0])
+                else:
+                    k = int(np.argmax(real_score))
+                unsafe[i] = len(ok_real) == 0
                 cand_h, cand_v = eh, ev
             limited[i] = k != 0
             h1[i], v[i] = cand_h[k], cand_v[k]
