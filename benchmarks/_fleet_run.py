@@ -73,7 +73,8 @@ def run_fleet(out: Path, n: int, seconds: float, rate_hz: float = 10.0, progress
         c0, t0 = cpu_s(svc.pid), time.monotonic()
         while time.monotonic() - t0 < seconds:
             if progress and sys.stderr.isatty():
-                print(f"\r  {n} boats: {time.monotonic() - t0:5.1f} / {seconds:g} s", end="", file=sys.stderr, flush=True)
+                print(f"\r  {n} boats: {time.monotonic() - t0:5.1f} / {seconds:g} s", end="", file=sys.stderr,
+                      flush=True)
             time.sleep(0.5)
         c1, t1 = cpu_s(svc.pid), time.monotonic()
         if progress and sys.stderr.isatty():

@@ -36,12 +36,13 @@ def main() -> int:
         target = TARGETS.get(n)
         results.append({"boats": n, "rate_hz": 10, "cpu_share": round(share, 4), "target": target,
                         "meets_target": None if target is None else share <= target,
-                        "ticks_per_s": round(s["ticks"] / s["wall_s"], 2), "planner_step_ms": s["step_ms"],
+                        "ticks_per_s": round(s["ticks"] / s["wall_s"], 2), "planner_step_ms": s["planner_ms"],
+                        "plan_and_send_ms": s["step_ms"],
                         "latency_ms": s["latency_ms"]})
         if not a.json:
             t = f" (target <= {target:.0%}: {'met' if share <= target else 'NOT met'})" if target else ""
             print(f"{n} boats at 10 Hz: service CPU {share:.1%} of one core{t}; planner step p50 "
-                  f"{s['step_ms']['p50']:.2f} ms; latency p99 {s['latency_ms']['p99']:.2f} ms", flush=True)
+                  f"{s['planner_ms']['p50']:.2f} ms; latency p99 {s['latency_ms']['p99']:.2f} ms", flush=True)
     if a.json:
         print(json.dumps(results, indent=1))
     return 0

@@ -34,7 +34,8 @@ def main() -> int:
         s = run_fleet(Path(d), a.boats, a.seconds, planner=a.planner)
     res = {"boats": a.boats, "rate_hz": 10, "planner": a.planner or "safe", "ticks": s["ticks"],
            "deadline_ticks": s["deadline_ticks"], "latency_ms": s["latency_ms"],
-           "telemetry_age_ms": s["telemetry_age_ms"], "planner_step_ms": s["step_ms"],
+           "telemetry_age_ms": s["telemetry_age_ms"], "planner_step_ms": s["planner_ms"],
+           "plan_and_send_ms": s["step_ms"],
            "target_p99_ms": TARGET_P99_MS, "meets_target": s["latency_ms"]["p99"] <= TARGET_P99_MS}
     if a.json:
         print(json.dumps(res, indent=1))
@@ -43,8 +44,10 @@ def main() -> int:
         print(f"{a.boats} boats at 10 Hz ({res['planner']} planner), {s['ticks']} ticks "
               f"({s['deadline_ticks']} without fresh telemetry): datagram -> command p50 {lat['p50']:.2f} ms, "
               f"p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms (target p99 <= {TARGET_P99_MS:g} ms: "
-              f"{'met' if res['meets_target'] else 'NOT met'}); planner step p50 {s['step_ms']['p50']:.2f} ms; "
-              f"telemetry age at command p50 {s['telemetry_age_ms']['p50']:.1f} ms, p99 {s['telemetry_age_ms']['p99']:.1f} ms")
+              f"{'met' if res['meets_target'] else 'NOT met'}); planner step p50 {s['planner_ms']['p50']:.2f} ms "
+              f"(p99 {s['planner_ms']['p99']:.2f}); plan + send p50 {s['step_ms']['p50']:.2f} ms "
+              f"(p99 {s['step_ms']['p99']:.2f}); telemetry age at command p50 {s['telemetry_age_ms']['p50']:.1f} ms, "
+              f"p99 {s['telemetry_age_ms']['p99']:.1f} ms")
     return 0
 
 

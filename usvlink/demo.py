@@ -42,7 +42,8 @@ def demo_config(src: Path, dst: Path) -> Path:
     z["listen"] = [f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"]
     z["connect"] = []
     z["multicast_scouting"] = False
-    dst.write_text("# usvlink demo: configs/fleet.yaml with free loopback ports\n" + yaml.safe_dump(data, sort_keys=False))
+    dst.write_text("# usvlink demo: configs/fleet.yaml with free loopback ports\n"
+                   + yaml.safe_dump(data, sort_keys=False))
     load_fleet(dst)  # still valid
     return dst
 

@@ -104,7 +104,8 @@ class Summary:
     ticks: int = 0
     latencies_ms: list = field(default_factory=list)  # trigger datagram arrival -> last command sent
     ages_ms: list = field(default_factory=list)       # every commanded vessel's telemetry age at command time
-    step_ms: list = field(default_factory=list)
+    step_ms: list = field(default_factory=list)      # planning and sending the commands, per tick
+    planner_ms: list = field(default_factory=list)   # the planner step alone
     deadline_ticks: int = 0  # ticks not caused by fresh telemetry (a late or silent vessel)
     events: list = field(default_factory=list)
 
@@ -234,7 +235,8 @@ class FleetService:
                 return  # we asked for another mode; its heartbeat has not caught up yet
             if v.link.custom_mode != v.expected_mode or not v.link.armed:
                 got = v.link.mode_name + ("" if v.link.armed else ", disarmed")
-                self.hands_off(v, now, f"left {MODE_NAMES.get(v.expected_mode, v.expected_mode)} by another hand ({got})")
+                was = MODE_NAMES.get(v.expected_mode, v.expected_mode)
+                self.hands_off(v, now, f"left {was} by another hand ({got})")
 
     def hands_off(self, v: Vessel, now: float, reason: str) -> None:
         v.phase = "hands-off"
@@ -490,7 +492,9 @@ class FleetService:
         memory = self.state_memory if ids == self.memory_rows else None
         state = FleetState(positions, headings, speeds, self.formation_heading, memory)
         slot_ids = np.array([v.index - 1 for v in rows[1:]], dtype=np.int64)
+        t0 = time.perf_counter()
         result = planner_pkg.step(self.cfg.planner, self.params, state, goal, obstacles, slot_ids)
+        self.summary.planner_ms.append((time.perf_counter() - t0) * 1000)
         if self.leader.own:
             self.formation_heading = float(result.state.formation_heading)
         self.state_memory = result.state.memory
@@ -630,7 +634,8 @@ class FleetService:
             obstacles=rows_now if changed else None,
             goal=[round(float(goal[0]), 3), round(float(goal[1]), 3)], goal_index=self.goal_index,
             phase=self.phase, commands=commands, status=status, modes=modes, wall_unix=round(time.time(), 4),
-            trigger=self._trigger, latency_ms=self._tick_latency_ms, step_ms=round(self.summary.step_ms[-1], 3) if result else None,
+            trigger=self._trigger, latency_ms=self._tick_latency_ms,
+            step_ms=round(self.summary.step_ms[-1], 3) if result else None,
             events=self._pending_events)
         self._pending_events = []
         self.log.write(rec)
@@ -644,12 +649,14 @@ class FleetService:
         s = self.summary
         out = {
             "fleet": self.cfg.fleet, "vessels": [v.id for v in self.own], "speedup": self.speedup,
-            "ticks": s.ticks, "deadline_ticks": s.deadline_ticks, "wall_s": round(wall, 3), "vessel_s": round(self.vs(time.monotonic()), 3),
+            "ticks": s.ticks, "deadline_ticks": s.deadline_ticks, "wall_s": round(wall, 3),
+            "vessel_s": round(self.vs(time.monotonic()), 3),
             "cpu_s": round(ru.ru_utime + ru.ru_stime, 3),
             "latency_ms": {"p50": pct(s.latencies_ms, 50), "p99": pct(s.latencies_ms, 99),
                            "max": pct(s.latencies_ms, 100), "n": len(s.latencies_ms)},
             "telemetry_age_ms": {"p50": pct(s.ages_ms, 50), "p99": pct(s.ages_ms, 99)},
             "step_ms": {"p50": pct(s.step_ms, 50), "p99": pct(s.step_ms, 99)},
+            "planner_ms": {"p50": pct(s.planner_ms, 50), "p99": pct(s.planner_ms, 99)},
             "at_goal": self.at_final_goal, "phase": self.phase, "stop_reason": self.stop_reason,
             "links": {v.id: {**v.link.counters.__dict__, "bad_frames": v.link.bad_frames,
                              "phase": v.phase, "hands_off_reason": v.hands_off_reason,

@@ -164,7 +164,7 @@ def _serial(device: str, baud: str) -> LinkAddress:
     return LinkAddress("serial", device=device, baud=b)
 
 
-# ---------------------------------------------------------------- MAVLink 2 signing (shared by the service and the emulator)
+# ---------------------------------------------------------------- MAVLink 2 signing (service and emulator)
 
 SIGNING_EPOCH_UNIX = 1420070400  # 2015-01-01, the MAVLink 2 signing epoch
 
