@@ -275,3 +275,32 @@ def test_udpin_answers_the_last_sender_and_tcp_reconnects():
         srv.close()
     finally:
         link.close()
+
+
+def test_serial_link_over_a_pseudo_terminal():
+    """A serial link (device,baud) through termios, against a pty standing in for the autopilot's UART."""
+    import os
+
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    v = VesselConfig(id="usv0", link=f"{path},115200", sysid=1)
+    link = VesselLink(v, MavlinkConfig(), frame=HOME)
+    try:
+        assert link.fileno() >= 0 and not link.transport.datagram
+        boat_mav = new_mav(1, 1)
+        lat, lon = HOME.to_global(3.0, 4.0)
+        hb = boat_mav.heartbeat_encode(11, 3, 129, GUIDED, 4).pack(boat_mav)
+        gpi = boat_mav.global_position_int_encode(500, int(lat), int(lon), 0, 0, 0, 0, 0, 0).pack(boat_mav)
+        os.write(master, hb[:5])  # a byte stream: a frame split across reads still parses,
+        os.write(master, hb[5:] + b"\x00garbage" + gpi)  # and junk between frames is skipped
+        pump(link, 0.2)
+        assert link.in_guided and link.armed
+        assert link.telemetry.x_m == pytest.approx(3.0, abs=0.02) and link.telemetry.y_m == pytest.approx(4.0, abs=0.02)
+        link.send_velocity(1.0, 0.0)
+        time.sleep(0.05)
+        got = FrameParser(new_mav(1, 1)).parse_stream(os.read(master, 4096))
+        assert got and got[-1].get_type() == "SET_POSITION_TARGET_GLOBAL_INT" and got[-1].vy == pytest.approx(1.0)
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)
