@@ -64,3 +64,17 @@ def test_aggregate_and_pairing_by_hand():
     assert reason_kind("follower 3: no progress for 60 s") == "follower: no progress for N s"
     text = table({"paper": ag, "safe": aggregate(b)}, pb)
     assert "| paper | 3 | 2 (66.7 %)" in text and "ratio 1.100" in text
+
+
+def test_safety_overrides_are_checked_and_used(tmp_path):
+    from usvlink.campaign import parse_safety, run_one
+
+    assert parse_safety("margin_m=0.2,safety_filter=false") == {"margin_m": 0.2, "safety_filter": False}
+    r = subprocess.run([sys.executable, "-m", "usvlink.cli", "campaign", "--seeds", "1", "--planners", "safe",
+                        "--safety", "margin_m=-1", "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "safety.margin_m" in r.stderr and "Traceback" not in r.stderr
+    # the override reaches the planner: without the margin the boats pass closer
+    a = run_one((0, "safe", "small", {}))
+    b = run_one((0, "safe", "small", {"margin_m": 0.0}))
+    assert b["min_clearance_boats_m"] != a["min_clearance_boats_m"] or \
+        b["min_clearance_obstacle_m"] != a["min_clearance_obstacle_m"]

@@ -24,20 +24,42 @@ from collections import Counter
 from pathlib import Path
 from statistics import median
 
-from usvlink.config import ConfigError
+from usvlink.config import ConfigError, SafetyConfig, load_dataclass
 from usvlink.scenarios import SMALL, GeneratorOptions, generate
 
 SIZES = {"full": GeneratorOptions(), "small": SMALL}
 WORST_RUNS = 3
 
 
-def run_one(task: tuple[int, str, str]) -> dict:
+def safety_config(overrides: dict | None) -> SafetyConfig:
+    """SafetyConfig with ``overrides`` (field -> value), validated like a config file (errors name the field)."""
+    return load_dataclass(SafetyConfig, dict(overrides or {}), "safety")
+
+
+def parse_safety(spec: str | None) -> dict:
+    """'--safety margin_m=0.2,safety_filter=false' -> {'margin_m': 0.2, 'safety_filter': False}, checked."""
+    import yaml
+
+    out: dict = {}
+    for item in (spec or "").split(","):
+        if not item.strip():
+            continue
+        if "=" not in item:
+            raise ConfigError("--safety", f"expected FIELD=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v)
+    safety_config(out)
+    return out
+
+
+def run_one(task: tuple) -> dict:
     """One seed with one planner -> a summary row (plain data, cheap to send between processes)."""
     from usvlink.report import boat_clearances, obstacle_clearances
     from usvlink.simulate import run_scenario
 
-    seed, planner, size = task
-    cfg = generate(seed, SIZES[size], planner=planner)
+    seed, planner, size = task[:3]
+    safety = safety_config(task[3] if len(task) > 3 else None)
+    cfg = generate(seed, SIZES[size], safety=safety, planner=planner)
     result = run_scenario(cfg)
     m = result.metrics
     traj = result.trajectory
@@ -178,11 +200,11 @@ class _Bar:
 
 
 def run_campaign(seeds: list[int], planners: list[str], size: str = "full", jobs: int = 0,
-                 progress: bool = False) -> dict[str, list[dict]]:
+                 progress: bool = False, safety: dict | None = None) -> dict[str, list[dict]]:
     """Every (seed, planner) run, in parallel on ``jobs`` processes (0: all cores)."""
     import multiprocessing as mp
 
-    tasks = [(s, p, size) for s in seeds for p in planners]
+    tasks = [(s, p, size, safety or {}) for s in seeds for p in planners]
     jobs = jobs or os.cpu_count() or 1
     bar = _Bar(len(tasks), progress)
     rows: list[dict] = []
@@ -200,14 +222,14 @@ def run_campaign(seeds: list[int], planners: list[str], size: str = "full", jobs
     return out
 
 
-def write_worst_figures(rows: list[dict], size: str, out: Path) -> list[Path]:
+def write_worst_figures(rows: list[dict], size: str, out: Path, safety: dict | None = None) -> list[Path]:
     from usvlink.report import write_figures, write_metrics
     from usvlink.simulate import run_scenario
 
     paths = []
     for r in worst(rows):
         d = out / f"seed-{r['seed']}"
-        cfg = generate(r["seed"], SIZES[size], planner=r["planner"])
+        cfg = generate(r["seed"], SIZES[size], safety=safety_config(safety), planner=r["planner"])
         res = run_scenario(cfg, log_path=d / "run.jsonl")
         write_metrics(res.metrics, d)
         write_figures(res.trajectory, d, res.metrics)
@@ -229,25 +251,28 @@ def main(args: argparse.Namespace) -> int:
     if args.jobs < 0:
         raise ConfigError("--jobs", "must be >= 0")
     size = getattr(args, "size", "full")
+    safety = parse_safety(getattr(args, "safety", None))
     out = Path(args.out)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     t0 = time.monotonic()
-    results = run_campaign(seeds, planners, size, args.jobs, progress=not args.quiet)
+    results = run_campaign(seeds, planners, size, args.jobs, progress=not args.quiet, safety=safety)
     aggs = {}
     for p, rows in results.items():
         aggs[p] = aggregate(rows)
         d = out / p
         d.mkdir(parents=True, exist_ok=True)
         (d / "campaign.json").write_text(json.dumps({"planner": p, "size": size, "seeds": [seeds[0], seeds[-1]],
+                                                     "safety": safety,
                                                      **aggs[p], "runs_detail": rows}, indent=1) + "\n")
     pair = paired(results["paper"], results["safe"]) if {"paper", "safe"} <= set(results) else None
     wall = time.monotonic() - t0
-    (out / "summary.json").write_text(json.dumps({"size": size, "seeds": [seeds[0], seeds[-1]], "planners": aggs,
+    (out / "summary.json").write_text(json.dumps({"size": size, "seeds": [seeds[0], seeds[-1]], "safety": safety,
+                                                  "planners": aggs,
                                                   "paper_vs_safe": pair, "wall_time_s": round(wall, 1)},
                                                  indent=1) + "\n")
     print(table(aggs, pair))
     if not getattr(args, "no_figures", False):
         for p, rows in results.items():
-            write_worst_figures(rows, size, out / p / "worst")
+            write_worst_figures(rows, size, out / p / "worst", safety)
     print(f"wrote {out}/summary.json and <planner>/campaign.json ({wall:.0f} s)")
     return 0

@@ -45,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", choices=("full", "small"), default="full",
                    help="scenario size: full (3-12 boats, 3-15 obstacles, 30-50 m) or small (quick, for tests)")
     p.add_argument("--no-figures", action="store_true", help="no figures of the worst runs")
+    p.add_argument("--safety", metavar="FIELD=V,...",
+                   help="override the safe planner's SafetyConfig, e.g. safety_filter=false,margin_m=0.2")
     p.add_argument("--quiet", action="store_true")
 
     p = sub.add_parser("emulate", help="serve emulated ArduRover boats over MAVLink")
