@@ -169,7 +169,7 @@ def _soft_rho(rho: np.ndarray, st: SafeSettings) -> np.ndarray:
     place. Below rho_min = margin / 10 rho decays exponentially instead (value and slope continuous),
     so the deeper intrusion always pushes harder."""
     r0 = max(0.1 * st.margin_m, 1e-3)
-    return np.where(rho >= r0, rho, r0 * np.exp(np.maximum((rho - r0) / r0, -30.0)))
+    return np.where(rho >= r0, rho, r0 * np.exp(np.clip((rho - r0) / r0, -30.0, 0.0)))
 
 
 def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, heads: np.ndarray,
