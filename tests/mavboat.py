@@ -93,8 +93,20 @@ class ScriptedBoat:
         self._thread.join(2)
         self.boat.close()
 
+    def timed(self, kind: str, since: float = 0.0, until: float = float("inf")) -> list:
+        """(arrival time, message) of every ``kind`` received in [since, until)."""
+        return [(t, m) for t, m in list(self.log) if since <= t < until and m.get_type() == kind]
+
     def received(self, kind: str, since: float = 0.0) -> list:
-        return [m for t, m in list(self.log) if t >= since and m.get_type() == kind]
+        return [m for _, m in self.timed(kind, since)]
+
+    def go_silent(self, seconds: float) -> tuple[float, float]:
+        """Stop all output for ``seconds`` (a dead link); returns (start, end) times."""
+        self.silent = True
+        t0 = time.monotonic()
+        time.sleep(seconds)
+        self.silent = False
+        return t0, time.monotonic()
 
     def _send(self, msg, mav=None) -> None:
         if self.boat.peer is not None and not self.silent:

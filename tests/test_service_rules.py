@@ -16,6 +16,7 @@ from mavboat import ScriptedBoat
 from usvlink.mavlink.wire import new_mav
 
 MAV_CMD_DO_SET_MODE = 176
+TARGET = "SET_POSITION_TARGET_GLOBAL_INT"
 HOLD, GUIDED, MANUAL = 4, 15, 0
 
 
@@ -99,34 +100,23 @@ def test_operator_rules_against_scripted_boats(tmp_path):
         boats[1].vx = boats[1].vy = 0.0
         t_takeover = time.monotonic()
         # stale: usv2 goes silent for 2.5 s, then comes back
-        boats[2].silent = True
-        t_silent = time.monotonic()
-        time.sleep(2.5)
-        boats[2].silent = False
-        t_back = time.monotonic()
+        t_silent, t_back = boats[2].go_silent(2.5)
         time.sleep(2.0)
         after = boats[1].received("SET_POSITION_TARGET_GLOBAL_INT", t_takeover + 1.2)  # next heartbeat + a tick
         assert after == [], "a vessel taken over by the operator was commanded again"
         assert not [m for m in boats[1].received("COMMAND_LONG", t_takeover + 1.2)]
         # the stale follower: uncommanded while silent (after the 1 s timeout), commanded again when back
-        during = [t for t, m in boats[2].log
-                  if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT" and t_silent + 1.3 < t < t_back]
-        assert during == [], "a stale vessel was commanded"
+        assert boats[2].timed(TARGET, t_silent + 1.3, t_back) == [], "a stale vessel was commanded"
         assert len(boats[2].received("SET_POSITION_TARGET_GLOBAL_INT", t_back + 0.5)) >= 5, "did not rejoin"
         # a lost follower does not stop the others: the leader was steered all along
-        gaps = [t for t, m in boats[0].log if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT" and t > t_takeover]
+        gaps = [t for t, _ in boats[0].timed(TARGET, t_takeover)]
         assert len(gaps) > 30 and max(b - a for a, b in zip(gaps, gaps[1:])) < 0.5
 
         # the leader lost: the remaining follower holds station where it is (position targets), then resumes
-        boats[0].silent = True
-        t_lost = time.monotonic()
-        time.sleep(2.0)
-        boats[0].silent = False
-        t_found = time.monotonic()
+        t_lost, t_found = boats[0].go_silent(2.0)
         time.sleep(1.0)
-        held = [m for t, m in boats[2].log if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT" and
-                t_lost + 1.3 < t < t_found]
-        assert held and all(m.type_mask == 3580 for m in held), [m.type_mask for m in held]
+        assert any(m.type_mask == 3580 for _, m in boats[2].timed(TARGET, t_lost, t_found + 0.3))
+        assert all(m.type_mask == 3580 for _, m in boats[2].timed(TARGET, t_lost + 1.3, t_found))  # no velocity
         resumed = boats[2].received("SET_POSITION_TARGET_GLOBAL_INT", t_found + 0.5)
         assert len(resumed) >= 3 and all(m.type_mask == 3559 for m in resumed)
 
