@@ -22,6 +22,8 @@ from usvlink.geo import LocalFrame
 
 PY = [sys.executable, "-m", "usvlink.cli"]
 SPEEDUP = "10"
+# a position target is held within LOIT_RADIUS (2 m) by ArduRover and the emulator: near = inside it, plus GPS
+NEAR_SLOT_M = 3.0
 
 
 def steps_of(run_dir: Path) -> list[dict]:
@@ -65,7 +67,8 @@ def test_demo_runs_the_paper_scenario_to_the_goal(tmp_path):
     for k, b in enumerate(emu["boats"]):
         assert b["final"]["mode"] == "HOLD", b
         sx, sy = last["slots"][k]
-        assert math.hypot(b["final"]["x_m"] - sx, b["final"]["y_m"] - sy) < 2.5, (b["id"], b["final"], (sx, sy))
+        near = math.hypot(b["final"]["x_m"] - sx, b["final"]["y_m"] - sy)
+        assert near < NEAR_SLOT_M, (b["id"], b["final"], (sx, sy))
     # every tick commanded every boat (velocity targets while underway, positions at the goal)
     underway = [s for s in steps if s["phase"] == "underway"]
     assert len(underway) > 300
@@ -223,7 +226,7 @@ def test_two_processes_one_formation_with_injected_obstacle_and_takeover(tmp_pat
     for k, vid in enumerate(["usv0", "usv1", "usv2", "usv3", "usv4"]):
         steps = sa if k < 2 else sb
         sx, sy = steps[-1]["slots"][k]
-        assert math.hypot(final[vid]["x_m"] - sx, final[vid]["y_m"] - sy) < 2.5, (vid, final[vid], (sx, sy))
+        assert math.hypot(final[vid]["x_m"] - sx, final[vid]["y_m"] - sy) < NEAR_SLOT_M, (vid, final[vid], (sx, sy))
         assert final[vid]["mode"] == "HOLD"
 
 
