@@ -327,8 +327,9 @@ class FleetService:
     # ------------------------------------------------------------ the fleet picture
 
     def _row_inputs(self, now: float, snap) -> tuple[list, list]:
-        """(rows, lost): rows are vessels the planner steers this tick (leader first),
-        lost are (vessel id, x, y, why) obstacles: hands-off, stale or not steered."""
+        """(rows, lost): rows are the vessels in this tick's planner step (leader first; own ones
+        are commanded), lost are (vessel, why) pairs that become obstacles at their last position:
+        hands-off, stale, or a peer that is gone or not steered by its process."""
         rows, lost = [], []
         for v in self.vessels:
             if v.own:
