@@ -23,7 +23,8 @@ def _free(kind: int) -> int:
         return s.getsockname()[1]
 
 
-def write_config(out: Path, n: int, rate_hz: float = 10.0, planner: str | None = None) -> Path:
+def write_config(out: Path, n: int, rate_hz: float = 10.0, planner: str | None = None,
+                 zenoh: bool = True) -> Path:
     """configs/fleet.yaml for 6 boats (the paper scenario); for other N a wedge driving 2 km east."""
     data = yaml.safe_load((REPO / "configs" / "fleet.yaml").read_text())
     data["control_rate_hz"] = rate_hz
@@ -36,6 +37,7 @@ def write_config(out: Path, n: int, rate_hz: float = 10.0, planner: str | None =
     data["vessels"] = [{"id": f"usv{i}", "link": f"udpout:127.0.0.1:{_free(socket.SOCK_DGRAM)}", "sysid": i + 1}
                        for i in range(n)]
     data["zenoh"]["listen"] = [f"tcp/127.0.0.1:{_free(socket.SOCK_STREAM)}"]
+    data["zenoh"]["enabled"] = zenoh
     out.mkdir(parents=True, exist_ok=True)
     p = out / "fleet.yaml"
     p.write_text(yaml.safe_dump(data, sort_keys=False))
@@ -49,10 +51,10 @@ def cpu_s(pid: int) -> float:
 
 
 def run_fleet(out: Path, n: int, seconds: float, rate_hz: float = 10.0, progress: bool = True,
-              planner: str | None = None) -> dict:
+              planner: str | None = None, zenoh: bool = True) -> dict:
     """Emulate N boats, run the service, measure its CPU over ``seconds`` of formation control,
     stop it with SIGINT; returns the service's summary.json plus the measured cpu share."""
-    cfg = write_config(out, n, rate_hz, planner)
+    cfg = write_config(out, n, rate_hz, planner, zenoh)
     emu = subprocess.Popen(PY + ["emulate", "--config", str(cfg), "--quiet", "--out", str(out / "emu")],
                            stderr=subprocess.DEVNULL, cwd=REPO)
     status = out / "status.json"

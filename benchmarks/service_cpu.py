@@ -26,12 +26,13 @@ def main() -> int:
     ap.add_argument("--boats", default="6,50")
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--planner", choices=("paper", "safe"), help="override the config's planner (default: safe)")
+    ap.add_argument("--no-zenoh", action="store_true", help="bus off, to see what it costs")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     results = []
     for n in (int(x) for x in a.boats.split(",")):
         with tempfile.TemporaryDirectory(prefix="usvlink-cpu-") as d:
-            s = run_fleet(Path(d), n, a.seconds, planner=a.planner)
+            s = run_fleet(Path(d), n, a.seconds, planner=a.planner, zenoh=not a.no_zenoh)
         share = s["measured_cpu_share"]
         target = TARGETS.get(n)
         results.append({"boats": n, "rate_hz": 10, "cpu_share": round(share, 4), "target": target,

@@ -28,10 +28,11 @@ def main() -> int:
     ap.add_argument("--boats", type=int, default=6)
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--planner", choices=("paper", "safe"), help="override the config's planner (default: safe)")
+    ap.add_argument("--no-zenoh", action="store_true", help="bus off, to see what it costs")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="usvlink-latency-") as d:
-        s = run_fleet(Path(d), a.boats, a.seconds, planner=a.planner)
+        s = run_fleet(Path(d), a.boats, a.seconds, planner=a.planner, zenoh=not a.no_zenoh)
     res = {"boats": a.boats, "rate_hz": 10, "planner": a.planner or "safe", "ticks": s["ticks"],
            "deadline_ticks": s["deadline_ticks"], "latency_ms": s["latency_ms"],
            "telemetry_age_ms": s["telemetry_age_ms"], "planner_step_ms": s["planner_ms"],
