@@ -223,7 +223,10 @@ def test_mavsdk_done_when_story_one_velocity_target_times_out_in_guided(tmp_path
                      "MAVSDK telemetry: moving north-east at the target speed")
         text = "target not received last 3secs, stopping"
         t_text = wait_for(lambda: watch.text_time(text), 10, f"STATUSTEXT {text!r}")
-        assert 2800 <= t_text - t_sent <= 3600  # GUID_TIMEOUT (3 s) of boat time after the one target
+        # GUID_TIMEOUT (3 s) of boat time after the one target: bounded below by when it was sent and
+        # above by when the boat began to move (both read on the boat's clock, so load does not matter)
+        t_moved = next(t for t, _, _, vn, ve in watch.fixes_between(t_sent) if vn or ve)
+        assert t_text - t_sent >= 2900 and t_text - t_moved <= 3200, (t_sent, t_moved, t_text)
         wait_for(lambda: math.hypot(tel.velocity_ned().north_m_s, tel.velocity_ned().east_m_s) < 0.1, 10,
                  "MAVSDK telemetry: stopped")
         t_stopped, xs, ys, _, _ = watch.last_fix()
@@ -245,9 +248,12 @@ def test_mavsdk_done_when_story_one_velocity_target_times_out_in_guided(tmp_path
         act.goto_location(lat * 1e-7, lon * 1e-7, 0.0, 0.0)
         wait_for(lambda: watch.reached, 15, "MISSION_ITEM_REACHED")
         t_reached = watch.reached[0]
-        watch.wait_boat_ms(8000)  # > GUID_TIMEOUT: a position target never expires
+        t_end = watch.wait_boat_ms(8000)  # > GUID_TIMEOUT: a position target never expires
         held = watch.fixes_between(t_reached)
-        assert max(math.hypot(x - goal_x, y - goal_y) for _, x, y, _, _ in held) <= 2.5
+        assert max(math.hypot(x - goal_x, y - goal_y) for _, x, y, _, _ in held) <= 2.5  # reached at WP_RADIUS
+        settled = watch.fixes_between(t_end - 4000)
+        assert all(math.hypot(x - goal_x, y - goal_y) <= 2.0 and math.hypot(vn, ve) < 0.1
+                   for _, x, y, vn, ve in settled)  # then held inside LOIT_RADIUS, stopped
         assert len(watch.reached) == 1 and set(watch.modes_since(t_goto)) == {GUIDED}
         assert [s for _, s in watch.texts].count(text) == 1
 
