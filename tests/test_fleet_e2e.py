@@ -238,3 +238,112 @@ def obstacles_per_step(steps: list[dict]) -> list[list]:
             current = s["obstacles"]
         out.append(current)
     return out
+
+
+def failsafe_config(tmp_path: Path) -> Path:
+    """configs/fleet.yaml with free ports, a straight run east, no obstacles, the GCS failsafe on (HOLD
+    FS_GCS_TIMEOUT 3 s + FS_TIMEOUT 1.5 s after our last heartbeat), usv3's and usv4's links down for 8 s,
+    and the operator switching usv4 to MANUAL while its failsafe holds it."""
+    cfg_path = demo_config(embedded_config_path("fleet.yaml"), tmp_path / "fleet.yaml")
+    data = yaml.safe_load(cfg_path.read_text())
+    data["mission"]["goal"] = {"x_m": 80.0, "y_m": 0.0}
+    data["obstacles"] = []
+    data["zenoh"]["enabled"] = False
+    emu = data.setdefault("emulator", {})
+    emu["params"] = {"FS_GCS_ENABLE": 1, "FS_GCS_TIMEOUT": 3.0}
+    emu["faults"] = [{"kind": "link-drop", "at_s": 12.0, "duration_s": 8.0, "vessels": ["usv3", "usv4"]},
+                     {"kind": "takeover", "at_s": 18.0, "vessels": ["usv4"], "mode": "MANUAL"}]
+    cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    load_fleet(cfg_path)
+    return cfg_path
+
+
+def test_gcs_failsafe_recovers_to_guided_and_a_takeover_is_never_undone(tmp_path):
+    """The boats' own GCS failsafe (HOLD) is not a takeover: once our heartbeats reach them again the
+    service asks for GUIDED and they rejoin. Twice: usv3's link drops while under way (the failsafe's
+    STATUSTEXT is lost with it), and at the goal the whole service is paused (SIGSTOP) so every boat's
+    failsafe trips (at the goal: position targets never expire, so the pause does not leave boats
+    driving on their last velocity). usv4 is switched to MANUAL by the operator during its failsafe:
+    hands-off for good."""
+    cfg_path = failsafe_config(tmp_path)
+    status = tmp_path / "svc.status"
+    emu = subprocess.Popen(PY + ["emulate", "--config", str(cfg_path), "--speedup", SPEEDUP, "--quiet",
+                                 "--out", str(tmp_path / "emu")], stderr=subprocess.DEVNULL)
+    svc = subprocess.Popen(PY + ["fleet", "--config", str(cfg_path), "--speedup", SPEEDUP, "--out",
+                                 str(tmp_path / "run"), "--max-duration-s", "300", "--quiet",
+                                 "--status-file", str(status)],
+                           stderr=open(tmp_path / "svc.err", "w"))
+
+    def wait_status(cond, what, timeout=90):
+        deadline = time.monotonic() + timeout
+        while True:
+            assert time.monotonic() < deadline and svc.poll() is None, (what, (tmp_path / "svc.err").read_text())
+            try:
+                st = json.loads(status.read_text())
+            except (OSError, ValueError):
+                st = {}
+            if st and cond(st):
+                return st
+            time.sleep(0.05)
+
+    try:
+        wait_status(lambda st: st["phase"] == "at-goal", "at the goal")
+        t_pause = time.time()
+        svc.send_signal(signal.SIGSTOP)
+        time.sleep(0.8)  # 8 vessel seconds: FS_GCS_TIMEOUT + FS_TIMEOUT = 4.5 s
+        svc.send_signal(signal.SIGCONT)
+        wait_status(lambda st: st["time_unix"] > t_pause + 2.5 and all(
+            st["vessels"][v]["phase"] == "active" for v in ("usv0", "usv1", "usv2", "usv3", "usv5")),
+            "back in GUIDED after the pause")
+        time.sleep(1.0)  # 10 vessel seconds at the slots
+        svc.send_signal(signal.SIGINT)
+        assert svc.wait(20) == 0, (tmp_path / "svc.err").read_text()[-3000:]
+        emu.send_signal(signal.SIGINT)
+        emu.wait(20)
+    finally:
+        for p in (svc, emu):
+            if p.poll() is None:
+                p.kill()
+    steps = steps_of(tmp_path / "run")
+    events = [(s["i"], s["wall_unix"], e.get("vessel"), e["event"]) for s in steps for e in s["events"]]
+
+    def of(vid, text, after=0.0):
+        return [e for e in events if e[2] == vid and text in e[3] and e[1] >= after]
+
+    # usv3: failsafe (seen after the link came back), cleared, GUIDED again; uncommanded meanwhile
+    fs3, back3 = of("usv3", "GCS failsafe"), of("usv3", "failsafe cleared: back in GUIDED")
+    assert fs3 and back3 and fs3[0][0] <= back3[0][0], events
+    in_fs = [s for s in steps if s["status"]["usv3"] == "failsafe"]
+    assert in_fs and all("usv3" not in s["commands"] for s in in_fs)
+    assert any("usv3" in s["commands"] for s in steps if s["i"] > back3[0][0])
+    # the pause: every boat but usv4 fell to its failsafe by itself, and came back to GUIDED
+    for vid in ("usv0", "usv1", "usv2", "usv3", "usv5"):
+        assert of(vid, "GCS failsafe", t_pause) and of(vid, "failsafe cleared", t_pause), (vid, events)
+    # usv4: the operator's MANUAL during its failsafe is never undone
+    off4 = of("usv4", "hands-off")
+    assert off4 and not of("usv4", "failsafe cleared"), events
+    assert all("usv4" not in s["commands"] for s in steps if s["i"] >= off4[0][0])
+    hands_off = [e[2] for e in events if "hands-off" in e[3]]
+    assert hands_off == ["usv4"], events
+    # the formation reached the goal and its boats keep station in their slots; nobody touched
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["at_goal"] and summary["links"]["usv4"]["phase"] == "hands-off"
+    assert all(summary["links"][v]["phase"] == "active" for v in ("usv0", "usv1", "usv2", "usv3", "usv5"))
+    emu_s = json.loads((tmp_path / "emu" / "emulator-summary.json").read_text())
+    assert emu_s["contacts_total"] == 0, emu_s["contacts"]
+    final = {bt["id"]: bt["final"] for bt in emu_s["boats"]}
+    # nothing went to usv4 after its hands-off but heartbeats (the tlog holds what we sent too)
+    from pymavlink import mavutil
+
+    tlog = mavutil.mavlink_connection(str(tmp_path / "run" / "tlogs" / "usv4.tlog"))
+    sent_after = []
+    while (m := tlog.recv_match(type=["COMMAND_LONG", "SET_POSITION_TARGET_GLOBAL_INT", "SET_MODE"])) is not None:
+        if m._timestamp > off4[0][1]:
+            sent_after.append(m.get_type())
+    assert sent_after == [], sent_after
+    last = steps[-1]
+    for k, vid in enumerate(["usv0", "usv1", "usv2", "usv3", "usv5"]):
+        k = int(vid[3])
+        sx, sy = last["slots"][k]
+        assert math.hypot(final[vid]["x_m"] - sx, final[vid]["y_m"] - sy) < NEAR_SLOT_M, (vid, final[vid], (sx, sy))
+        assert final[vid]["mode"] == "HOLD"

@@ -46,7 +46,7 @@ from usvlink import planner as planner_pkg
 from usvlink.config import ConfigError, FleetConfig, GeoPointConfig, load_fleet
 from usvlink.geo import LocalFrame, compass_to_enu_rad, enu_to_compass_rad
 from usvlink.hull import hull_circumradius
-from usvlink.mavlink.link import GUIDED, HOLD, LOITER, MODE_NAMES, VesselLink
+from usvlink.mavlink.link import FAILSAFE_MODES, GUIDED, HOLD, LOITER, MODE_NAMES, VesselLink
 from usvlink.mavlink.wire import read_signing_key
 from usvlink.planner.formation import world_slots
 from usvlink.planner.model import FleetState, Obstacles
@@ -80,11 +80,16 @@ class Vessel:
     sysid: int
     own: bool
     link: Optional[VesselLink] = None
-    phase: str = "waiting"  # waiting, arming, to-guided, active, station, hands-off
+    phase: str = "waiting"  # waiting, arming, to-guided, active, station, failsafe, hands-off
     hands_off_reason: str = ""
     expected_mode: Optional[int] = None  # the mode we put it in (hands-off when it leaves it)
     leaving_mode: Optional[int] = None  # the mode we are taking it out of, until the heartbeat confirms
     commanded: bool = False  # we changed its mode or sent it targets: HOLD at shutdown
+    confirmed_rx: float = -math.inf  # monotonic: the last heartbeat showing expected_mode
+    mode_checked_rx: Optional[float] = None  # monotonic: the heartbeat _check_mode last looked at
+    lost_contact: bool = False  # stale since then (a failsafe's STATUSTEXT may have been lost with the link)
+    failsafe_mode: Optional[int] = None  # the mode the vessel's own failsafe put it in
+    resume_phase: str = "active"  # what a cleared failsafe returns to (phase, expected_mode)
     next_arm_vt: float = -math.inf
     next_mode_vt: float = -math.inf
     intervals_requested: bool = False
@@ -222,21 +227,72 @@ class FleetService:
                 continue
             v = fds[fd]
             v.link.on_readable(now)
-            self._check_mode(v, now)
+            if v.link.heartbeat_rx != v.mode_checked_rx or v.phase == "failsafe":  # a new heartbeat
+                v.mode_checked_rx = v.link.heartbeat_rx
+                self._check_mode(v, now)
 
     def _check_mode(self, v: Vessel, now: float) -> None:
-        """Hands-off when a vessel we steer leaves the mode we put it in (someone else's hand)."""
+        """Hands-off when a vessel we steer leaves the mode we put it in by someone else's hand;
+        a failsafe when the vessel's own GCS failsafe did it (see _failsafe_step)."""
         if self.phase == "stopping":
             return  # the HOLD we send at shutdown is our own hand
-        if v.phase in ("active", "station") and v.link.heartbeat is not None:
-            if v.link.custom_mode == v.expected_mode:
+        link = v.link
+        if v.phase == "failsafe":
+            self._failsafe_step(v, now)
+            return
+        if v.phase in ("active", "station") and link.heartbeat is not None:
+            if link.custom_mode == v.expected_mode:
                 v.leaving_mode = None  # our own mode change is confirmed
-            elif v.link.custom_mode == v.leaving_mode:
+                if link.armed:
+                    v.confirmed_rx = link.heartbeat_rx
+                    v.lost_contact = False
+            elif link.custom_mode == v.leaving_mode:
                 return  # we asked for another mode; its heartbeat has not caught up yet
-            if v.link.custom_mode != v.expected_mode or not v.link.armed:
-                got = v.link.mode_name + ("" if v.link.armed else ", disarmed")
+            if link.custom_mode != v.expected_mode or not link.armed:
+                got = link.mode_name + ("" if link.armed else ", disarmed")
                 was = MODE_NAMES.get(v.expected_mode, v.expected_mode)
-                self.hands_off(v, now, f"left {was} by another hand ({got})")
+                if link.armed and link.custom_mode in FAILSAFE_MODES and self._failsafe_seen(v):
+                    v.phase = "failsafe"
+                    v.failsafe_mode = link.custom_mode
+                    v.resume_phase = "station" if v.expected_mode != GUIDED else "active"
+                    v.next_mode_vt = -math.inf
+                    self.event(now, f"GCS failsafe: left {was} for {got} by itself; an obstacle until it "
+                                    f"clears, then back to {was}", v.id)
+                else:
+                    self.hands_off(v, now, f"left {was} by another hand ({got})")
+
+    def _failsafe_seen(self, v: Vessel) -> bool:
+        """Did the vessel's own GCS failsafe act since it last confirmed our mode? Its STATUSTEXT
+        ("GCS Failsafe", or "... Cleared" when the trigger was lost), or a CRITICAL heartbeat after
+        the link was down (the text went with it)."""
+        link = v.link
+        texts = [t for t in (link.failsafe_rx, link.failsafe_cleared_rx) if t is not None]
+        return link.gcs_failsafe or any(t >= v.confirmed_rx for t in texts) or (link.critical and v.lost_contact)
+
+    def _failsafe_step(self, v: Vessel, now: float) -> None:
+        """A vessel in its own failsafe mode: wait until the failsafe clears (our heartbeats reach it
+        again), then ask for the mode we had it in, until the heartbeat confirms; any other mode
+        change meanwhile is the operator's: hands-off."""
+        link = v.link
+        target = GUIDED if v.resume_phase == "active" else v.expected_mode
+        if link.custom_mode == target and link.armed:
+            v.phase = v.resume_phase
+            v.confirmed_rx = link.heartbeat_rx
+            v.lost_contact = False
+            v.leaving_mode = None
+            v.was_row = False  # the planner starts it from its measured heading
+            self.event(now, f"failsafe cleared: back in {MODE_NAMES[target]} (confirmed by heartbeat), rejoins", v.id)
+            return
+        if link.custom_mode != v.failsafe_mode or not link.armed:
+            got = link.mode_name + ("" if link.armed else ", disarmed")
+            self.hands_off(v, now, f"changed to {got} by another hand during its failsafe")
+            return
+        if link.gcs_failsafe or link.critical:
+            return
+        vt = link.vehicle_time_s(now)
+        if vt >= v.next_mode_vt:
+            link.set_mode(target, now)
+            v.next_mode_vt = vt + MODE_RETRY_S
 
     def hands_off(self, v: Vessel, now: float, reason: str) -> None:
         v.phase = "hands-off"
@@ -347,6 +403,8 @@ class FleetService:
                     self.event(now, "telemetry fresh again: rejoins" if fresh else
                                f"telemetry stale ({link.telemetry_age_s(now):.1f} s): not commanded, an obstacle", v.id)
                 v.was_fresh = fresh
+                if not fresh and v.phase in ("active", "station"):
+                    v.lost_contact = True
                 if v.phase in ("active", "station") and fresh:
                     rows.append(v)
                 elif v.last_xy is not None:

@@ -39,12 +39,19 @@ MODE_NAMES = {v: k for k, v in ROVER_MODES.items()}
 GUIDED = ROVER_MODES["GUIDED"]
 HOLD = ROVER_MODES["HOLD"]
 LOITER = ROVER_MODES["LOITER"]
+# the modes FS_ACTION can put a boat in (failsafe.cpp); any other mode is someone's hand
+FAILSAFE_MODES = frozenset(ROVER_MODES[m] for m in ("HOLD", "LOITER", "RTL", "SMART_RTL"))
 
 AUTOPILOT_COMPONENT = 1
 # SET_POSITION_TARGET_GLOBAL_INT type_masks (acceleration-ignore bits set, or ArduRover refuses them)
 TYPE_MASK_VELOCITY = 3559  # vx, vy only: course atan2(vy, vx), speed |v|; times out after GUID_TIMEOUT
 TYPE_MASK_POSITION = 3580  # lat, lon only: drive there at WP_SPEED, then hold; never times out
 FORCE_ARM_MAGIC = 21196
+
+# Rover::failsafe_trigger (failsafe.cpp): "<type> Failsafe" (WARNING) before its mode change,
+# "<type> Failsafe Cleared" (INFO) when the cause is gone; the GCS failsafe's type is "GCS"
+GCS_FAILSAFE_TEXT = "GCS Failsafe"
+GCS_FAILSAFE_CLEARED_TEXT = "GCS Failsafe Cleared"
 
 MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 MAV_RESULT_IN_PROGRESS = getattr(mavlink, "MAV_RESULT_IN_PROGRESS", 5)
@@ -128,6 +135,12 @@ class VesselLink:
         self.telemetry: Optional[Telemetry] = None
         self.yaw_rad: Optional[float] = None  # ENU, from ATTITUDE
         self.statustexts: list[str] = []
+        # the GCS failsafe as the vessel reports it: its STATUSTEXTs, and HEARTBEAT.system_status
+        # (ArduRover says MAV_STATE_CRITICAL while any failsafe has triggered)
+        self.gcs_failsafe = False
+        self.failsafe_rx: Optional[float] = None  # monotonic: the newest "GCS Failsafe"
+        self.failsafe_cleared_rx: Optional[float] = None  # monotonic: the newest "GCS Failsafe Cleared"
+        self.critical = False
         self._clock_ref: Optional[tuple[float, float]] = None  # (vehicle s, monotonic) of the newest time_boot_ms
         self._next_heartbeat_vt: Optional[float] = None
         self.pending: list[PendingCommand] = []
@@ -241,6 +254,10 @@ class VesselLink:
             self.heartbeat_rx = now
             self.custom_mode = m.custom_mode
             self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            self.critical = m.system_status == mavlink.MAV_STATE_CRITICAL
+            if self.gcs_failsafe and not self.critical:  # cleared, though its STATUSTEXT was lost
+                self.gcs_failsafe = False
+                self.failsafe_cleared_rx = now
         elif t == "GPS_RAW_INT":
             self.gps_fix_type = m.fix_type
         elif t == "COMMAND_ACK":
@@ -255,8 +272,15 @@ class VesselLink:
             self.pending = [p for p in self.pending if not p.done]
         elif t == "STATUSTEXT":
             text = m.text if isinstance(m.text, str) else m.text.decode("utf-8", "replace")
-            self.statustexts.append(text.rstrip("\x00"))
+            text = text.rstrip("\x00")
+            self.statustexts.append(text)
             del self.statustexts[:-20]
+            if text == GCS_FAILSAFE_TEXT:
+                self.gcs_failsafe = True
+                self.failsafe_rx = now
+            elif text == GCS_FAILSAFE_CLEARED_TEXT:
+                self.gcs_failsafe = False
+                self.failsafe_cleared_rx = now
 
     def relocalise(self, frame: LocalFrame) -> None:
         """Set the local frame (e.g. from the leader's first fix) and convert the newest fix."""
