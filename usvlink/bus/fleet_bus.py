@@ -52,8 +52,9 @@ class FleetBus:
         self.cfg = cfg
         self.fleet = fleet
         self.own_ids = tuple(own_ids)
-        for vid in self.own_ids:
-            keys.state_key(fleet, vid)  # ValueError now rather than at the first publish
+        # our own states come back through the fleet subscriber: skipped by key, before any copy or decode
+        self._own_state_keys = frozenset(keys.state_key(fleet, vid) for vid in self.own_ids)  # ValueError now
+        self._own_echoes = 0
         self._listen = list(listen) if listen else None
         self._connect = list(connect) if connect else None
         self.view = BusView(fleet, own_ids=self.own_ids)
@@ -116,8 +117,12 @@ class FleetBus:
                 self._overflow += 1
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        self._enqueue((_DATA, str(sample.key_expr), sample.payload.to_bytes(),
-                       sample.kind == zenoh.SampleKind.DELETE))
+        key = str(sample.key_expr)
+        if key in self._own_state_keys:
+            with self._overflow_lock:
+                self._own_echoes += 1
+            return
+        self._enqueue((_DATA, key, sample.payload.to_bytes(), sample.kind == zenoh.SampleKind.DELETE))
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         self._enqueue((_LIVELINESS, str(sample.key_expr), b"", sample.kind == zenoh.SampleKind.DELETE))
@@ -136,6 +141,9 @@ class FleetBus:
                 self.view.apply_liveliness(key, not deleted)
         with self._overflow_lock:
             overflow, self._overflow = self._overflow, 0
+            echoes, self._own_echoes = self._own_echoes, 0
+        if echoes:
+            self.view.counters["states.own"] += echoes
         if overflow:
             self.view.counters["dropped"] += overflow
             self.view.counters["dropped.queue_full"] += overflow
