@@ -5,9 +5,13 @@ sends); it never imports the emulator, so what it sees is what any client sees.
 """
 from __future__ import annotations
 
+import signal
 import socket
+import subprocess
+import sys
 import time
 
+from conftest import REPO
 from usvlink.mavlink.wire import FrameParser, mavlink, new_mav, signing_timestamp
 
 M = mavlink
@@ -182,3 +186,24 @@ def wait_for_boat(port: int, timeout: float = 15.0, tcp: bool = False, sysid: in
                     raise AssertionError(f"no boat answered on {port} within {timeout} s")
         finally:
             c.close()
+
+
+
+def start_emulator(*args: str, out=None) -> subprocess.Popen:
+    """`usvlink emulate ARGS` as a user starts it (stderr kept for the exit check)."""
+    cmd = [sys.executable, "-m", "usvlink.cli", "emulate", *args]
+    if out is not None:
+        cmd += ["--out", str(out)]
+    return subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
+
+
+def stop_emulator(proc: subprocess.Popen, sig=signal.SIGTERM) -> str:
+    """Signal it, expect a clean exit (code 0) within 10 s; its stderr."""
+    proc.send_signal(sig)
+    try:
+        _, err = proc.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
+    assert proc.returncode == 0, err
+    return err

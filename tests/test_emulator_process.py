@@ -13,27 +13,10 @@ import yaml
 
 from conftest import REPO, free_port, free_port_block
 from emulator_harness import GcsClient, M, wait_for_boat
+from emulator_harness import start_emulator as start, stop_emulator as stop
 from usvlink.geo import LocalFrame
 
 ORIGIN = (-35.363261, 149.165230)
-
-
-def start(*args, out=None) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "usvlink.cli", "emulate", *args]
-    if out is not None:
-        cmd += ["--out", str(out)]
-    return subprocess.Popen(cmd, cwd=REPO, stderr=subprocess.PIPE, text=True)
-
-
-def stop(proc: subprocess.Popen, sig=signal.SIGTERM) -> str:
-    proc.send_signal(sig)
-    try:
-        _, err = proc.communicate(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        raise
-    assert proc.returncode == 0, err
-    return err
 
 
 def test_boats_on_consecutive_ports_with_distinct_sysids_and_sigint_summary(tmp_path):
@@ -179,8 +162,8 @@ def test_done_when_pymavlink_drives_a_real_process_through_the_whole_story(tmp_p
             t = c.wait("GLOBAL_POSITION_INT", timeout=2).time_boot_ms
         moving = c.wait("GLOBAL_POSITION_INT")
         x, y = local(moving)
-        assert x > 2.0 and y > 2.0 and abs(x - y) < 1.5  # it went that way
-        assert math.hypot(moving.vx, moving.vy) > 120
+        assert x > 2.0 and y > 2.0 and abs(x - y) < 1.5, (x, y)  # it went that way
+        assert math.hypot(moving.vx, moving.vy) > 120, moving
         last_target_t = moving.time_boot_ms
         texts = []
         stopped = None
@@ -190,8 +173,8 @@ def test_done_when_pymavlink_drives_a_real_process_through_the_whole_story(tmp_p
             if math.hypot(m.vx, m.vy) < 5:
                 stopped = m
         texts += c.texts()
-        assert "target not received last 3secs, stopping" in texts
-        assert 3000 <= stopped.time_boot_ms - last_target_t <= 6000  # GUID_TIMEOUT, then it brakes
+        assert "target not received last 3secs, stopping" in texts, texts
+        assert 3000 <= stopped.time_boot_ms - last_target_t <= 6000, (last_target_t, stopped)  # GUID_TIMEOUT, brake
         # position target 10 m west of where it stopped: arrives once, then loiters
         sx, sy = local(stopped)
         lat, lon = frame.to_global(sx - 10.0, sy)
@@ -205,7 +188,7 @@ def test_done_when_pymavlink_drives_a_real_process_through_the_whole_story(tmp_p
             if m.time_boot_ms - t0 > 30000:
                 break
         px, py = local(m)
-        assert reached == 1 and math.hypot(px - (sx - 10.0), py - sy) <= 2.0
+        assert reached == 1 and math.hypot(px - (sx - 10.0), py - sy) <= 2.0, (reached, px, py, sx, sy)
         assert c.set_mode_ack(4).result == M.MAV_RESULT_ACCEPTED
         assert c.arm_ack(False).result == M.MAV_RESULT_ACCEPTED
         hb = c.wait("HEARTBEAT", lambda m: m.custom_mode == 4)

@@ -10,16 +10,13 @@ from __future__ import annotations
 
 import json
 import math
-import signal
-import subprocess
-import sys
 import threading
 import time
 
 import pytest
 
-from conftest import REPO, free_port
-from emulator_harness import wait_for_boat
+from conftest import free_port
+from emulator_harness import start_emulator, stop_emulator, wait_for_boat
 
 mavsdk = pytest.importorskip("mavsdk")  # a declared test dependency: missing means a broken install
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -47,10 +44,8 @@ def test_mavsdk_sees_and_drives_an_emulated_boat(tmp_path):
     """MAVSDK's own high-level API: goto_location, then offboard velocity setpoints (streamed by
     MAVSDK), whose stop() switches an ArduPilot vehicle to HOLD; the boat must stop either way."""
     port = free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "usvlink.cli", "emulate", "--boats", "1", "--base-port", str(port),
-         f"--home={HOME[0]},{HOME[1]}", "--speedup", "2", "--quiet", "--out", str(tmp_path)],
-        cwd=REPO, stderr=subprocess.PIPE, text=True)
+    proc = start_emulator("--boats", "1", "--base-port", str(port), f"--home={HOME[0]},{HOME[1]}",
+                          "--speedup", "2", "--quiet", out=tmp_path)
     wait_for_boat(port)  # start the boat first, as with SITL
     m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
@@ -91,7 +86,7 @@ def test_mavsdk_sees_and_drives_an_emulated_boat(tmp_path):
         wait_for(lambda: not tel.armed(), 3, "disarmed")
     finally:
         m.destroy()
-        _stop(proc)
+        stop_emulator(proc)
     summary = json.loads((tmp_path / "emulator-summary.json").read_text())
     boat = summary["boats"][0]
     assert boat["final"]["mode"] == "HOLD" and not boat["final"]["armed"]
@@ -175,10 +170,8 @@ class BoatWatch:
 
 def test_mavsdk_done_when_story_one_velocity_target_times_out_in_guided(tmp_path):
     port = free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "usvlink.cli", "emulate", "--boats", "1", "--base-port", str(port),
-         f"--home={HOME[0]},{HOME[1]}", "--speedup", "4", "--quiet", "--out", str(tmp_path)],
-        cwd=REPO, stderr=subprocess.PIPE, text=True)
+    proc = start_emulator("--boats", "1", "--base-port", str(port), f"--home={HOME[0]},{HOME[1]}",
+                          "--speedup", "4", "--quiet", out=tmp_path)
     wait_for_boat(port)
     frame = LocalFrame.from_degrees(*HOME)
     m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
@@ -263,17 +256,8 @@ def test_mavsdk_done_when_story_one_velocity_target_times_out_in_guided(tmp_path
         wait_for(lambda: not tel.armed(), 3, "disarmed")
     finally:
         m.destroy()
-        _stop(proc)
+        stop_emulator(proc)
     summary = json.loads((tmp_path / "emulator-summary.json").read_text())
     boat = summary["boats"][0]
     assert boat["final"]["mode"] == "HOLD" and not boat["final"]["armed"] and summary["internal_errors"] == 0
 
-
-def _stop(proc) -> None:
-    proc.send_signal(signal.SIGTERM)
-    try:
-        proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        raise
-    assert proc.returncode == 0, proc.stderr.read()
