@@ -304,3 +304,32 @@ def test_serial_link_over_a_pseudo_terminal():
         link.close()
         os.close(master)
         os.close(slave)
+
+
+def test_tcpin_waits_for_a_client_and_takes_the_next_one_after_a_drop():
+    """tcpin: the service listens; no client is not an error; each (re)connecting autopilot is served."""
+    port = free_port(socket.SOCK_STREAM)
+    v = VesselConfig(id="usv0", link=f"tcpin:127.0.0.1:{port}", sysid=1)
+    link = VesselLink(v, MavlinkConfig(), frame=HOME)
+    boat_mav = new_mav(1, 1)
+    try:
+        for mode in (GUIDED, 4):  # a first client, then another after the first dropped
+            link.poll()  # nobody connected: nothing to do, nothing raised
+            assert not link.transport.send(b"x")
+            c = socket.create_connection(("127.0.0.1", port), timeout=1)
+            frames = b"".join(boat_mav.heartbeat_encode(11, 3, 129, mode, 4).pack(boat_mav) for _ in range(2))
+            c.sendall(frames[:9])
+            time.sleep(0.05)
+            c.sendall(frames[9:])
+            pump(link, 0.2)
+            link.poll()
+            assert link.custom_mode == mode and link.armed
+            link.send_heartbeat()
+            c.settimeout(1)
+            got = FrameParser(new_mav(1, 1)).parse_stream(c.recv(1000))
+            assert got and got[0].get_type() == "HEARTBEAT" and got[0].get_srcSystem() == 255
+            c.close()
+            pump(link, 0.2)  # the peer closed: dropped, back to listening
+            assert link.transport.fd == -1
+    finally:
+        link.close()

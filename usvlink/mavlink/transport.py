@@ -253,6 +253,9 @@ class TcpInTransport(_StreamTransport):
     def fileno(self) -> int:
         return self.fd if self.fd >= 0 else self.server.fileno()
 
+    def poll(self, now: float) -> None:
+        """Nothing to reconnect: the next client is accepted when the listening socket is readable."""
+
     def recv(self) -> list[bytes]:
         if self.fd < 0:
             try:
