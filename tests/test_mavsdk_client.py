@@ -45,7 +45,7 @@ def test_mavsdk_sees_and_drives_an_emulated_boat(tmp_path):
     MAVSDK), whose stop() switches an ArduPilot vehicle to HOLD; the boat must stop either way."""
     port = free_port()
     proc = start_emulator("--boats", "1", "--base-port", str(port), f"--home={HOME[0]},{HOME[1]}",
-                          "--speedup", "2", "--quiet", out=tmp_path)
+                          "--speedup", "4", "--quiet", out=tmp_path)
     wait_for_boat(port)  # start the boat first, as with SITL
     m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
