@@ -8,6 +8,7 @@ GUID_TIMEOUT, stopping and loitering in GUIDED; a position target (MAVSDK's goto
 reached once and held; HOLD; disarm. A second test drives the boat with MAVSDK's offboard API."""
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import threading
@@ -40,25 +41,50 @@ def wait_for(pred, timeout: float, what: str):
     raise AssertionError(f"timed out waiting for {what}")
 
 
-def test_mavsdk_sees_and_drives_an_emulated_boat(tmp_path):
-    """MAVSDK's own high-level API: goto_location, then offboard velocity setpoints (streamed by
-    MAVSDK), whose stop() switches an ArduPilot vehicle to HOLD; the boat must stop either way."""
+@contextlib.contextmanager
+def mavsdk_on_emulated_boat(tmp_path):
+    """A real `usvlink emulate` process (one boat, speed-up 4) and a MAVSDK ground station connected to it;
+    yields the MAVSDK System. The boat is started first, as with SITL; its exit must be clean."""
     port = free_port()
     proc = start_emulator("--boats", "1", "--base-port", str(port), f"--home={HOME[0]},{HOME[1]}",
                           "--speedup", "4", "--quiet", out=tmp_path)
-    wait_for_boat(port)  # start the boat first, as with SITL
-    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    m = None
     try:
+        wait_for_boat(port)
+        m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         m.add_any_connection(f"udpout://127.0.0.1:{port}")
         system = m.first_autopilot(10.0)
         assert system is not None and system.is_connected()
+        assert Telemetry(system).flight_mode() == FlightMode.MANUAL
+        yield system
+    finally:
+        if m is not None:
+            m.destroy()
+        stop_emulator(proc)
+
+
+def arm_when_ready(act: Action, tel: Telemetry) -> None:
+    """A normal arm, retried until the EKF origin is set (as a client must); never forced."""
+    wait_for(lambda: _try(act.arm), 10, "a normal arm (after the EKF origin)")
+    wait_for(tel.armed, 3, "armed in the heartbeat")
+
+
+def hold_and_disarm(act: Action, tel: Telemetry) -> None:
+    act.hold()
+    wait_for(lambda: tel.flight_mode() == FlightMode.HOLD, 3, "HOLD")
+    act.disarm()
+    wait_for(lambda: not tel.armed(), 3, "disarmed")
+
+
+def test_mavsdk_sees_and_drives_an_emulated_boat(tmp_path):
+    """MAVSDK's own high-level API: goto_location, then offboard velocity setpoints (streamed by
+    MAVSDK), whose stop() switches an ArduPilot vehicle to HOLD; the boat must stop either way."""
+    with mavsdk_on_emulated_boat(tmp_path) as system:
         tel, act, off = Telemetry(system), Action(system), Offboard(system)
-        assert tel.flight_mode() == FlightMode.MANUAL
         pos = wait_for(lambda: (p := tel.position()).latitude_deg and math.isfinite(p.latitude_deg) and p, 10,
                        "a position fix (lat = lon = 0 until the EKF origin)")
         assert (pos.latitude_deg, pos.longitude_deg) == pytest.approx(HOME, abs=1e-6)
-        wait_for(lambda: _try(act.arm), 10, "a normal arm (after the EKF origin)")
-        wait_for(tel.armed, 3, "armed in the heartbeat")
+        arm_when_ready(act, tel)
 
         frame = LocalFrame.from_degrees(*HOME)
         lat, lon = frame.to_global(0.0, 8.0)  # 8 m north
@@ -79,14 +105,7 @@ def test_mavsdk_sees_and_drives_an_emulated_boat(tmp_path):
         off.stop()  # MAVSDK switches an ArduPilot vehicle to HOLD itself; the boat must stop
         wait_for(lambda: math.hypot(tel.velocity_ned().north_m_s, tel.velocity_ned().east_m_s) < 0.1, 6,
                  "stopped")
-
-        act.hold()
-        wait_for(lambda: tel.flight_mode() == FlightMode.HOLD, 3, "HOLD")
-        act.disarm()
-        wait_for(lambda: not tel.armed(), 3, "disarmed")
-    finally:
-        m.destroy()
-        stop_emulator(proc)
+        hold_and_disarm(act, tel)
     summary = json.loads((tmp_path / "emulator-summary.json").read_text())
     boat = summary["boats"][0]
     assert boat["final"]["mode"] == "HOLD" and not boat["final"]["armed"]
@@ -102,7 +121,7 @@ def _try(fn) -> bool:
         return False
 
 
-GUIDED, HOLD = 15, 4  # Rover custom_mode numbers
+GUIDED = 15  # Rover custom_mode
 VELOCITY_ONLY = 3559  # type_mask 0x0DC7: vx, vy used; position, accelerations, yaw, yaw rate ignored
 
 
@@ -169,24 +188,14 @@ class BoatWatch:
 
 
 def test_mavsdk_done_when_story_one_velocity_target_times_out_in_guided(tmp_path):
-    port = free_port()
-    proc = start_emulator("--boats", "1", "--base-port", str(port), f"--home={HOME[0]},{HOME[1]}",
-                          "--speedup", "4", "--quiet", out=tmp_path)
-    wait_for_boat(port)
     frame = LocalFrame.from_degrees(*HOME)
-    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-    try:
-        m.add_any_connection(f"udpout://127.0.0.1:{port}")
-        system = m.first_autopilot(10.0)
-        assert system is not None and system.is_connected()
+    with mavsdk_on_emulated_boat(tmp_path) as system:
         tel, act, direct = Telemetry(system), Action(system), MavlinkDirect(system)
         watch = BoatWatch(direct, frame)
-        assert tel.flight_mode() == FlightMode.MANUAL
         tel.set_rate_position(10.0)  # MAVSDK asks with SET_MESSAGE_INTERVAL: 10 Hz of boat time
         tel.set_rate_velocity_ned(10.0)
         wait_for(lambda: watch.fixes, 10, "a position fix")
-        wait_for(lambda: _try(act.arm), 10, "a normal arm (after the EKF origin)")
-        wait_for(tel.armed, 3, "armed in the heartbeat")
+        arm_when_ready(act, tel)
 
         # GUIDED by MAV_CMD_DO_SET_MODE, acknowledged
         ack = direct.send_command(MavlinkMessage(
@@ -249,14 +258,7 @@ def test_mavsdk_done_when_story_one_velocity_target_times_out_in_guided(tmp_path
                    for _, x, y, vn, ve in settled)  # then held inside LOIT_RADIUS, stopped
         assert len(watch.reached) == 1 and set(watch.modes_since(t_goto)) == {GUIDED}
         assert [s for _, s in watch.texts].count(text) == 1
-
-        act.hold()
-        wait_for(lambda: tel.flight_mode() == FlightMode.HOLD, 3, "HOLD")
-        act.disarm()
-        wait_for(lambda: not tel.armed(), 3, "disarmed")
-    finally:
-        m.destroy()
-        stop_emulator(proc)
+        hold_and_disarm(act, tel)
     summary = json.loads((tmp_path / "emulator-summary.json").read_text())
     boat = summary["boats"][0]
     assert boat["final"]["mode"] == "HOLD" and not boat["final"]["armed"] and summary["internal_errors"] == 0
