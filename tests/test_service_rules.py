@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 import yaml
 
 from conftest import REPO, free_port_block
@@ -171,13 +172,14 @@ def test_operator_rules_against_scripted_boats(tmp_path):
     assert all("usv2" not in s["commands"] for s in steps if s["status"]["usv2"] == "stale")
 
 
-def test_station_keeping_loiter_at_the_goal(tmp_path):
-    """At the final goal with station_keeping: loiter, every boat is put in LOITER (our own hand: not
-    hands-off); --exit-at-goal then stops the service, which puts them in HOLD."""
+@pytest.mark.parametrize("station_keeping,mode", [("loiter", 5), ("hold", HOLD)])
+def test_station_keeping_by_mode_at_the_goal(tmp_path, station_keeping, mode):
+    """At the final goal with station_keeping: loiter (or hold), every boat is put in LOITER (HOLD), our
+    own hand: not hands-off; --exit-at-goal then stops the service, which puts them in HOLD."""
     base = free_port_block(2)
     data = yaml.safe_load(open(fleet_yaml(tmp_path, base)))
     data["vessels"] = data["vessels"][:2]
-    data["mission"] = {"goal": {"x_m": 4.0, "y_m": 0.0}, "station_keeping": "loiter", "arrival_radius_m": 1.0}
+    data["mission"] = {"goal": {"x_m": 4.0, "y_m": 0.0}, "station_keeping": station_keeping, "arrival_radius_m": 1.0}
     cfg = tmp_path / "loiter.yaml"
     cfg.write_text(yaml.safe_dump(data))
     boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0).start(), ScriptedBoat(base + 1, 2, 0, 4, refuse_arms=0).start()]
@@ -191,7 +193,10 @@ def test_station_keeping_loiter_at_the_goal(tmp_path):
     assert r.returncode == 0, r.stderr
     for b in boats:
         modes = [int(m.param2) for m in b.received("COMMAND_LONG") if m.command == MAV_CMD_DO_SET_MODE]
-        assert modes[-2:] == [5, HOLD], modes  # LOITER at the goal, HOLD at the stop
+        assert modes[-2:] == [mode, HOLD], modes  # LOITER/HOLD at the goal, HOLD at the stop
+        # after the station mode nothing but the stop's HOLD: no targets in LOITER or HOLD
+        t_station = next(t for t, m in b.timed("COMMAND_LONG") if m.command == MAV_CMD_DO_SET_MODE and m.param2 == mode)
+        assert not b.timed(TARGET, t_station + 0.05)
         assert b.received("SET_POSITION_TARGET_GLOBAL_INT")
     assert boats[0].x > 2.5  # the leader did drive towards the goal
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())

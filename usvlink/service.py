@@ -28,6 +28,7 @@ rate, station-keeping and freshness are in vessel seconds.
 """
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -112,6 +113,7 @@ class Summary:
     step_ms: list = field(default_factory=list)      # planning and sending the commands, per tick
     planner_ms: list = field(default_factory=list)   # the planner step alone
     deadline_ticks: int = 0  # ticks not caused by fresh telemetry (a late or silent vessel)
+    gc_ms: list = field(default_factory=list)  # garbage-collector pauses during formation control
     events: list = field(default_factory=list)
 
 
@@ -679,9 +681,11 @@ class FleetService:
                 repelled[v.index] = bool(result.repelled[k])
                 in_slot[v.index] = bool(result.in_slot[k])
             leader_at_goal = leader_at_goal or bool(result.leader_at_goal)
-        rows_now = obstacles_rows(obstacles.centres, obstacles.radii, obstacles.velocities)
-        changed = rows_now != self._last_obstacles
-        self._last_obstacles = rows_now
+        # the log repeats the obstacle list only when it changes: compare the raw arrays, cheaply
+        fingerprint = (obstacles.centres.tobytes(), obstacles.radii.tobytes(), obstacles.velocities.tobytes())
+        changed = fingerprint != self._last_obstacles
+        self._last_obstacles = fingerprint
+        rows_now = obstacles_rows(obstacles.centres, obstacles.radii, obstacles.velocities) if changed else None
         status = {v.id: ("row" if v in rows else next((w for lv, w in lost if lv is v), "unknown"))
                   for v in self.vessels}
         modes = {v.id: v.link.mode_name for v in self.own}
@@ -690,7 +694,7 @@ class FleetService:
             slots=slots, forces=forces, reference=reference, repelled=repelled, in_slot=in_slot,
             leader_at_goal=leader_at_goal, stalled=bool(result.stalled) if result is not None else False,
             stall_reason=result.stall_reason if result is not None else None,
-            obstacles=rows_now if changed else None,
+            obstacles=rows_now,
             goal=[round(float(goal[0]), 3), round(float(goal[1]), 3)], goal_index=self.goal_index,
             phase=self.phase, commands=commands, status=status, modes=modes, wall_unix=round(time.time(), 4),
             trigger=self._trigger, latency_ms=self._tick_latency_ms,
@@ -716,6 +720,7 @@ class FleetService:
             "telemetry_age_ms": {"p50": pct(s.ages_ms, 50), "p99": pct(s.ages_ms, 99)},
             "step_ms": {"p50": pct(s.step_ms, 50), "p99": pct(s.step_ms, 99)},
             "planner_ms": {"p50": pct(s.planner_ms, 50), "p99": pct(s.planner_ms, 99)},
+            "gc_pauses": {"n": len(s.gc_ms), "max_ms": pct(s.gc_ms, 100)},
             "at_goal": self.at_final_goal, "phase": self.phase, "stop_reason": self.stop_reason,
             "links": {v.id: {**v.link.counters.__dict__, "bad_frames": v.link.bad_frames,
                              "phase": v.phase, "hands_off_reason": v.hands_off_reason,
@@ -798,6 +803,7 @@ class FleetService:
                 if all(v.phase == "active" for v in self.own) and self.frame is not None:
                     ready = True
                     self.event(now, "all vessels ready: formation control starts")
+                    self._freeze_heap()
                     self._open_log()
                 elif now - started_wall > self.cfg.startup.wait_timeout_s:
                     self.event(now, f"start-up timed out after {self.cfg.startup.wait_timeout_s:g} s: "
@@ -832,8 +838,27 @@ class FleetService:
             self._wait_and_read(until)
         return self.exit_status
 
+    def _freeze_heap(self) -> None:
+        """Move everything alive now (modules, config, links: ~50k objects) out of the collector's
+        reach: a full collection over them takes ~10 ms, which would land in some tick's latency."""
+        gc.collect()
+        gc.freeze()
+        started = {}
+
+        def timing(phase, info):
+            if phase == "start":
+                started["t"] = time.perf_counter()
+            elif "t" in started:
+                self.summary.gc_ms.append((time.perf_counter() - started.pop("t")) * 1000)
+
+        gc.callbacks.append(timing)
+        self._gc_callback = timing
+
     def shutdown(self) -> None:
         """Every commanded vessel to HOLD (acknowledged or confirmed, or a deadline), then close all."""
+        cb = getattr(self, "_gc_callback", None)
+        if cb in gc.callbacks:
+            gc.callbacks.remove(cb)
         now = time.monotonic()
         to_hold = [v for v in self.own if v.commanded and v.phase != "hands-off"]
         self.phase = "stopping"
