@@ -136,7 +136,7 @@ def test_done_when_pymavlink_drives_a_real_process_through_the_whole_story(tmp_p
     """Arm, GUIDED, a velocity target (moves that way, stops after GUID_TIMEOUT), a position target
     (arrives, loiters), HOLD, disarm: against `usvlink emulate`, paced by the boat's time_boot_ms."""
     port = free_port()
-    proc = start("--boats", "1", "--base-port", str(port), f"--home={ORIGIN[0]},{ORIGIN[1]}", "--speedup", "10",
+    proc = start("--boats", "1", "--base-port", str(port), f"--home={ORIGIN[0]},{ORIGIN[1]}", "--speedup", "5",
                  "--quiet", out=tmp_path)
     frame = LocalFrame.from_degrees(*ORIGIN)
     try:
@@ -185,7 +185,7 @@ def test_done_when_pymavlink_drives_a_real_process_through_the_whole_story(tmp_p
             m = c.wait("GLOBAL_POSITION_INT", timeout=2)
             reached += sum(1 for x_ in c.inbox if x_.get_type() == "MISSION_ITEM_REACHED")
             c.inbox = [x_ for x_ in c.inbox if x_.get_type() != "MISSION_ITEM_REACHED"]
-            if m.time_boot_ms - t0 > 30000:
+            if m.time_boot_ms - t0 > 20000:
                 break
         px, py = local(m)
         assert reached == 1 and math.hypot(px - (sx - 10.0), py - sy) <= 2.0, (reached, px, py, sx, sy)
