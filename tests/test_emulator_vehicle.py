@@ -184,6 +184,21 @@ def test_velocity_target_moves_along_it_then_times_out_and_loiters():
     assert abs(b.hull.speed_mps) < 0.05 and b.guided_kind == "loiter"
 
 
+def test_after_a_velocity_timeout_it_loiters_against_current_not_just_stops():
+    emu = EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0,
+                         drift=DriftConfig(current_east_mps=0.3))
+    b = ready_boat(emu)
+    run(b, 4.0, 0.1, Gcs().target(3559, vn=1.0))  # north, then silence
+    run(b, 8.0)  # GUID_TIMEOUT, braking
+    assert b.guided_kind == "loiter" and b.mode == GUIDED
+    x0, y0 = b.hull.x_m, b.hull.y_m
+    worst = 0.0
+    for _ in range(60):  # a stopped hull would drift 18 m east in this minute
+        run(b, 1.0)
+        worst = max(worst, math.hypot(b.hull.x_m - x0, b.hull.y_m - y0))
+    assert worst <= 2.0 + 0.3  # LOIT_RADIUS, as the position-target hold
+
+
 def test_velocity_speed_capped_at_wp_speed():
     b = ready_boat()
     run(b, 8.0, 0.1, Gcs().target(3559, vn=0.0, ve=9.0))

@@ -220,7 +220,7 @@ def test_mavsdk_done_when_story_one_velocity_target_times_out_in_guided(tmp_path
         def course_deg(v) -> float:
             return math.degrees(math.atan2(v.east_m_s, v.north_m_s))
 
-        v = wait_for(lambda: (v := tel.velocity_ned()) and math.hypot(v.north_m_s, v.east_m_s) > 0.8
+        wait_for(lambda: (v := tel.velocity_ned()) and math.hypot(v.north_m_s, v.east_m_s) > 0.8
                      and abs(course_deg(v) - 45.0) < 20.0 and v, 10,
                      "MAVSDK telemetry: moving north-east at the target speed")
         text = "target not received last 3secs, stopping"
@@ -231,7 +231,7 @@ def test_mavsdk_done_when_story_one_velocity_target_times_out_in_guided(tmp_path
         assert t_text - t_sent >= 2900 and t_text - t_moved <= 3200, (t_sent, t_moved, t_text)
         wait_for(lambda: math.hypot(tel.velocity_ned().north_m_s, tel.velocity_ned().east_m_s) < 0.1, 10,
                  "MAVSDK telemetry: stopped")
-        t_stopped, xs, ys, _, _ = watch.last_fix()
+        t_stopped, xs, ys, _, _ = next(f for f in watch.fixes_between(t_text) if math.hypot(f[3], f[4]) < 0.1)
         assert t_stopped - t_sent <= 6000  # timed out, then braked
         run = watch.fixes_between(t_sent, t_text)
         assert max(math.hypot(vn, ve) for _, _, _, vn, ve in run) > 1.2  # it drove at the target speed
