@@ -36,7 +36,7 @@ def main() -> int:
     res = {"boats": a.boats, "rate_hz": 10, "planner": a.planner or "safe", "ticks": s["ticks"],
            "deadline_ticks": s["deadline_ticks"], "latency_ms": s["latency_ms"],
            "telemetry_age_ms": s["telemetry_age_ms"], "planner_step_ms": s["planner_ms"],
-           "plan_and_send_ms": s["step_ms"],
+           "plan_and_send_ms": s["step_ms"], "gc_pauses": s.get("gc_pauses"),
            "target_p99_ms": TARGET_P99_MS, "meets_target": s["latency_ms"]["p99"] <= TARGET_P99_MS}
     if a.json:
         print(json.dumps(res, indent=1))

@@ -161,6 +161,8 @@ class FleetService:
         self._bus_obstacles: set = set()
         self._tick_latency_ms: Optional[float] = None
         self._trigger = "none"
+        self._arrivals = False  # a position report arrived since the loop last looked
+        self._all_new = False  # every steered vessel has reported since the last tick
         self._goals: Optional[list] = None
         self._static: Optional[tuple] = None
         self._wake_r, self._wake_w = os.pipe()  # a signal handler wakes the select loop through it
@@ -229,6 +231,9 @@ class FleetService:
                 continue
             v = fds[fd]
             v.link.on_readable(now)
+            t = v.link.telemetry
+            if t is not None and t.rx_monotonic == now:
+                self._arrivals = True
             if v.link.heartbeat_rx != v.mode_checked_rx or v.phase == "failsafe":  # a new heartbeat
                 v.mode_checked_rx = v.link.heartbeat_rx
                 self._check_mode(v, now)
@@ -815,11 +820,16 @@ class FleetService:
                 # telemetry drives the tick (it is requested at the control rate); the period
                 # and a half is only the fallback, so the phase locks onto the datagrams
                 due = self.last_tick + 1.5 * self.period_vs / self.speedup
-                steer = [v for v in self.own if v.phase in ("active", "station") and v.link.is_fresh(now)]
-                all_new = steer and all(v.link.telemetry.rx_monotonic > self.last_tick for v in steer)
+                if self._arrivals:  # has the set completed? only a new position can complete it
+                    self._arrivals = False
+                    steer = [v for v in self.own if v.phase in ("active", "station") and v.link.is_fresh(now)]
+                    self._all_new = bool(steer) and all(v.link.telemetry.rx_monotonic > self.last_tick
+                                                        for v in steer)
+                all_new = self._all_new
                 early = all_new and now >= self.last_tick + MIN_TICK_SPACING * self.period_vs / self.speedup
                 if early or now >= due:
                     self.last_tick = now
+                    self._all_new = False
                     if self.bus is not None:  # obstacles and peers as of now: they reach this very tick
                         snap = self.bus.poll(now)
                     self.tick(now, snap, "telemetry" if all_new else "deadline")
@@ -835,6 +845,8 @@ class FleetService:
                 until = min(until, v.next_poll)
             if ready:
                 until = min(until, self.last_tick + 1.5 * self.period_vs / self.speedup)
+                if self._all_new:  # complete but too soon after the last tick: wake when it may run
+                    until = min(until, self.last_tick + MIN_TICK_SPACING * self.period_vs / self.speedup)
             self._wait_and_read(until)
         return self.exit_status
 
