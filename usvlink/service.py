@@ -17,6 +17,11 @@ The imperative shell around the pure planner. One thread, one event loop
   commanded, is an obstacle at its last position, and rejoins when fresh;
   only configured sysids are commanded; SIGINT/SIGTERM put every commanded
   vessel in HOLD and exit 0;
+- the boat's own GCS failsafe (our heartbeats lost: HOLD, or FS_ACTION's mode)
+  is told from an operator's hand by what the boat says (STATUSTEXT
+  "GCS Failsafe", or a CRITICAL heartbeat after a link loss): the vessel is an
+  obstacle until "GCS Failsafe Cleared", then asked back into GUIDED; a mode
+  change meanwhile (other than the failsafe's own) is hands-off;
 - Zenoh: publishes the vessels it drives (and, with the leader, the
   formation); peers driven by other processes join the planner's picture,
   obstacles from anyone are avoided until their TTL runs out;
