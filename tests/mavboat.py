@@ -75,6 +75,7 @@ class ScriptedBoat:
         self.refuse_arms = refuse_arms
         self.fix_after_s = fix_after_s
         self.silent = False
+        self.target = None  # a position target (local x, y) being driven to
         self.garbage = False
         self.intruder = None  # a MAVLink encoder of another system id, sent from the same socket
         self.log: list[tuple[float, object]] = []
@@ -135,6 +136,11 @@ class ScriptedBoat:
                 except (BlockingIOError, OSError):
                     pass
             dt, last = now - last, now
+            if self.mode == 15 and self.target is not None:
+                ex, ey = self.target[0] - self.x, self.target[1] - self.y
+                d = (ex * ex + ey * ey) ** 0.5
+                v = min(1.5, d / 0.5)
+                self.vx, self.vy = (v * ex / d, v * ey / d) if d > 0.05 else (0.0, 0.0)
             if self.mode == 15:
                 self.x += self.vx * dt
                 self.y += self.vy * dt
@@ -179,3 +185,6 @@ class ScriptedBoat:
         elif t == "SET_POSITION_TARGET_GLOBAL_INT" and m.target_system == self.sysid and self.mode == 15:
             if m.type_mask == 3559:
                 self.vx, self.vy = m.vy, m.vx  # NED -> ENU
+                self.target = None
+            elif m.type_mask == 3580:  # a position target: driven to at 1.5 m/s, then held
+                self.target = HOME.to_local(m.lat_int, m.lon_int)

@@ -4,6 +4,7 @@ a sysid not in the config, hands-off, stale and rejoin, a lost follower, SIGTERM
 from __future__ import annotations
 
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -242,3 +243,36 @@ def test_fatal_error_still_puts_every_commanded_vessel_in_hold(tmp_path, monkeyp
         assert modes[-1] == HOLD and b.mode == HOLD
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["stop_reason"].startswith("fatal error: RuntimeError")
+
+
+def test_a_follower_far_from_its_station_is_steered_there_not_sent_a_position_target(tmp_path):
+    """ArduRover drives to a position target in a straight line, through anything: at the goal a
+    follower still far from its station keeps getting the planner's velocity targets, and a position
+    target only once it is within 3 m of it."""
+    base = free_port_block(2)
+    data = yaml.safe_load(open(fleet_yaml(tmp_path, base)))
+    data["vessels"] = data["vessels"][:2]
+    data["mission"] = {"goal": {"x_m": 3.0, "y_m": 0.0}, "station_keeping": "position", "arrival_radius_m": 1.0}
+    cfg = tmp_path / "far.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    # the follower starts 12 m behind its slot (line-abreast: 4 m to the leader's left)
+    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0).start(), ScriptedBoat(base + 1, 2, -12, 4, refuse_arms=0).start()]
+    try:
+        r = subprocess.run([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(cfg), "--out",
+                            str(tmp_path / "run"), "--exit-at-goal", "--quiet"], capture_output=True, text=True,
+                           timeout=90, cwd=REPO)
+    finally:
+        for b in boats:
+            b.stop()
+    assert r.returncode == 0, r.stderr
+    steps = [json.loads(line) for line in (tmp_path / "run" / "run.jsonl").read_text().splitlines()[1:]]
+    at_goal = [s for s in steps if s["kind"] == "step" and s["phase"] == "at-goal" and s["positions"][1][0] is not None]
+    far = [s for s in at_goal if math.dist(s["positions"][1], s["slots"][1]) > 3.5]
+    near = [s for s in at_goal if math.dist(s["positions"][1], s["slots"][1]) < 2.5]
+    assert far and near, "the follower was not far from its station at the leader's arrival"
+    assert all(s["commands"]["usv1"][0] == "velocity" for s in far)  # every tick, never a straight-line drive
+    assert not any(s["commands"].get("usv1", ["?"])[0] == "velocity" for s in near)
+    assert any(s["commands"].get("usv1", ["?"])[0] == "position" for s in near)
+    # the leader holds the goal (after the arrival tick, which was still steered)
+    assert all(s["commands"].get("usv0", ["position"])[0] == "position" for s in at_goal[1:])
+    assert math.dist((boats[1].x, boats[1].y), at_goal[-1]["slots"][1]) < 3.0

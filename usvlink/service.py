@@ -62,6 +62,9 @@ from usvlink.record import LOG_NAME, RunLogWriter, make_header, make_step, obsta
 ARM_RETRY_S = 2.0         # vessel seconds between normal arm attempts while the EKF is not ready
 MODE_RETRY_S = 1.0        # vessel seconds between GUIDED requests until the heartbeat confirms
 STATION_RESEND_S = 1.0    # vessel seconds between station-keeping position targets
+# a position target is driven to in a straight line (no avoidance): only this close to the station;
+# farther away the planner keeps steering the vessel there (LOIT_RADIUS 2 m plus a metre)
+STATION_NEAR_M = 3.0
 STOP_DEADLINE_S = 1.2     # wall seconds to wait for HOLD acknowledgements at shutdown
 PROGRESS_EVERY_S = 1.0    # wall seconds between progress lines
 MIN_TICK_SPACING = 0.25   # periods: a late telemetry burst followed by an on-time one does not wait long
@@ -499,7 +502,20 @@ class FleetService:
         trigger_rx = max((v.link.telemetry.rx_monotonic for v in rows if v.own), default=None)
 
         if self.at_final_goal:
-            self._station_keep(now, rows, commands)
+            far = []
+            if self.cfg.mission.station_keeping == "position" and rows and rows[0] is leader:
+                far = [v for v in rows if v.own and v.station_xy is not None and v.last_xy is not None
+                       and math.dist(v.last_xy, v.station_xy) > STATION_NEAR_M]
+            if far:  # still on its way to its station: the planner steers it round obstacles
+                result = self._plan(now, rows, goal, obstacles)
+                for k, v in enumerate(rows):
+                    v.planned_heading = float(result.state.headings[k])
+                    if v in far:
+                        vx, vy = (float(a) for a in result.velocities[k])
+                        v.link.send_velocity(vx, vy, now)
+                        v.next_station_vt = -math.inf  # a position target as soon as it is near
+                        commands[v.id] = ["velocity", round(vx, 4), round(vy, 4)]
+            self._station_keep(now, [v for v in rows if v not in far], commands)
         elif not rows or rows[0] is not leader:
             if self.phase != "leader-lost":
                 self.phase = "leader-lost"
