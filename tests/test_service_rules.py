@@ -173,6 +173,20 @@ def test_operator_rules_against_scripted_boats(tmp_path):
     assert all("usv2" not in s["commands"] for s in steps if s["status"]["usv2"] == "stale")
 
 
+def run_to_goal(cfg, out, base: int, follower_xy) -> list:
+    """`usvlink fleet --exit-at-goal` against a scripted leader at (0, 0) and follower at ``follower_xy``;
+    asserts exit 0 and returns the (stopped) boats with what they received."""
+    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0).start(), ScriptedBoat(base + 1, 2, *follower_xy, refuse_arms=0).start()]
+    try:
+        r = subprocess.run([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(cfg), "--out", str(out),
+                            "--exit-at-goal", "--quiet"], capture_output=True, text=True, timeout=90, cwd=REPO)
+    finally:
+        for b in boats:
+            b.stop()
+    assert r.returncode == 0, r.stderr
+    return boats
+
+
 @pytest.mark.parametrize("station_keeping,mode", [("loiter", 5), ("hold", HOLD)])
 def test_station_keeping_by_mode_at_the_goal(tmp_path, station_keeping, mode):
     """At the final goal with station_keeping: loiter (or hold), every boat is put in LOITER (HOLD), our
@@ -183,15 +197,7 @@ def test_station_keeping_by_mode_at_the_goal(tmp_path, station_keeping, mode):
     data["mission"] = {"goal": {"x_m": 4.0, "y_m": 0.0}, "station_keeping": station_keeping, "arrival_radius_m": 1.0}
     cfg = tmp_path / "loiter.yaml"
     cfg.write_text(yaml.safe_dump(data))
-    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0).start(), ScriptedBoat(base + 1, 2, 0, 4, refuse_arms=0).start()]
-    try:
-        r = subprocess.run([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(cfg), "--out",
-                            str(tmp_path / "run"), "--exit-at-goal", "--quiet"], capture_output=True, text=True,
-                           timeout=60, cwd=REPO)
-    finally:
-        for b in boats:
-            b.stop()
-    assert r.returncode == 0, r.stderr
+    boats = run_to_goal(cfg, tmp_path / "run", base, follower_xy=(0, 4))
     for b in boats:
         modes = [int(m.param2) for m in b.received("COMMAND_LONG") if m.command == MAV_CMD_DO_SET_MODE]
         assert modes[-2:] == [mode, HOLD], modes  # LOITER/HOLD at the goal, HOLD at the stop
@@ -256,15 +262,7 @@ def test_a_follower_far_from_its_station_is_steered_there_not_sent_a_position_ta
     cfg = tmp_path / "far.yaml"
     cfg.write_text(yaml.safe_dump(data))
     # the follower starts 12 m behind its slot (line-abreast: 4 m to the leader's left)
-    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0).start(), ScriptedBoat(base + 1, 2, -12, 4, refuse_arms=0).start()]
-    try:
-        r = subprocess.run([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(cfg), "--out",
-                            str(tmp_path / "run"), "--exit-at-goal", "--quiet"], capture_output=True, text=True,
-                           timeout=90, cwd=REPO)
-    finally:
-        for b in boats:
-            b.stop()
-    assert r.returncode == 0, r.stderr
+    boats = run_to_goal(cfg, tmp_path / "run", base, follower_xy=(-12, 4))
     steps = [json.loads(line) for line in (tmp_path / "run" / "run.jsonl").read_text().splitlines()[1:]]
     at_goal = [s for s in steps if s["kind"] == "step" and s["phase"] == "at-goal" and s["positions"][1][0] is not None]
     far = [s for s in at_goal if math.dist(s["positions"][1], s["slots"][1]) > 3.5]
