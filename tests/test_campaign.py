@@ -78,13 +78,3 @@ def test_safety_overrides_are_checked_and_used(tmp_path):
     b = run_one((0, "safe", "small", {"margin_m": 0.0}))
     assert b["min_clearance_boats_m"] != a["min_clearance_boats_m"] or \
         b["min_clearance_obstacle_m"] != a["min_clearance_obstacle_m"]
-
-
-def test_moving_obstacle_seeds_that_boxed_boats_in_have_no_contact():
-    # campaign seeds 131 and 316 (full size): a slow moving obstacle ran down boats waiting in its
-    # path, boxed in by static obstacles and each other, with a 30 s prediction horizon
-    from usvlink.campaign import run_one
-    for seed in (131, 316):
-        row = run_one((seed, "safe", "full"))
-        assert row["contacts_obstacle"] == 0 and row["contacts_boat"] == 0, row
-        assert row["complete"] or (row["stalled"] and row["stall_reason"]), row

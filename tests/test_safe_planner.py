@@ -226,13 +226,3 @@ def test_memory_is_carried_and_fresh_when_missing():
     assert isinstance(r.state.memory, SafeMemory)
     assert r.reference[0] == "goal" and list(r.reference[1:]) == ["slot", "slot"]
     assert np.allclose(r.velocities, (r.state.positions - s0.positions) / params.dt_s)
-
-
-def test_slow_obstacle_sweep_is_at_least_min_sweep_long():
-    from usvlink.planner.safe import MIN_SWEEP_M, predicted_horizons
-    vel = np.array([[0.0, 0.0], [0.01, 0.0], [0.0, 10.0]])
-    h = predicted_horizons(vel, 30.0)[:, 0]
-    assert h[0] == 30.0                                   # static: the configured horizon
-    assert h[1] * 0.01 == pytest.approx(MIN_SWEEP_M)      # slow: a sweep of MIN_SWEEP_M
-    assert h[2] == 30.0                                   # fast: the configured horizon, longer sweep
-    assert not predicted_horizons(vel, 0.0).any()         # horizon 0: no prediction at all

@@ -39,9 +39,6 @@ FOLLOWER_WATCH_M = 1.0
 # The leader's track is kept as points this far apart, this far back beyond the farthest slot.
 TRAIL_STEP_M = 0.25
 TRAIL_EXTRA_M = 10.0
-# A moving obstacle's predicted sweep is at least this long (m), whatever its speed (see predicted_horizons);
-# measured: 2-4 m still let campaign seed 131's obstacle run a boat down, 5 m did not.
-MIN_SWEEP_M = 5.0
 
 
 # ---------------------------------------------------------------- derived settings
@@ -93,20 +90,6 @@ def settings(params: PlannerParams) -> SafeSettings:
         horizon_s=s.prediction_horizon_s, window_steps=window, progress_m=s.stall_progress_m,
         give_up_steps=max(window, int(math.ceil(s.give_up_s / params.dt_s))),
         escape=s.escape == "subgoal", grid_cell_m=s.grid_cell_m, filter_on=s.safety_filter)
-
-
-def predicted_horizons(velocities: np.ndarray, horizon_s: float) -> np.ndarray:
-    """(M, 1) prediction horizon per obstacle: prediction_horizon_s, or longer for a slow obstacle,
-    so that its predicted sweep is at least MIN_SWEEP_M long (a horizon of 0 turns prediction off).
-
-    DEPARTURE (moving obstacles, give way early): with a fixed horizon a slow vessel's sweep is a few
-    decimetres long, so boats held up in clutter wait right in its path until it is on them and,
-    boxed in by static obstacles and each other, cannot get out (campaign seeds 131 and 316). A
-    sweep of fixed length makes them keep out of the water it is about to cross, and only that:
-    a long horizon for every obstacle (300 s) closes lanes ahead of fast ones and costs completions."""
-    speed = np.linalg.norm(np.asarray(velocities, float).reshape(-1, 2), axis=1)
-    slow = np.divide(MIN_SWEEP_M, speed, out=np.zeros_like(speed), where=speed > 0)
-    return (np.maximum(horizon_s, slow) if horizon_s > 0 else np.zeros_like(speed))[:, None]
 
 
 # ---------------------------------------------------------------- memory
@@ -299,8 +282,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     offsets = params.slot_offsets[ids]
     mem = state.memory if isinstance(state.memory, SafeMemory) and len(state.memory.progress) == n \
         else SafeMemory.fresh(n)
-    caps = Capsules.predicted(obstacles.centres, obstacles.radii, obstacles.velocities,
-                              predicted_horizons(obstacles.velocities, st.horizon_s))
+    caps = Capsules.predicted(obstacles.centres, obstacles.radii, obstacles.velocities, st.horizon_s)
     # the escape search and the sub-goal's line of sight keep the hull's circumradius plus the margin
     inflate = st.hull_radius_m + st.margin_m
     # ... but where a boat is squeezed (a pocket, a narrow gap) the search may pass at half the beam
