@@ -137,3 +137,22 @@ class StepResult:
     forces: dict             # "attraction", "repulsion", "total": (N, 2) arrays
     stalled: bool
     stall_reason: str | None
+
+    @classmethod
+    def of_step(cls, before: FleetState, after: FleetState, dt_s: float, *, slots: np.ndarray,
+                in_slot: np.ndarray, repelled: np.ndarray, reference: np.ndarray, attraction: np.ndarray,
+                repulsion: np.ndarray, stall_reason: str | None) -> "StepResult":
+        """The result of one step from ``before`` to ``after``, with what follows from them derived once."""
+        return cls(state=after, slots=slots, velocities=(after.positions - before.positions) / dt_s,
+                   leader_at_goal=bool(in_slot[0]), in_slot=in_slot, repelled=repelled, reference=reference,
+                   forces={"attraction": attraction, "repulsion": repulsion, "total": attraction + repulsion},
+                   stalled=stall_reason is not None, stall_reason=stall_reason)
+
+
+def in_slot_flags(params: PlannerParams, slots: np.ndarray, positions: np.ndarray, leader_at_goal: bool) -> np.ndarray:
+    """(N,) bool: row 0 the leader at the goal, the others each follower within tolerance of its slot."""
+    flags = np.empty(len(positions), bool)
+    flags[0] = leader_at_goal
+    gap = slots[1:] - positions[1:]
+    flags[1:] = np.hypot(gap[:, 0], gap[:, 1]) <= params.slot_tolerance_m
+    return flags

@@ -15,7 +15,7 @@ import numpy as np
 from usvlink.geo import wrap_pi
 from usvlink.planner.forces import attraction, boat_repulsion, capped_attraction, repulsion
 from usvlink.planner.formation import world_slots
-from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult
+from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult, in_slot_flags
 
 TWO_PI = 2.0 * math.pi
 
@@ -215,21 +215,8 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             if rep_flag.any():
                 reference[r] = np.where(rep_flag, "goal", "slot")
 
-    in_slot = np.empty(n, bool)
-    in_slot[0] = leader_at_goal
-    gap = slots[1:] - new_pos[1:]
-    in_slot[1:] = np.hypot(gap[:, 0], gap[:, 1]) <= params.slot_tolerance_m
+    in_slot = in_slot_flags(params, slots, new_pos, bool(leader_at_goal))
     mem, reason = _stall(params, mem, dist_goal, leader_at_goal, bool(in_slot[1:].all()))
-    new_state = FleetState(new_pos, new_head, speeds, theta, mem)
-    return StepResult(
-        state=new_state,
-        slots=slots,
-        velocities=(new_pos - pos) / dt,
-        leader_at_goal=bool(leader_at_goal),
-        in_slot=in_slot,
-        repelled=repelled,
-        reference=reference,
-        forces={"attraction": f_att, "repulsion": f_rep, "total": f_att + f_rep},
-        stalled=reason is not None,
-        stall_reason=reason,
-    )
+    return StepResult.of_step(state, FleetState(new_pos, new_head, speeds, theta, mem), dt, slots=slots,
+                              in_slot=in_slot, repelled=repelled, reference=reference,
+                              attraction=f_att, repulsion=f_rep, stall_reason=reason)

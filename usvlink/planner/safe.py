@@ -22,7 +22,7 @@ from usvlink.hull import hull_circumradius, rect_circle_clearance, rect_rect_cle
 # Eq 4's law for pairs with a given rho (forces.py); the safe planner gives it the hull gap minus the margin
 from usvlink.planner.forces import _pair_forces, attraction, capped_attraction
 from usvlink.planner.formation import world_slots
-from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult
+from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult, in_slot_flags
 from usvlink.planner.neighbours import pairs_within
 from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
 from usvlink.planner.safety import filter_motions
@@ -506,18 +506,7 @@ def _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_at
         if n > 1:
             slots[1:] = world_slots(new_pos[0], theta, offsets)
     leader_at_goal = float(np.hypot(*(goal - new_pos[0]))) <= params.leader_goal_tolerance_m
-    in_slot = np.empty(n, bool)
-    in_slot[0] = leader_at_goal
-    in_slot[1:] = np.linalg.norm(slots[1:] - new_pos[1:], axis=1) <= params.slot_tolerance_m
-    return StepResult(
-        state=FleetState(new_pos, new_head, speeds, theta, mem),
-        slots=slots,
-        velocities=(new_pos - state.positions) / params.dt_s,
-        leader_at_goal=bool(leader_at_goal),
-        in_slot=in_slot,
-        repelled=repelled,
-        reference=reference,
-        forces={"attraction": f_att, "repulsion": f_rep, "total": f_att + f_rep},
-        stalled=reason is not None,
-        stall_reason=reason,
-    )
+    in_slot = in_slot_flags(params, slots, new_pos, bool(leader_at_goal))
+    return StepResult.of_step(state, FleetState(new_pos, new_head, speeds, theta, mem), params.dt_s, slots=slots,
+                              in_slot=in_slot, repelled=repelled, reference=reference,
+                              attraction=f_att, repulsion=f_rep, stall_reason=reason)
