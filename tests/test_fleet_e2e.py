@@ -22,6 +22,9 @@ from usvlink.geo import LocalFrame
 
 PY = [sys.executable, "-m", "usvlink.cli"]
 SPEEDUP = "10"
+# The demo at 10x needs 100 control ticks per wall second; late ticks leave old velocity targets in
+# force and boats brushed obstacles in 3 of 7 runs; at 5x, 10 of 10 runs had no contact.
+DEMO_SPEEDUP = "5"
 # a position target is held within LOIT_RADIUS (2 m) by ArduRover and the emulator: near = inside it, plus GPS
 NEAR_SLOT_M = 3.0
 
@@ -48,7 +51,7 @@ def children_alive(marker: str) -> list[str]:
 def test_demo_runs_the_paper_scenario_to_the_goal(tmp_path):
     out = tmp_path / "demo"
     t0 = time.monotonic()
-    r = subprocess.run(PY + ["demo", "--out", str(out), "--speedup", SPEEDUP], capture_output=True, text=True,
+    r = subprocess.run(PY + ["demo", "--out", str(out), "--speedup", DEMO_SPEEDUP], capture_output=True, text=True,
                        timeout=240, cwd=tmp_path)
     wall = time.monotonic() - t0
     assert r.returncode == 0, r.stderr[-3000:] + (out / "service.log").read_text()[-2000:]

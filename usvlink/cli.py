@@ -82,7 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="emulated boats + the service on configs/fleet.yaml, to the goal, with a report")
     p.add_argument("--out", default="runs/demo")
-    p.add_argument("--speedup", type=float, default=10.0)
+    p.add_argument("--speedup", type=float, default=5.0,
+                   help="sim seconds per wall second (default 5: at 10 the service's ticks fall behind the boats)")
     p.add_argument("--quiet", action="store_true")
 
     p = sub.add_parser("report", help="figures and metrics.json from a run folder")

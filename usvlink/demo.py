@@ -73,7 +73,7 @@ def _tail(path: Path, n: int = 15) -> str:
 
 def main(args) -> int:
     out = Path(getattr(args, "out", None) or "runs/demo")
-    speedup = float(getattr(args, "speedup", 10.0) or 10.0)
+    speedup = float(getattr(args, "speedup", 5.0) or 5.0)
     quiet = getattr(args, "quiet", False)
     out.mkdir(parents=True, exist_ok=True)
     cfg_path = demo_config(embedded_config_path("fleet.yaml"), out / "fleet.yaml")
