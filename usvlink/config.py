@@ -343,6 +343,10 @@ class SafetyConfig:
     give_up_s: float = checked(600.0, check=positive,
                                doc="stalled (with reason) when no progress for this long despite escaping")
     safety_filter: bool = checked(True, doc="the last-line filter; off only to measure what it does")
+    brake_decel_mps2: Optional[float] = checked(
+        None, check=positive,
+        doc="a real boat's braking deceleration: the filter keeps each boat's run-out v^2/2a clear too; "
+            "null: the kinematic model, in which boats stop at once (as in the paper)")
 
 
 @dataclass(frozen=True)

@@ -59,6 +59,7 @@ class SafeSettings:
     escape: bool
     grid_cell_m: float
     filter_on: bool
+    brake_decel_mps2: float | None   # the filter also keeps each boat's braking run-out clear
 
 
 def settings(params: PlannerParams) -> SafeSettings:
@@ -89,7 +90,8 @@ def settings(params: PlannerParams) -> SafeSettings:
         stop_err=math.radians(max(s.stop_heading_error_deg, s.full_speed_heading_error_deg + 1e-6)),
         horizon_s=s.prediction_horizon_s, window_steps=window, progress_m=s.stall_progress_m,
         give_up_steps=max(window, int(math.ceil(s.give_up_s / params.dt_s))),
-        escape=s.escape == "subgoal", grid_cell_m=s.grid_cell_m, filter_on=s.safety_filter)
+        escape=s.escape == "subgoal", grid_cell_m=s.grid_cell_m, filter_on=s.safety_filter,
+        brake_decel_mps2=s.brake_decel_mps2)
 
 
 # ---------------------------------------------------------------- memory
@@ -346,6 +348,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                             width_m=params.boat_width_m, obstacle_centres=obstacles.centres,
                             obstacle_radii=obstacles.radii, obstacle_growth_m=filter_growth, obstacle_velocities=obstacles.velocities,
                             hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m, max_turn_rad=params.max_turn_rad,
+                            brake_decel_mps2=st.brake_decel_mps2, current_speeds=state.speeds,
                             max_speeds=max_speeds)
         new_head[0], speeds[0] = fr.headings[0], fr.speeds[0]
     theta = float(new_head[0]) if d_goal0 > tol else theta
@@ -419,6 +422,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                                 width_m=params.boat_width_m, obstacle_centres=obstacles.centres,
                                 obstacle_radii=obstacles.radii, obstacle_growth_m=filter_growth, obstacle_velocities=obstacles.velocities,
                                 hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m, max_turn_rad=params.max_turn_rad,
+                            brake_decel_mps2=st.brake_decel_mps2, current_speeds=state.speeds,
                                 max_speeds=max_speeds)
             new_head[rows], speeds[rows] = fr.headings[rows], fr.speeds[rows]
 

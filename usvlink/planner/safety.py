@@ -47,6 +47,8 @@ SAMPLE_TOLERANCE_M = 0.05
 # Speed fractions tried, in order, after the proposed speed (then a stop after the turn, a turn on the
 # spot the other way, then a plain stop).
 SLOW_FRACTIONS = (0.5, 0.25)
+# Braking run-outs are sampled this far apart (the segment bound covers the gaps).
+RUNOUT_SPACING_M = 0.2
 # Evasive turns (fractions of the turn limit) tried against moving obstacles when standing still is unsafe.
 EVASIVE_TURNS = (-1.0, -0.5, 0.0, 0.5, 1.0)
 
@@ -100,12 +102,26 @@ def _segment_bound(c: np.ndarray, delta: np.ndarray) -> np.ndarray:
     return 0.5 * (c[..., :-1, :] + c[..., 1:, :] - delta)
 
 
+def runout_samples(end_pos: np.ndarray, end_head: np.ndarray, v: np.ndarray, decel: float,
+                   k_samples: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Poses along straight braking run-outs v^2/2a from (end_pos, end_head): positions (..., K, 2),
+    headings (..., K), and the spacing of the samples (...)."""
+    runout = np.asarray(v, float) ** 2 / (2.0 * decel)
+    s = np.linspace(0.0, 1.0, k_samples)
+    ahead = np.stack([np.cos(end_head), np.sin(end_head)], axis=-1)
+    rp = end_pos[..., None, :] + (s[:, None] * runout[..., None, None]) * ahead[..., None, :]
+    rh = np.repeat(np.asarray(end_head, float)[..., None], k_samples, axis=-1)
+    return rp, rh, runout / (k_samples - 1)
+
+
 def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np.ndarray, speeds: np.ndarray,
                    *, dt_s: float, length_m: float, width_m: float,
                    obstacle_centres: np.ndarray, obstacle_radii: np.ndarray, obstacle_velocities: np.ndarray,
                    hard_margin_m: float, max_turn_rad: float, max_speeds: np.ndarray,
                    order: np.ndarray | None = None, soft_margin_m: float | None = None,
-                   obstacle_growth_m: np.ndarray | None = None) -> FilterResult:
+                   obstacle_growth_m: np.ndarray | None = None,
+                   brake_decel_mps2: float | None = None,
+                   current_speeds: np.ndarray | None = None) -> FilterResult:
     """Make every boat's proposed motion (turn to new_headings[i], then go at speeds[i]) contact-free.
 
     Returns the motions actually to be taken. Proposals must respect the turn limit
@@ -118,6 +134,13 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     warned in time); when no motion keeps clear of the grown obstacle, the motion
     that keeps the hard margin to the real one and turns the boat most away from
     the threat is taken.
+    With ``brake_decel_mps2`` (a real boat, which cannot stop at once), a motion
+    is admissible only if the boat can also brake to a stop from its new speed,
+    straight ahead at that deceleration, keeping the same margins: the run-out
+    v^2 / 2a beyond the step must stay clear of the obstacles and of every other
+    boat's own run-out (boats not yet filtered brake from ``current_speeds``
+    along their current heading), so that standing still stays a fallback that
+    a boat with momentum can really take.
     """
     pos = np.asarray(positions, float).reshape(-1, 2)
     h0 = np.asarray(headings, float).reshape(-1)
@@ -159,6 +182,15 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     obs_path = centres[None, :, :] + (tau[:, None, None] * dt_s) * ovel[None, :, :]     # (S, M, 2)
     obs_moves = np.broadcast_to(obs_speed[None, :] / (n_samples - 1), (n_samples - 1, len(radii)))
 
+    if brake_decel_mps2:
+        v_now = np.zeros(n) if current_speeds is None else np.abs(np.asarray(current_speeds, float).reshape(-1))
+        longest = float(max(vmax.max(initial=0.0), v_now.max(initial=0.0))) ** 2 / (2.0 * brake_decel_mps2)
+        k_ro = max(2, int(math.ceil(longest / RUNOUT_SPACING_M)) + 1)
+        ro_pos, ro_head, ro_gap = runout_samples(pos, h0, v_now, brake_decel_mps2, k_ro)
+        near_boat |= (gap_boat <= reach[:, None] + reach[None, :] + 2 * longest + soft + 1e-9) & ~np.eye(n, dtype=bool)
+        if len(radii):
+            near_obs |= gap_obs <= reach[:, None] + longest + obs_speed[None, :] + soft + 1e-9
+
     for i in order:
         jo = np.nonzero(near_obs[i])[0]
         jb = np.nonzero(near_boat[i])[0]
@@ -192,6 +224,20 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
                                         path_pos[None, jb].transpose(0, 2, 1, 3), path_head[None, jb].transpose(0, 2, 1),
                                         length_m, width_m)                                   # (C, S, k)
                 parts.append((c, _segment_bound(c, cm[:, :, None] + moves[jb].T[None, :, :]), np.zeros(len(jb)), False))
+            if brake_decel_mps2:
+                rp, rh, gap = runout_samples(cp[:, -1], ch[:, -1], cand_v, brake_decel_mps2, k_ro)  # (C, K, 2)
+                step_c = gap[:, None, None]
+                if len(jo):
+                    c = rect_circle_clearance(rp[:, :, None, :], rh[:, :, None], length_m, width_m,
+                                              obs_path[-1][None, None, jo, :], radii[None, None, jo])   # (C, K, m)
+                    parts.append((c, _segment_bound(c, np.broadcast_to(step_c, c[:, 1:].shape)), growth[jo], False))
+                if len(jb):
+                    # against the other boats' run-outs, any sample of theirs (not only the simultaneous one)
+                    c = rect_rect_clearance(rp[:, :, None, None, :], rh[:, :, None, None], ro_pos[None, None, jb],
+                                            ro_head[None, None, jb], length_m, width_m)                 # (C, K, k, K)
+                    c = c.min(axis=-1) - 0.5 * ro_gap[jb][None, None, :]
+                    parts.append((c, _segment_bound(c, np.broadcast_to(step_c, c[:, 1:].shape)),
+                                  np.zeros(len(jb)), False))
             for c, b, g, circle in parts:
                 worst = b.min(axis=1)                                                        # (C, k)
                 real = (worst - np.minimum(hard_margin_m, c[:, 0, :])).min(axis=1)
@@ -252,4 +298,6 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
             h1[i], v[i] = cand_h[k], cand_v[k]
         path_pos[i], path_head[i], moves[i] = cp[k], ch[k], cm[k]
         min_bound[i] = bmin[k]
+        if brake_decel_mps2:
+            ro_pos[i], ro_head[i], ro_gap[i] = runout_samples(cp[k][-1], ch[k][-1], cand_v[k], brake_decel_mps2, k_ro)
     return FilterResult(headings=h1, speeds=v, limited=limited, unsafe=unsafe, min_bound_m=min_bound)
