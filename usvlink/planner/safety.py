@@ -41,6 +41,7 @@ import numpy as np
 
 from usvlink.hull import hull_circumradius, rect_circle_clearance, rect_rect_clearance
 from usvlink.planner.paper import wrap_angle
+from usvlink.planner.stall import closest_on_segments
 
 # Sampling tolerance: path samples are at most this far apart (m of hull-point travel).
 SAMPLE_TOLERANCE_M = 0.05
@@ -203,41 +204,80 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
         def evaluate(cand_h: np.ndarray, cand_v: np.ndarray):
             """Scores (C,): the smallest (bound - required) over segments and objects, at the hard
             margin, at the soft margin (both with obstacles grown), and at the hard margin to the
-            real obstacles; the nearest grown obstacle at the end; and the paths."""
+            real obstacles; the nearest grown obstacle at the end; and the paths.
+
+            The exact hull clearances are computed only for objects that the circle round the hull
+            cannot already clear by the soft margin on every candidate: the circle's clearance is a
+            lower bound of the hull's, so an object it clears adds only scores >= 0, which no choice
+            below depends on (they test scores for >= 0, or take the largest of negative ones)."""
             cp, ch = path_samples(pos[i], h0[i], cand_h, cand_v, dt_s, n_turn, n_straight)   # (C, S, 2), (C, S)
             cm = _segment_moves(cp, ch, rad)                                                  # (C, S-1)
             inf = np.full(len(cand_h), np.inf)
             score, score_soft, score_real, bound_min = inf.copy(), inf.copy(), inf.copy(), inf.copy()
             parts = []      # (clearance (C, S, k), bound (C, S-1, k), growth (k,), is_circle)
+
+            def needs_exact(lower: np.ndarray, delta: np.ndarray, g: np.ndarray) -> np.ndarray:
+                """(k,) objects whose lower-bound clearance does not keep the soft margin (grown by g)
+                on every candidate; the bound of the others still counts in bound_min."""
+                nonlocal bound_min
+                worst = _segment_bound(lower, delta).min(axis=1)                             # (C, k)
+                need = (worst - np.maximum(g, 0.0)[None, :] < soft).any(axis=0)
+                if (~need).any():
+                    bound_min = np.minimum(bound_min, worst[:, ~need].min(axis=1))
+                return need
+
             if len(jo):
-                c = rect_circle_clearance(cp[:, :, None, :], ch[:, :, None], length_m, width_m,
-                                          obs_path[None, :, jo, :], radii[None, None, jo])    # (C, S, m)
-                parts.append((c, _segment_bound(c, cm[:, :, None] + obs_moves[None, :, jo]), growth[jo], False))
                 # room to turn: the circle round the hull keeps the margin too (where it does now), so a
                 # boat can always turn on the spot; without reverse, a bow pressed into a pocket is stuck
                 cc = (np.linalg.norm(cp[:, :, None, :] - obs_path[None, :, jo, :], axis=-1)
-                      - radii[None, None, jo] - rad)
+                      - radii[None, None, jo] - rad)                                          # (C, S, m)
                 dp = np.linalg.norm(np.diff(cp, axis=1), axis=-1)
                 parts.append((cc, _segment_bound(cc, dp[:, :, None] + obs_moves[None, :, jo]), growth[jo], True))
+                delta = cm[:, :, None] + obs_moves[None, :, jo]
+                need = needs_exact(cc, delta, growth[jo])
+                if need.any():
+                    jn = jo[need]
+                    c = rect_circle_clearance(cp[:, :, None, :], ch[:, :, None], length_m, width_m,
+                                              obs_path[None, :, jn, :], radii[None, None, jn])    # (C, S, m')
+                    parts.append((c, _segment_bound(c, delta[:, :, need]), growth[jn], False))
             if len(jb):
-                c = rect_rect_clearance(cp[:, :, None, :], ch[:, :, None],
-                                        path_pos[None, jb].transpose(0, 2, 1, 3), path_head[None, jb].transpose(0, 2, 1),
-                                        length_m, width_m)                                   # (C, S, k)
-                parts.append((c, _segment_bound(c, cm[:, :, None] + moves[jb].T[None, :, :]), np.zeros(len(jb)), False))
+                other_pos = path_pos[None, jb].transpose(0, 2, 1, 3)                           # (1, S, k, 2)
+                delta = cm[:, :, None] + moves[jb].T[None, :, :]
+                lower = np.linalg.norm(cp[:, :, None, :] - other_pos, axis=-1) - 2 * rad
+                need = needs_exact(lower, delta, np.zeros(len(jb)))
+                if need.any():
+                    jn = jb[need]
+                    c = rect_rect_clearance(cp[:, :, None, :], ch[:, :, None], other_pos[:, :, need],
+                                            path_head[None, jn].transpose(0, 2, 1), length_m, width_m)  # (C, S, k')
+                    parts.append((c, _segment_bound(c, delta[:, :, need]), np.zeros(len(jn)), False))
             if brake_decel_mps2:
                 rp, rh, gap = runout_samples(cp[:, -1], ch[:, -1], cand_v, brake_decel_mps2, k_ro)  # (C, K, 2)
                 step_c = gap[:, None, None]
                 if len(jo):
-                    c = rect_circle_clearance(rp[:, :, None, :], rh[:, :, None], length_m, width_m,
-                                              obs_path[-1][None, None, jo, :], radii[None, None, jo])   # (C, K, m)
-                    parts.append((c, _segment_bound(c, np.broadcast_to(step_c, c[:, 1:].shape)), growth[jo], False))
+                    end_obs = obs_path[-1][None, None, jo, :]
+                    lower = np.linalg.norm(rp[:, :, None, :] - end_obs, axis=-1) - radii[None, None, jo] - rad
+                    delta = np.broadcast_to(step_c, lower[:, 1:].shape)
+                    need = needs_exact(lower, delta, growth[jo])
+                    if need.any():
+                        jn = jo[need]
+                        c = rect_circle_clearance(rp[:, :, None, :], rh[:, :, None], length_m, width_m,
+                                                  obs_path[-1][None, None, jn, :], radii[None, None, jn])  # (C, K, m')
+                        parts.append((c, _segment_bound(c, delta[:, :, need]), growth[jn], False))
                 if len(jb):
-                    # against the other boats' run-outs, any sample of theirs (not only the simultaneous one)
-                    c = rect_rect_clearance(rp[:, :, None, None, :], rh[:, :, None, None], ro_pos[None, None, jb],
-                                            ro_head[None, None, jb], length_m, width_m)                 # (C, K, k, K)
-                    c = c.min(axis=-1) - 0.5 * ro_gap[jb][None, None, :]
-                    parts.append((c, _segment_bound(c, np.broadcast_to(step_c, c[:, 1:].shape)),
-                                  np.zeros(len(jb)), False))
+                    # against the other boats' run-outs, any sample of theirs (not only the simultaneous one);
+                    # lower bound: the distance to their run-out segment, less both circumradii
+                    a, b = ro_pos[jb, 0], ro_pos[jb, -1]                                       # (k, 2)
+                    q = rp[:, :, None, :]
+                    lower = (np.linalg.norm(q - closest_on_segments(q, a, b), axis=-1) - 2 * rad
+                             - 0.5 * ro_gap[jb][None, None, :])                                # (C, K, k)
+                    delta = np.broadcast_to(step_c, lower[:, 1:].shape)
+                    need = needs_exact(lower, delta, np.zeros(len(jb)))
+                    if need.any():
+                        jn = jb[need]
+                        c = rect_rect_clearance(rp[:, :, None, None, :], rh[:, :, None, None], ro_pos[None, None, jn],
+                                                ro_head[None, None, jn], length_m, width_m)             # (C, K, k', K)
+                        c = c.min(axis=-1) - 0.5 * ro_gap[jn][None, None, :]
+                        parts.append((c, _segment_bound(c, delta[:, :, need]), np.zeros(len(jn)), False))
             for c, b, g, circle in parts:
                 worst = b.min(axis=1)                                                        # (C, k)
                 real = (worst - np.minimum(hard_margin_m, c[:, 0, :])).min(axis=1)
