@@ -165,6 +165,24 @@ def test_later_boat_yields_to_the_committed_motion_of_an_earlier_one():
     assert res.limited[1]
 
 
+def test_a_motion_committed_by_an_earlier_call_is_kept_and_yielded_to():
+    # the planner filters the leader first, then the followers against the leader's committed motion:
+    # the second call must neither re-filter the leader nor check the follower against a leader at rest
+    p0 = np.array([[0.0, 0.0], [1.3, 0.0]])
+    h0 = np.array([0.0, math.pi])
+    v = np.array([0.2, 0.2])
+    none = (np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)))
+    kw = dict(dt_s=DT, length_m=L, width_m=W, obstacle_centres=none[0], obstacle_radii=none[1],
+              obstacle_velocities=none[2], hard_margin_m=HARD, max_turn_rad=TURN, max_speeds=v)
+    alone = filter_motions(p0, h0, h0, np.array([0.0, 0.2]), order=np.array([1]), **kw)
+    assert not alone.limited[1]                          # against a leader at rest 0.2 m/s is fine
+    res = filter_motions(p0, h0, h0, v, order=np.array([1]), committed=np.array([0]), **kw)
+    assert res.speeds[0] == 0.2 and not res.limited[0]  # committed: taken as it is
+    assert res.limited[1] and res.speeds[1] < 0.2
+    end = p0 + res.speeds[:, None] * np.stack([np.cos(res.headings), np.sin(res.headings)], -1)
+    assert rect_rect_clearance(end[0], res.headings[0], end[1], res.headings[1], L, W) >= HARD - 1e-9
+
+
 def test_evasion_from_a_moving_obstacle():
     # a circle coming at a stopped boat from astern at 0.15 m/s; standing still is not enough
     centre = np.array([[-0.5 - 0.1 - 1.0, 0.0]])

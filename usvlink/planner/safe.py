@@ -349,7 +349,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                             obstacle_radii=obstacles.radii, obstacle_growth_m=filter_growth, obstacle_velocities=obstacles.velocities,
                             hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m, max_turn_rad=params.max_turn_rad,
                             brake_decel_mps2=st.brake_decel_mps2, current_speeds=state.speeds,
-                            max_speeds=max_speeds)
+                            max_speeds=max_speeds, order=np.array([0]))
         new_head[0], speeds[0] = fr.headings[0], fr.speeds[0]
     theta = float(new_head[0]) if d_goal0 > tol else theta
     lead_new = advance(pos[:1], new_head[:1], speeds[:1], dt)[0]                # Eq 14
@@ -422,8 +422,8 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                                 width_m=params.boat_width_m, obstacle_centres=obstacles.centres,
                                 obstacle_radii=obstacles.radii, obstacle_growth_m=filter_growth, obstacle_velocities=obstacles.velocities,
                                 hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m, max_turn_rad=params.max_turn_rad,
-                            brake_decel_mps2=st.brake_decel_mps2, current_speeds=state.speeds,
-                                max_speeds=max_speeds)
+                                brake_decel_mps2=st.brake_decel_mps2, current_speeds=state.speeds,
+                                max_speeds=max_speeds, order=rows, committed=np.array([0]))
             new_head[rows], speeds[rows] = fr.headings[rows], fr.speeds[rows]
 
     new_pos = advance(pos, new_head, speeds, dt)                                # Eqs 14, 26

@@ -122,7 +122,8 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
                    order: np.ndarray | None = None, soft_margin_m: float | None = None,
                    obstacle_growth_m: np.ndarray | None = None,
                    brake_decel_mps2: float | None = None,
-                   current_speeds: np.ndarray | None = None) -> FilterResult:
+                   current_speeds: np.ndarray | None = None,
+                   committed: np.ndarray | None = None) -> FilterResult:
     """Make every boat's proposed motion (turn to new_headings[i], then go at speeds[i]) contact-free.
 
     Returns the motions actually to be taken. Proposals must respect the turn limit
@@ -142,6 +143,9 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     boat's own run-out (boats not yet filtered brake from ``current_speeds``
     along their current heading), so that standing still stays a fallback that
     a boat with momentum can really take.
+    ``committed`` lists boats whose proposed motion was filtered before (an
+    earlier call): it is taken as it is, and the boats in ``order`` are checked
+    against it. Boats in neither stand still.
     """
     pos = np.asarray(positions, float).reshape(-1, 2)
     h0 = np.asarray(headings, float).reshape(-1)
@@ -192,6 +196,13 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
         if len(radii):
             near_obs |= gap_obs <= reach[:, None] + longest + obs_speed[None, :] + soft + 1e-9
 
+    if committed is not None and len(committed):
+        ci = np.asarray(committed)
+        path_pos[ci], path_head[ci] = path_samples(pos[ci], h0[ci], h1[ci], v[ci], dt_s, n_turn, n_straight)
+        moves[ci] = _segment_moves(path_pos[ci], path_head[ci], rad)
+        if brake_decel_mps2:
+            ro_pos[ci], ro_head[ci], ro_gap[ci] = runout_samples(path_pos[ci, -1], path_head[ci, -1], v[ci],
+                                                                 brake_decel_mps2, k_ro)
     for i in order:
         jo = np.nonzero(near_obs[i])[0]
         jb = np.nonzero(near_boat[i])[0]
