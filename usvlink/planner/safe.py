@@ -229,6 +229,11 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
             ok = self_index[qi] != cj
             qi, cj = qi[ok], cj[ok]
         if len(qi):
+            # the circles round the hulls give a lower bound of the gap: pairs out of range by it need no exact gap
+            d_centres = np.linalg.norm(pos[qi] - others_pos[cj], axis=1)
+            ok = d_centres - 2 * st.hull_radius_m - st.margin_m <= st.boat_influence_m + 1e-9
+            qi, cj = qi[ok], cj[ok]
+        if len(qi):
             gap = rect_rect_clearance(pos[qi], heads[qi], others_pos[cj], others_head[cj], L, W)
             keep = gap - st.margin_m <= st.boat_influence_m
             if keep.any():
@@ -389,7 +394,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         # just crossed safely, and a follower on it does not box the leader in.
         trail = mem.trail
         if trail is not None and len(trail):
-            blocked = ~np.array([line_of_sight(pf[k], slots[i][None], caps_f, inflate)[0] for k, i in enumerate(rows)])
+            blocked = ~line_of_sight(pf, slots[rows], caps_f, inflate)
             if blocked.any():
                 pts = np.vstack([trail, lead_new[None]])[::-1]                   # newest (leader) first
                 behind = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])

@@ -70,11 +70,14 @@ def segment_distance(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray)
 
 
 def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
-    """(K,) bool: the straight segment p -> targets[k] keeps inflate_m from every capsule."""
+    """(K,) bool: the straight segment p -> targets[k] keeps inflate_m from every capsule.
+    p is one point (2,) or one per target (K, 2)."""
     targets = np.asarray(targets, float).reshape(-1, 2)
     if len(caps) == 0:
         return np.ones(len(targets), bool)
-    d = segment_distance(np.asarray(p, float)[None, None, :], targets[:, None, :], caps.a[None], caps.b[None])
+    p = np.asarray(p, float)
+    d = segment_distance(p[..., None, :] if p.ndim == 2 else p[None, None, :], targets[:, None, :],
+                         caps.a[None], caps.b[None])
     return np.all(d > caps.r[None, :] + inflate_m, axis=1)
 
 
