@@ -203,13 +203,15 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
         if brake_decel_mps2:
             ro_pos[ci], ro_head[ci], ro_gap[ci] = runout_samples(path_pos[ci, -1], path_head[ci, -1], v[ci],
                                                                  brake_decel_mps2, k_ro)
+    # boats with nothing near keep their proposal; nobody's check includes them (near_boat is symmetric)
+    free = order[~near_obs[order].any(axis=1) & ~near_boat[order].any(axis=1)]
+    if len(free):
+        path_pos[free], path_head[free] = path_samples(pos[free], h0[free], h1[free], v[free], dt_s, n_turn, n_straight)
+        moves[free] = _segment_moves(path_pos[free], path_head[free], rad)
     for i in order:
         jo = np.nonzero(near_obs[i])[0]
         jb = np.nonzero(near_boat[i])[0]
         if len(jo) == 0 and len(jb) == 0:
-            p_i, hd_i = path_samples(pos[i], h0[i], h1[i], v[i], dt_s, n_turn, n_straight)
-            path_pos[i], path_head[i] = p_i, hd_i
-            moves[i] = _segment_moves(p_i, hd_i, rad)
             continue
 
         def evaluate(cand_h: np.ndarray, cand_v: np.ndarray):
