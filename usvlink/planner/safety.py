@@ -34,6 +34,7 @@ evasive turns at full speed, takes the best, and flags the boat ``unsafe``.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -71,6 +72,22 @@ def sample_counts(max_turn_rad: float, max_step_m: float, length_m: float, width
     return n_turn, n_straight
 
 
+@functools.lru_cache(maxsize=16)
+def _path_grid(n_turn: int, n_straight: int) -> tuple[np.ndarray, np.ndarray]:
+    """Turn and travel fractions (S,) at the path samples (cached: the same for every boat and step)."""
+    turn = np.concatenate([np.linspace(0.0, 1.0, n_turn + 1), np.ones(n_straight)])
+    go = np.concatenate([np.zeros(n_turn + 1), np.linspace(0.0, 1.0, n_straight + 1)[1:]])
+    turn.flags.writeable = go.flags.writeable = False
+    return turn, go
+
+
+@functools.lru_cache(maxsize=16)
+def _runout_grid(k_samples: int) -> np.ndarray:
+    s = np.linspace(0.0, 1.0, k_samples)
+    s.flags.writeable = False
+    return s
+
+
 def path_samples(p0: np.ndarray, h0: np.ndarray, h1: np.ndarray, v: np.ndarray, dt_s: float,
                  n_turn: int, n_straight: int) -> tuple[np.ndarray, np.ndarray]:
     """Poses along turn-then-straight motions: positions (..., S, 2), headings (..., S), S = n_turn + n_straight + 1.
@@ -81,10 +98,10 @@ def path_samples(p0: np.ndarray, h0: np.ndarray, h1: np.ndarray, v: np.ndarray, 
     dh = wrap_angle(np.asarray(h1, float) - h0)
     v = np.asarray(v, float)
     shape = np.broadcast_shapes(p0.shape[:-1], h0.shape, dh.shape, v.shape)
-    p0 = np.broadcast_to(p0, shape + (2,))
-    h0, dh, v = (np.broadcast_to(x, shape) for x in (h0, dh, v))
-    turn = np.concatenate([np.linspace(0.0, 1.0, n_turn + 1), np.ones(n_straight)])
-    go = np.concatenate([np.zeros(n_turn + 1), np.linspace(0.0, 1.0, n_straight + 1)[1:]])
+    if p0.shape[:-1] != shape:
+        p0 = np.broadcast_to(p0, shape + (2,))
+    h0, dh, v = (x if x.shape == shape else np.broadcast_to(x, shape) for x in (h0, dh, v))
+    turn, go = _path_grid(n_turn, n_straight)
     heads = h0[..., None] + dh[..., None] * turn
     h_end = h0 + dh
     step = (v * dt_s)[..., None] * np.stack([np.cos(h_end), np.sin(h_end)], axis=-1)   # (..., 2)
@@ -108,7 +125,7 @@ def runout_samples(end_pos: np.ndarray, end_head: np.ndarray, v: np.ndarray, dec
     """Poses along straight braking run-outs v^2/2a from (end_pos, end_head): positions (..., K, 2),
     headings (..., K), and the spacing of the samples (...)."""
     runout = np.asarray(v, float) ** 2 / (2.0 * decel)
-    s = np.linspace(0.0, 1.0, k_samples)
+    s = _runout_grid(k_samples)
     ahead = np.stack([np.cos(end_head), np.sin(end_head)], axis=-1)
     rp = end_pos[..., None, :] + (s[:, None] * runout[..., None, None]) * ahead[..., None, :]
     rh = np.repeat(np.asarray(end_head, float)[..., None], k_samples, axis=-1)
