@@ -132,6 +132,27 @@ def runout_samples(end_pos: np.ndarray, end_head: np.ndarray, v: np.ndarray, dec
     return rp, rh, runout / (k_samples - 1)
 
 
+def _point_segment_distance(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+    ux, uy = bx - ax, by - ay
+    den = ux * ux + uy * uy
+    t = 0.0 if den <= 0.0 else min(1.0, max(0.0, ((px - ax) * ux + (py - ay) * uy) / den))
+    return math.hypot(px - ax - t * ux, py - ay - t * uy)
+
+
+def _segment_distance(a: tuple, b: tuple, c: tuple, d: tuple) -> float:
+    """Distance between segments a-b and c-d in the plane (plain floats: one pair at a time is
+    faster so than with numpy); 0 where they cross."""
+    (ax, ay), (bx, by), (cx, cy), (dx, dy) = a, b, c, d
+    d1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    d2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
+    d3 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
+    d4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
+    if d1 * d2 < 0 and d3 * d4 < 0:
+        return 0.0
+    return min(_point_segment_distance(ax, ay, cx, cy, dx, dy), _point_segment_distance(bx, by, cx, cy, dx, dy),
+               _point_segment_distance(cx, cy, ax, ay, bx, by), _point_segment_distance(dx, dy, ax, ay, bx, by))
+
+
 def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np.ndarray, speeds: np.ndarray,
                    *, dt_s: float, length_m: float, width_m: float,
                    obstacle_centres: np.ndarray, obstacle_radii: np.ndarray, obstacle_velocities: np.ndarray,
@@ -140,7 +161,7 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
                    obstacle_growth_m: np.ndarray | None = None,
                    brake_decel_mps2: float | None = None,
                    current_speeds: np.ndarray | None = None,
-                   committed: np.ndarray | None = None) -> FilterResult:
+                   committed: np.ndarray | None = None, quick_accept: bool = True) -> FilterResult:
     """Make every boat's proposed motion (turn to new_headings[i], then go at speeds[i]) contact-free.
 
     Returns the motions actually to be taken. Proposals must respect the turn limit
@@ -163,6 +184,8 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     ``committed`` lists boats whose proposed motion was filtered before (an
     earlier call): it is taken as it is, and the boats in ``order`` are checked
     against it. Boats in neither stand still.
+    ``quick_accept`` (a shortcut that decides the same, tested so) takes a proposal
+    without the sampled check when whole swept segments are far enough apart.
     """
     pos = np.asarray(positions, float).reshape(-1, 2)
     h0 = np.asarray(headings, float).reshape(-1)
@@ -225,11 +248,57 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     if len(free):
         path_pos[free], path_head[free] = path_samples(pos[free], h0[free], h1[free], v[free], dt_s, n_turn, n_straight)
         moves[free] = _segment_moves(path_pos[free], path_head[free], rad)
+
+    # Quick acceptance. A boat's centre sweeps one straight segment over the step and its run-out (it
+    # turns on the spot, then goes straight, then brakes straight on); another boat's sweeps one too
+    # (its committed motion, or standing with its run-out), and an obstacle's its motion over the step.
+    # When the hulls' circumcircles along those segments keep the soft margin (grown) plus what the
+    # sampled segment bounds can lose (half a path segment of each side, half a run-out spacing of
+    # each side), every score of the proposal is >= 0: it is taken as the full check would take it.
+    def run_out_m(speed: float) -> float:
+        return speed * speed / (2.0 * brake_decel_mps2) if brake_decel_mps2 else 0.0
+
+    def sweep(p, heading, step_m, speed):
+        d = step_m + run_out_m(speed)
+        return (float(p[0]), float(p[1])), (float(p[0] + d * math.cos(heading)), float(p[1] + d * math.sin(heading)))
+
+    v_still = v_now if brake_decel_mps2 else np.zeros(n)
+    sweeps = [sweep(pos[j], h0[j], 0.0, v_still[j]) for j in range(n)]
+    for j in ([] if committed is None else committed):
+        sweeps[j] = sweep(pos[j], h1[j], abs(v[j]) * dt_s, v[j])
+    obs_sweeps = [((float(c[0]), float(c[1])), (float(c[0] + u[0] * dt_s), float(c[1] + u[1] * dt_s)))
+                  for c, u in zip(centres, ovel)]
+    slack = SAMPLE_TOLERANCE_M + RUNOUT_SPACING_M + 0.5 * float(obs_speed.max(initial=0.0)) / (n_samples - 1) + 1e-6
+    pending = []     # quickly accepted boats whose sampled paths are not filled in yet
+
+    def fill_pending():
+        if pending:
+            idx = np.array(pending)
+            path_pos[idx], path_head[idx] = path_samples(pos[idx], h0[idx], h1[idx], v[idx], dt_s, n_turn, n_straight)
+            moves[idx] = _segment_moves(path_pos[idx], path_head[idx], rad)
+            if brake_decel_mps2:
+                ro_pos[idx], ro_head[idx], ro_gap[idx] = runout_samples(path_pos[idx, -1], path_head[idx, -1], v[idx],
+                                                                        brake_decel_mps2, k_ro)
+            pending.clear()
+
     for i in order:
         jo = np.nonzero(near_obs[i])[0]
         jb = np.nonzero(near_boat[i])[0]
         if len(jo) == 0 and len(jb) == 0:
             continue
+        if quick_accept and 0.0 <= v[i] <= vmax[i] and abs(wrap_angle(h1[i] - h0[i])) <= max_turn_rad + 1e-12:
+            mine = sweep(pos[i], h1[i], abs(v[i]) * dt_s, v[i])
+            worst = math.inf
+            for j in jo:
+                worst = min(worst, _segment_distance(*mine, *obs_sweeps[j]) - radii[j] - max(growth[j], 0.0) - rad)
+            for j in jb:
+                worst = min(worst, _segment_distance(*mine, *sweeps[j]) - 2 * rad)
+            if worst - slack >= soft:
+                sweeps[i] = mine
+                min_bound[i] = worst - slack
+                pending.append(i)
+                continue
+        fill_pending()
 
         def evaluate(cand_h: np.ndarray, cand_v: np.ndarray):
             """Scores (C,): the smallest (bound - required) over segments and objects, at the hard
@@ -367,6 +436,7 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
             limited[i] = k != 0
             h1[i], v[i] = cand_h[k], cand_v[k]
         path_pos[i], path_head[i], moves[i] = cp[k], ch[k], cm[k]
+        sweeps[i] = sweep(pos[i], h1[i], abs(v[i]) * dt_s, v[i])
         min_bound[i] = bmin[k]
         if brake_decel_mps2:
             ro_pos[i], ro_head[i], ro_gap[i] = runout_samples(cp[k][-1], ch[k][-1], cand_v[k], brake_decel_mps2, k_ro)
