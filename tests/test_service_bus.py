@@ -1,14 +1,16 @@
-"""The service's own states come back through its fleet subscriber (a Zenoh session delivers its own
-publications locally): FleetBus skips them by key, before copying or decoding (a real Zenoh session)."""
+"""The service's own publications are not delivered back to it (its fleet subscriber takes other
+processes' samples only), while another process does receive them (real Zenoh sessions)."""
 from __future__ import annotations
 
+import socket
 import time
 
+from conftest import free_port
 from usvlink.bus import FleetBus, VesselState, view
 from usvlink.config import ZenohConfig
 
 
-def test_own_states_are_skipped_before_decoding(monkeypatch):
+def test_own_states_are_not_echoed_but_reach_other_sessions(monkeypatch):
     decoded = []
     real = view.decode
 
@@ -17,13 +19,20 @@ def test_own_states_are_skipped_before_decoding(monkeypatch):
         return real(cls, payload)
 
     monkeypatch.setattr(view, "decode", counting_decode)
-    with FleetBus(ZenohConfig(), "svcbus", ["usv0"]) as bus:
+    port = free_port(socket.SOCK_STREAM)
+    with FleetBus(ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",)), "svcbus", ["usv0"]) as bus, \
+            FleetBus(ZenohConfig(connect=(f"tcp/127.0.0.1:{port}",)), "svcbus", ["usv1"]) as other:
         state = VesselState(id="usv0", lat_deg=-35.0, lon_deg=149.0, heading_deg=0.0, speed_mps=1.0, mode="GUIDED")
         deadline = time.monotonic() + 5
-        snap = bus.poll(time.monotonic())
-        while snap.counters.get("states.own", 0) < 3 and time.monotonic() < deadline:
+        seen = other.poll(time.monotonic())
+        while "usv0" not in seen.peers and time.monotonic() < deadline:
             assert bus.publish_state(state)
             time.sleep(0.02)
-            snap = bus.poll(time.monotonic())
-    assert snap.counters["states.own"] >= 3  # they did come back, and were counted
-    assert "VesselState" not in decoded and "usv0" not in snap.peers
+            seen = other.poll(time.monotonic())
+        for _ in range(5):
+            assert bus.publish_state(state)
+        time.sleep(0.2)
+        snap = bus.poll(time.monotonic())
+    assert "usv0" in seen.peers and seen.counters["states.received"] >= 1      # the other process got it
+    assert "usv0" not in snap.peers and snap.counters.get("states.own", 0) == 0  # we did not get it back
+    assert decoded.count("VesselState") == seen.counters["states.received"]   # decoded by the other side only

@@ -15,7 +15,7 @@ Usage, from the control loop::
             bus.publish_state(VesselState(id="usv0", lat_deg=..., lon_deg=..., heading_deg=..., speed_mps=...))
             bus.publish_formation(Formation(leader_id="usv0", heading_deg=...))   # leader's process only
 
-Entering opens the session, declares one subscriber on ``usvlink/<fleet>/**``,
+Entering opens the session, declares one subscriber on ``usvlink/<fleet>/**`` (other processes only),
 one liveliness subscriber (with history) and a liveliness token per own vessel;
 leaving closes everything (also on exceptions). Zenoh callbacks only copy the
 sample onto a bounded queue; :meth:`poll` drains it into a pure
@@ -52,9 +52,8 @@ class FleetBus:
         self.cfg = cfg
         self.fleet = fleet
         self.own_ids = tuple(own_ids)
-        # our own states come back through the fleet subscriber: skipped by key, before any copy or decode
-        self._own_state_keys = frozenset(keys.state_key(fleet, vid) for vid in self.own_ids)  # ValueError now
-        self._own_echoes = 0
+        for vid in self.own_ids:
+            keys.state_key(fleet, vid)  # a bad id is a ValueError now, not at the first publication
         self._listen = list(listen) if listen else None
         self._connect = list(connect) if connect else None
         self.view = BusView(fleet, own_ids=self.own_ids)
@@ -80,7 +79,10 @@ class FleetBus:
         self.session = open_session(self.cfg, self._listen, self._connect)
         try:
             s = self.session
-            self._subscribers.append(s.declare_subscriber(keys.fleet_selector(self.fleet), self._on_sample))
+            # other processes' samples only: our own publications would come straight back (a session
+            # delivers locally too) and cost a callback and a decode each, 70 a second for six boats
+            self._subscribers.append(s.declare_subscriber(keys.fleet_selector(self.fleet), self._on_sample,
+                                                           allowed_origin=zenoh.Locality.REMOTE))
             self._subscribers.append(s.liveliness().declare_subscriber(
                 keys.alive_selector(self.fleet), self._on_liveliness, history=True))
             for vid in self.own_ids:
@@ -117,12 +119,7 @@ class FleetBus:
                 self._overflow += 1
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        if key in self._own_state_keys:
-            with self._overflow_lock:
-                self._own_echoes += 1
-            return
-        self._enqueue((_DATA, key, sample.payload.to_bytes(), sample.kind == zenoh.SampleKind.DELETE))
+        self._enqueue((_DATA, str(sample.key_expr), sample.payload.to_bytes(), sample.kind == zenoh.SampleKind.DELETE))
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         self._enqueue((_LIVELINESS, str(sample.key_expr), b"", sample.kind == zenoh.SampleKind.DELETE))
@@ -141,9 +138,6 @@ class FleetBus:
                 self.view.apply_liveliness(key, not deleted)
         with self._overflow_lock:
             overflow, self._overflow = self._overflow, 0
-            echoes, self._own_echoes = self._own_echoes, 0
-        if echoes:
-            self.view.counters["states.own"] += echoes
         if overflow:
             self.view.counters["dropped"] += overflow
             self.view.counters["dropped.queue_full"] += overflow

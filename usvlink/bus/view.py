@@ -119,7 +119,7 @@ class BusView:
             s = decode(VesselState, payload)
             if s.id != parsed.vessel_id:
                 raise SchemaError("key_mismatch")
-            if s.id in self.own_ids:  # our own publication, echoed by the session
+            if s.id in self.own_ids:  # another process publishing a vessel we drive: ignored, counted
                 self.counters["states.own"] += 1
                 return
             self._peers[s.id] = (s, now_s)
