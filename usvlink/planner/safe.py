@@ -62,7 +62,23 @@ class SafeSettings:
     brake_decel_mps2: float | None   # the filter also keeps each boat's braking run-out clear
 
 
+# settings() of the last few parameter sets: they are fixed for a run, so derive them once
+_SETTINGS_CACHE: dict[int, tuple[PlannerParams, "SafeSettings"]] = {}
+
+
 def settings(params: PlannerParams) -> SafeSettings:
+    """The derived settings of ``params`` (memoised per parameter object: a pure function of it)."""
+    hit = _SETTINGS_CACHE.get(id(params))
+    if hit is not None and hit[0] is params:
+        return hit[1]
+    if len(_SETTINGS_CACHE) >= 8:
+        _SETTINGS_CACHE.clear()
+    derived = _derive_settings(params)
+    _SETTINGS_CACHE[id(params)] = (params, derived)
+    return derived
+
+
+def _derive_settings(params: PlannerParams) -> SafeSettings:
     s = params.safety
     v_max = max(params.leader_speed_mps, params.follower_max_speed_mps)
     omega = params.max_turn_rate_rad_s
