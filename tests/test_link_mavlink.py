@@ -333,3 +333,10 @@ def test_tcpin_waits_for_a_client_and_takes_the_next_one_after_a_drop():
             assert link.transport.fd == -1
     finally:
         link.close()
+
+
+def test_pymavlink_uses_the_fast_crc():
+    # fastcrc is a dependency: without it pymavlink falls back to a pure-Python CRC, 4x slower to pack
+    assert mavlink.x25crc.__name__ == "_x25crc_fast"
+    frame = new_mav(1, 1).heartbeat_encode(10, 8, 0, 0, 0).pack(new_mav(1, 1))
+    assert [m.get_type() for m in FrameParser(new_mav(255, 191)).parse_datagram(frame)] == ["HEARTBEAT"]
