@@ -232,6 +232,11 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
         reach = reach_extra + float((caps.r + half).max())
         qi, cj = _pairs(n, len(caps), pos, mid, reach, params.grid_min_pairs)
         if len(qi):
+            # a lower bound of the gap from the capsule's middle: pairs out of range by it need no exact gap
+            d_mid = np.linalg.norm(pos[qi] - mid[cj], axis=1)
+            ok = d_mid - half[cj] - caps.r[cj] - st.hull_radius_m - st.margin_m <= st.influence_m + 1e-9
+            qi, cj = qi[ok], cj[ok]
+        if len(qi):
             c = closest_on_segments(pos[qi], caps.a[cj], caps.b[cj])
             gap = rect_circle_clearance(pos[qi], heads[qi], L, W, c, caps.r[cj])
             diff = pos[qi] - c
