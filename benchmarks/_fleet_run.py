@@ -95,3 +95,19 @@ def run_fleet(out: Path, n: int, seconds: float, rate_hz: float = 10.0, progress
     summary["measured_cpu_share"] = (c1 - c0) / (t1 - t0)
     summary["measured_window_s"] = t1 - t0
     return summary
+
+
+def median_run(n: int, seconds: float, repeat: int, key, planner: str | None = None, zenoh: bool = True,
+               prefix: str = "usvlink-bench-") -> tuple[dict, list[dict]]:
+    """``repeat`` runs of run_fleet; the run whose ``key(summary)`` is the median, and all of them."""
+    import statistics
+    import tempfile
+
+    runs = []
+    for k in range(repeat):
+        with tempfile.TemporaryDirectory(prefix=prefix) as d:
+            runs.append(run_fleet(Path(d), n, seconds, planner=planner, zenoh=zenoh))
+        if repeat > 1 and sys.stderr.isatty():
+            print(f"  run {k + 1}/{repeat}: {key(runs[-1]):.3f}", file=sys.stderr, flush=True)
+    med = statistics.median_low([key(r) for r in runs])
+    return next(r for r in runs if key(r) == med), runs

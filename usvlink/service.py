@@ -565,20 +565,31 @@ class FleetService:
         self._publish(now)
         self._record(now, goal, rows, lost, obstacles, result, commands)
 
-    def _plan(self, now: float, rows: list, goal: np.ndarray, obstacles: Obstacles):
-        n = len(rows)
+    def _planner_inputs(self, rows: list) -> tuple[FleetState, np.ndarray]:
         positions = np.array([v.last_xy for v in rows], float)
         # the planner's own headings carry its turn-rate limit from tick to tick; a boat that was
         # not steered last tick starts from its measured heading
         headings = np.array([v.planned_heading if (v.was_row and v.planned_heading is not None)
                              else v.last_heading for v in rows], float)
         speeds = np.array([v.last_speed for v in rows], float)
-        if self.formation_heading is None:
-            self.formation_heading = float(headings[0])
-        ids = tuple(v.id for v in rows)
-        memory = self.state_memory if ids == self.memory_rows else None
-        state = FleetState(positions, headings, speeds, self.formation_heading, memory)
+        theta = self.formation_heading if self.formation_heading is not None else float(headings[0])
+        memory = self.state_memory if tuple(v.id for v in rows) == self.memory_rows else None
         slot_ids = np.array([v.index - 1 for v in rows[1:]], dtype=np.int64)
+        return FleetState(positions, headings, speeds, theta, memory), slot_ids
+
+    def _warm_up(self, now: float, snap) -> None:
+        """One planner step on the fleet as it is, result thrown away (the planner is pure): the
+        first real tick would otherwise pay for imports and cold caches (about 20 ms)."""
+        rows, lost = self._row_inputs(now, snap)
+        if rows:
+            state, slot_ids = self._planner_inputs(rows)
+            planner_pkg.step(self.cfg.planner, self.params, state, self.goals()[self.goal_index],
+                             self._obstacles(now, snap, lost), slot_ids)
+
+    def _plan(self, now: float, rows: list, goal: np.ndarray, obstacles: Obstacles):
+        state, slot_ids = self._planner_inputs(rows)
+        self.formation_heading = state.formation_heading
+        ids = tuple(v.id for v in rows)
         t0 = time.perf_counter()
         result = planner_pkg.step(self.cfg.planner, self.params, state, goal, obstacles, slot_ids)
         self.summary.planner_ms.append((time.perf_counter() - t0) * 1000)
@@ -829,6 +840,7 @@ class FleetService:
                 if all(v.phase == "active" for v in self.own) and self.frame is not None:
                     ready = True
                     self.event(now, "all vessels ready: formation control starts")
+                    self._warm_up(now, snap)
                     self._freeze_heap()
                     self._open_log()
                 elif now - started_wall > self.cfg.startup.wait_timeout_s:
