@@ -236,18 +236,20 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
         if len(radii):
             near_obs |= gap_obs <= reach[:, None] + longest + obs_speed[None, :] + soft + 1e-9
 
-    if committed is not None and len(committed):
-        ci = np.asarray(committed)
-        path_pos[ci], path_head[ci] = path_samples(pos[ci], h0[ci], h1[ci], v[ci], dt_s, n_turn, n_straight)
-        moves[ci] = _segment_moves(path_pos[ci], path_head[ci], rad)
-        if brake_decel_mps2:
-            ro_pos[ci], ro_head[ci], ro_gap[ci] = runout_samples(path_pos[ci, -1], path_head[ci, -1], v[ci],
-                                                                 brake_decel_mps2, k_ro)
+    def take_proposals(idx) -> None:
+        """Boats idx take their proposed motions: their paths (and run-outs) become the committed ones."""
+        if len(idx):
+            idx = np.asarray(idx)
+            path_pos[idx], path_head[idx] = path_samples(pos[idx], h0[idx], h1[idx], v[idx], dt_s, n_turn, n_straight)
+            moves[idx] = _segment_moves(path_pos[idx], path_head[idx], rad)
+            if brake_decel_mps2:
+                ro_pos[idx], ro_head[idx], ro_gap[idx] = runout_samples(path_pos[idx, -1], path_head[idx, -1], v[idx],
+                                                                        brake_decel_mps2, k_ro)
+
+    if committed is not None:
+        take_proposals(committed)
     # boats with nothing near keep their proposal; nobody's check includes them (near_boat is symmetric)
-    free = order[~near_obs[order].any(axis=1) & ~near_boat[order].any(axis=1)]
-    if len(free):
-        path_pos[free], path_head[free] = path_samples(pos[free], h0[free], h1[free], v[free], dt_s, n_turn, n_straight)
-        moves[free] = _segment_moves(path_pos[free], path_head[free], rad)
+    take_proposals(order[~near_obs[order].any(axis=1) & ~near_boat[order].any(axis=1)])
 
     # Quick acceptance. A boat's centre sweeps one straight segment over the step and its run-out (it
     # turns on the spot, then goes straight, then brakes straight on); another boat's sweeps one too
@@ -271,16 +273,6 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     slack = SAMPLE_TOLERANCE_M + RUNOUT_SPACING_M + 0.5 * float(obs_speed.max(initial=0.0)) / (n_samples - 1) + 1e-6
     pending = []     # quickly accepted boats whose sampled paths are not filled in yet
 
-    def fill_pending():
-        if pending:
-            idx = np.array(pending)
-            path_pos[idx], path_head[idx] = path_samples(pos[idx], h0[idx], h1[idx], v[idx], dt_s, n_turn, n_straight)
-            moves[idx] = _segment_moves(path_pos[idx], path_head[idx], rad)
-            if brake_decel_mps2:
-                ro_pos[idx], ro_head[idx], ro_gap[idx] = runout_samples(path_pos[idx, -1], path_head[idx, -1], v[idx],
-                                                                        brake_decel_mps2, k_ro)
-            pending.clear()
-
     for i in order:
         jo = np.nonzero(near_obs[i])[0]
         jb = np.nonzero(near_boat[i])[0]
@@ -298,7 +290,8 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
                 min_bound[i] = worst - slack
                 pending.append(i)
                 continue
-        fill_pending()
+        take_proposals(pending)      # the full check below looks at their sampled paths
+        pending.clear()
 
         def evaluate(cand_h: np.ndarray, cand_v: np.ndarray):
             """Scores (C,): the smallest (bound - required) over segments and objects, at the hard
