@@ -25,7 +25,7 @@ from usvlink.planner.formation import world_slots
 from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult, in_slot_flags
 from usvlink.planner.neighbours import pairs_within
 from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
-from usvlink.planner.safety import filter_motions
+from usvlink.planner.safety import SAMPLE_TOLERANCE_M, filter_motions
 from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, grid_path, line_of_sight,
                                    lookahead_point, push_out, stall_kind, update_progress)
 
@@ -39,6 +39,10 @@ FOLLOWER_WATCH_M = 1.0
 # The leader's track is kept as points this far apart, this far back beyond the farthest slot.
 TRAIL_STEP_M = 0.25
 TRAIL_EXTRA_M = 10.0
+# Room to turn: per step a boat's circle may close at most this share of its clearance above the floor
+# on an obstacle, and on another boat (which may close as much itself in the same step).
+CAP_SHARE_OBSTACLE = 0.5
+CAP_SHARE_BOAT = 0.25
 
 
 # ---------------------------------------------------------------- derived settings
@@ -181,6 +185,13 @@ def _with_gap_fillers(caps: Capsules, min_gap_m: float, grid_min_pairs: int) -> 
     return Capsules(np.vstack([caps.a, mid]), np.vstack([caps.b, mid]), np.concatenate([r, fill_r]))
 
 
+def _with_boats(caps: Capsules, positions: np.ndarray, skip: int, radius_m: float) -> Capsules:
+    """The capsules and every boat's circle but boat ``skip``'s."""
+    others = np.delete(positions, skip, axis=0)
+    return Capsules(np.vstack([caps.a, others]), np.vstack([caps.b, others]),
+                    np.concatenate([caps.r, np.full(len(others), radius_m)]))
+
+
 def _soft_rho(rho: np.ndarray, st: SafeSettings) -> np.ndarray:
     """rho for Eq 4 inside the margin band: the paper clamps rho at a tiny value there, so every
     obstacle closer than the margin pushes equally hard and a boat between two of them is held in
@@ -274,16 +285,99 @@ def speed_factor(err: np.ndarray, st: SafeSettings) -> np.ndarray:
     return 0.5 * (1.0 + np.cos(math.pi * x))
 
 
+@dataclass(frozen=True)
+class Room:
+    """The circles a boat's own circle (round its hull) keeps room from: obstacles and other boats."""
+
+    now: np.ndarray      # (k, 2) centres now
+    end: np.ndarray      # (k, 2) centres at the end of the step (a moving obstacle moves on)
+    reach: np.ndarray    # (k,) centre distance at which the circles touch
+    share: np.ndarray    # (k,) share of the room above the floor a step may close
+    mask: np.ndarray     # (n, k) which circles count for which boat (not its own)
+
+    @classmethod
+    def of(cls, n: int, obstacles: Obstacles, dt: float, hull_r: float, others: np.ndarray,
+           others_self: np.ndarray | None) -> "Room":
+        k_obs, k_boats = len(obstacles.radii), len(others)
+        mask = np.ones((n, k_obs + k_boats), bool)
+        if others_self is not None:
+            mask[np.arange(n), k_obs + np.asarray(others_self)] = False
+        others = np.asarray(others, float).reshape(-1, 2)
+        return cls(np.vstack([obstacles.centres, others]),
+                   np.vstack([obstacles.centres + obstacles.velocities * dt, others]),
+                   np.concatenate([obstacles.radii + hull_r, np.full(k_boats, 2.0 * hull_r)]),
+                   np.concatenate([np.full(k_obs, CAP_SHARE_OBSTACLE), np.full(k_boats, CAP_SHARE_BOAT)]), mask)
+
+    def above_floor(self, pos: np.ndarray, floor_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """(n, k) clearance of each boat's circle above floor_m now, and the unit vectors from the circles."""
+        diff = pos[:, None, :] - self.now[None]
+        d = np.linalg.norm(diff, axis=-1)
+        u = np.divide(diff, d[..., None], out=np.zeros_like(diff), where=d[..., None] > 0)
+        return d - self.reach[None] - floor_m, u
+
+
+def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt: float, room: Room,
+                     floor_m: float) -> np.ndarray:
+    """DEPARTURE (room to turn): speeds capped so that the circle round each hull closes on an obstacle
+    or another boat's circle by at most a share of what is left above ``floor_m`` per step (a discrete
+    barrier: h' >= (1 - share) h; CAP_SHARE_OBSTACLE, CAP_SHARE_BOAT).
+
+    Turning on the spot never changes that circle's clearance, so a boat whose circle keeps floor_m
+    (the filter's hard margin plus its sampling slack) can always turn round; the paper's speed rule
+    drives a boat pushed by a neighbour straight up to an obstacle, where its hull may end up with
+    no room to turn either way and without reverse it is wedged for good (the campaign's follower
+    stalls, and leaders pinned by a follower they drove up to). Circles already closer (a moving
+    obstacle came nearer by itself) are left to the filter. Returns the capped speeds (n,).
+    """
+    if len(pos) == 0 or len(room.reach) == 0:
+        return speeds
+    u = np.stack([np.cos(heads), np.sin(heads)], axis=-1)
+    h, _ = room.above_floor(pos, floor_m)
+    want = floor_m + np.where(h > 0, (1.0 - room.share[None]) * h, h) + room.reach[None]     # least centre distance
+    w = pos[:, None, :] - room.end[None]
+    b = np.einsum("nki,ni->nk", w, u)
+    c = np.einsum("nki,nki->nk", w, w) - want ** 2
+    disc = b * b - c
+    root = -b - np.sqrt(np.maximum(disc, 0.0))
+    # only where the boat is outside now (c >= 0), heads closer (b < 0) and would come within want
+    limit = (c >= 0) & (b < 0) & (disc > 0) & room.mask
+    s_cap = np.where(limit, np.maximum(root, 0.0), np.inf).min(axis=1)
+    return np.minimum(speeds, s_cap / dt)
+
+
+def slide_along(pos: np.ndarray, force: np.ndarray, room: Room, floor_m: float, step_m: float) -> np.ndarray:
+    """DEPARTURE (sliding): near the room-to-turn floor, the part of the total force that points into an
+    obstacle or boat circle is taken out, so the boat turns along it instead of pressing on. Where a
+    neighbour's push drives a boat onto an obstacle (or a leader onto a follower in its way) the APF
+    heading points into it, the speed cap holds the boat, and both stay pinned for good; with the
+    inward part removed the boat slides off sideways. A force with nothing left keeps its direction."""
+    if len(pos) == 0 or len(room.reach) == 0:
+        return force
+    h, u = room.above_floor(pos, floor_m)
+    active = room.mask & (h < step_m / room.share[None])
+    out = force.copy()
+    for i in np.nonzero(active.any(axis=1))[0]:
+        f = force[i].copy()
+        for j in np.nonzero(active[i])[0][np.argsort(h[i, active[i]])]:
+            inward = float(f @ u[i, j])
+            if inward < 0:
+                f = f - inward * u[i, j]
+        if np.hypot(*f) > 1e-9 * max(np.hypot(*force[i]), 1e-300):
+            out[i] = f
+    return out
+
+
 # ---------------------------------------------------------------- the step
 
 def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_head, self_index, speed_cap,
-             dist_for_speed, n_real=None, turn_sign=None):
+             dist_for_speed, room: Room, room_floor: float, n_real=None, turn_sign=None):
     """Headings and speeds the APF asks for (before the filter), and the forces."""
     rep, repelled, tang = hull_repulsion(params, st, pos, heads, targets, caps, others_pos, others_head, self_index,
                                          n_real)
     att = capped_attraction(attraction(pos, targets, k_att), rep - tang, params.cap_weight, "when-repelled")  # Eqs 8, 17
     total = att + rep                                                           # Eqs 9, 18
-    want = desired_heading(total, heads, "atan2")                               # Eqs 10-11, 19-20
+    steer = slide_along(pos, total, room, room_floor, speed_cap * params.dt_s)
+    want = desired_heading(steer, heads, "atan2")                               # Eqs 10-11, 19-20
     turned = limit_turn(heads, want, params.max_turn_rad, "wrapped")            # Eqs 12-13, 21-22
     if turn_sign is not None:
         # DEPARTURE (turn hysteresis): a boat turning on the spot towards a heading more than 90 deg
@@ -294,6 +388,7 @@ def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_he
         turned = np.where(keep, wrap_angle(heads + turn_sign * params.max_turn_rad), turned)
     err = wrap_angle(want - turned)
     v = follower_speed(dist_for_speed, speed_cap, params.dt_s, "per-dt") * speed_factor(err, st)  # Eq 25 + slow-down
+    v = room_to_turn_cap(pos, turned, v, params.dt_s, room, room_floor)
     return turned, v, att, rep, repelled
 
 
@@ -316,14 +411,20 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     # ... but where a boat is squeezed (a pocket, a narrow gap) the search may pass at half the beam
     # plus the filter's margin, the least a hull going straight needs
     tight = 0.5 * params.boat_width_m + st.hard_margin_m
+    # gaps the field and the search treat as closed: narrower than the hull's circle with the margin on
+    # both sides, plus the margin once more each side (in a gap narrower than that the repulsions from
+    # both sides swing with the hull's heading and a boat spins on the spot at its mouth)
+    min_gap = 2.0 * inflate + 2.0 * st.margin_m
     max_speeds = np.full(n, params.follower_max_speed_mps)
     max_speeds[0] = params.leader_speed_mps
-    caps_apf = _with_gap_fillers(caps, 2.0 * inflate, params.grid_min_pairs)
+    caps_apf = _with_gap_fillers(caps, min_gap, params.grid_min_pairs)
     # DEPARTURE (moving obstacles, filter): the filter keeps each boat clear of a moving obstacle grown
     # by how far it moves while the boat turns round (pi / omega_m) and takes two steps, so that a boat
     # is warned while it can still turn away; it contains the obstacle, so the guarantee is kept.
     t_turn = math.pi / max(params.max_turn_rate_rad_s, 1e-9) + 2.0 * dt
     filter_growth = np.linalg.norm(obstacles.velocities, axis=1) * t_turn
+    # the circle round each hull keeps the filter's hard margin plus its sampling slack (room to turn)
+    room_floor = st.hard_margin_m + SAMPLE_TOLERANCE_M
 
     f_att = np.zeros((n, 2))
     f_rep = np.zeros((n, 2))
@@ -352,10 +453,12 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     if d_goal0 > tol:
         target = goal
         if paths[0] is not None:
-            if line_of_sight(pos[0], goal[None], caps, inflate + st.influence_m)[0]:
+            # (seen as the field sees the water: a gap it fills is closed, or the boat would give up its
+            # escape for a straight line into a filled gap, and then escape again, for ever)
+            if line_of_sight(pos[0], goal[None], caps_apf, inflate + st.influence_m)[0]:
                 paths[0] = None                  # the goal is in plain view: the escape is over
             else:
-                target, _ = lookahead_point(pos[0], paths[0], caps, inflate)
+                target, _ = lookahead_point(pos[0], paths[0], caps_apf, inflate)
                 reference[0] = "subgoal"
         lead_target = target
         # DEPARTURE (Eq 7): the leader is not repelled by its followers. They keep out of its way
@@ -363,7 +466,8 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         # followers packed round it in a pocket can be held in an equilibrium it never leaves.
         h, v, a, r, rep0 = _propose(params, st, pos[:1], np.array([theta]), target[None], params.k_goal, caps_apf,
                                     np.zeros((0, 2)), np.zeros(0), None, params.leader_speed_mps,
-                                    np.array([d_goal0]), n_real=len(caps), turn_sign=turn_sign[:1])
+                                    np.array([d_goal0]), Room.of(1, obstacles, dt, st.hull_radius_m, pos[1:], None),
+                                    room_floor, n_real=len(caps), turn_sign=turn_sign[:1])
         new_head[0], speeds[0] = h[0], v[0]
         f_att[0], f_rep[0], repelled[0] = a[0], r[0], rep0[0]
     if st.filter_on:
@@ -428,17 +532,19 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                         reference[rows[k]] = "trail"
         for k, i in enumerate(rows):
             if paths[i] is not None:
-                if line_of_sight(pf[k], slots[i][None], caps, inflate + st.influence_m)[0]:
+                seen_by = _with_boats(caps_apf, pos, i, st.hull_radius_m)
+                if line_of_sight(pf[k], slots[i][None], seen_by, inflate + st.influence_m)[0]:
                     paths[i] = None
                 else:
-                    targets[k], _ = lookahead_point(pf[k], paths[i], caps, inflate)
+                    targets[k], _ = lookahead_point(pf[k], paths[i], seen_by, inflate)
                     reference[i] = "subgoal"
         others = np.vstack([lead_new[None], pos[1:]])                           # ERRATA 12
         others_h = np.concatenate([new_head[:1], heads0[1:]])
         d_ref = np.linalg.norm(targets - pf, axis=1)
         h, v, a, r, rep_f = _propose(params, st, pf, heads0[rows], targets, params.k_slot, caps_f, others, others_h,
-                                     rows, params.follower_max_speed_mps, d_ref, n_real=len(caps),
-                                     turn_sign=turn_sign[rows])
+                                     rows, params.follower_max_speed_mps, d_ref,
+                                     Room.of(n - 1, obstacles, dt, st.hull_radius_m, others, rows), room_floor,
+                                     n_real=len(caps), turn_sign=turn_sign[rows])
         settled = d_slot <= params.slot_tolerance_m                             # Algorithm 1 line 9
         new_head[rows] = np.where(settled, heads0[rows], h)
         speeds[rows] = np.where(settled, 0.0, v)
@@ -476,6 +582,10 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             progress[i] = Progress()
             esc[i] = 0
             continue
+        if i > 0 and arrived == 1:
+            # the slot stops moving when the leader arrives: progress towards it counts from now (a follower
+            # still on its way round an obstacle was closer to where its slot was long ago)
+            progress[i] = Progress()
         progress[i] = update_progress(progress[i], dist_end[i], moved[i], st.progress_m)
         if paths[i] is not None:
             esc[i] += 1
@@ -498,14 +608,26 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                 # later; only the leader's goal (or a follower's slot once the leader has arrived) can be
                 # out of reach for good
                 final = i == 0 or leader_at_goal
-                path = grid_path(new_pos[i], end, caps, inflate, st.grid_cell_m, tight_inflate_m=tight,
-                                 partial=not final)
+                # the search sees the gaps the field fills as closed (a path through one would lead the boat
+                # into a filler it cannot pass), and is complete: it misses no way a boat could go (a boat that
+                # came in through a gap a little wider than two growths must find its way back out)
+                path = None
+                if i > 0:
+                    # DEPARTURE (a follower's escape goes round the other boats): a follower blocked by boats
+                    # standing in their slots between it and its own (the APF has a minimum behind them, the
+                    # paper's field does not know of it) searches its way round them as well, where they are
+                    # now; if they close it in, round the obstacles only, as the leader does
+                    path = grid_path(new_pos[i], end, _with_boats(caps_apf, new_pos, i, st.hull_radius_m), inflate,
+                                     st.grid_cell_m, tight_inflate_m=tight, complete=True)
+                if path is None:
+                    path = grid_path(new_pos[i], end, caps_apf, inflate, st.grid_cell_m, tight_inflate_m=tight,
+                                     partial=not final, complete=True)
                 if path is None and np.any(obstacles.velocities != 0):
                     # the predicted sweep of a moving obstacle may close the way only for a while:
                     # take the way past where the obstacles are now, and look again later
-                    now = Capsules(caps.a, caps.a, caps.r)
+                    now = _with_gap_fillers(Capsules(caps.a, caps.a, caps.r), min_gap, params.grid_min_pairs)
                     path = grid_path(new_pos[i], end, now, inflate, st.grid_cell_m, tight_inflate_m=tight,
-                                     partial=True)
+                                     partial=True, complete=True)
                 if path is None and final:
                     reason = (f"{who}: {kind}, and no free path to {what} on the {st.grid_cell_m:g} m grid "
                               f"(obstacles grown by hull and margin)")

@@ -108,7 +108,8 @@ def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: i
 
 def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: float, cell_m: float,
               pad_m: float | None = None, tight_inflate_m: float | None = None,
-              tight_cost: float = 10.0, partial: bool = False, tight_radius_m: float = 1.5) -> np.ndarray | None:
+              tight_cost: float = 10.0, partial: bool = False, tight_radius_m: float = 1.5,
+              complete: bool = False) -> np.ndarray | None:
     """A* on an occupancy grid from start to target around capsules grown by inflate_m.
 
     With ``tight_inflate_m`` (< inflate_m), cells between the two growths and
@@ -119,6 +120,12 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
     (at the full growth, so it never cuts through a gap the search kept closed), or None when none exists; with ``partial``, the path
     to the reachable cell nearest the target instead (None only if that is the start).
     The start and target cells count as free (a boat may start inside the grown band).
+    With ``complete``, a cell is blocked only if its centre is within inflate_m minus half a cell
+    diagonal of a capsule (cells in that slack band cost ``tight_cost`` times more): then every
+    continuous path that keeps inflate_m passes only through free cells, 4-connected, so the search
+    never reports "no path" where a boat could go (a gap a little wider than two growths can
+    otherwise fall between the cell centres). Without it (the campaign generator) the grid is sound
+    instead: a path it finds keeps about inflate_m everywhere.
     """
     start = np.asarray(start, float)
     target = np.asarray(target, float)
@@ -127,10 +134,10 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
         # not enough, once more with twice the room before saying there is no way
         pad_m = 10.0 + 2.0 * float(caps.r.max(initial=0.0)) + 2.0 * inflate_m
         path = grid_path(start, target, caps, inflate_m, cell_m, pad_m, tight_inflate_m, tight_cost, False,
-                         tight_radius_m)
+                         tight_radius_m, complete)
         if path is None:
             path = grid_path(start, target, caps, inflate_m, cell_m, 2 * pad_m, tight_inflate_m, tight_cost,
-                             partial, tight_radius_m)
+                             partial, tight_radius_m, complete)
         return path
     lo = np.minimum(start, target) - pad_m
     hi = np.maximum(start, target) + pad_m
@@ -141,7 +148,8 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
     ys = lo[1] + cell * np.arange(ny)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
     centres = np.stack([gx.ravel(), gy.ravel()], axis=-1)
-    tight = inflate_m if tight_inflate_m is None else min(tight_inflate_m, inflate_m)
+    block = inflate_m - (0.5 * SQRT2 * cell if complete else 0.0)
+    tight = block if tight_inflate_m is None else min(tight_inflate_m, block)
     occupied = np.zeros(len(centres), bool)
     narrow = np.zeros(len(centres), bool)
     # the tight growth only helps a boat that is squeezed now (its start is inside the full growth,
@@ -152,7 +160,7 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
     for j in range(len(caps)):
         near = closest_on_segments(centres, caps.a[j], caps.b[j])
         d = np.linalg.norm(centres - near, axis=-1) - caps.r[j]
-        occupied |= d <= np.where(near_start, tight, inflate_m)
+        occupied |= d <= np.where(near_start, tight, block)
         narrow |= d <= inflate_m
     cost = np.where(narrow & ~occupied, tight_cost, 1.0).reshape(nx, ny)
     occupied = occupied.reshape(nx, ny)
@@ -233,12 +241,12 @@ def lookahead_point(p: np.ndarray, path: np.ndarray, caps: Capsules, inflate_m: 
     """The furthest point of the path visible from p (the sub-goal) and its index."""
     seen = line_of_sight(p, path, caps, inflate_m)
     vis = np.nonzero(seen)[0]
-    if len(vis) == 0:
-        # nothing visible (squeezed, or pushed off the path): the path point after the nearest one
-        # (the nearest may be where the boat already is, which would hold it there)
-        k = min(int(np.argmin(np.linalg.norm(path - p, axis=1))) + 1, len(path) - 1)
-        return path[k], k
-    k = int(vis.max())
+    nearest = int(np.argmin(np.linalg.norm(path - p, axis=1)))
+    k = int(vis.max()) if len(vis) else -1
+    if k <= nearest:
+        # nothing visible beyond the nearest point (squeezed, or pushed off the path): the point after
+        # it (the nearest may be where the boat already is, which would hold it there turning on the spot)
+        k = min(nearest + 1, len(path) - 1)
     return path[k], k
 
 
