@@ -248,8 +248,8 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
 
     if committed is not None:
         take_proposals(committed)
-    # boats with nothing near keep their proposal; nobody's check includes them (near_boat is symmetric)
-    take_proposals(order[~near_obs[order].any(axis=1) & ~near_boat[order].any(axis=1)])
+    # boats with nothing near keep their proposals (below), and nobody's check looks at their paths
+    # (near_boat is symmetric)
 
     # Quick acceptance. A boat's centre sweeps one straight segment over the step and its run-out (it
     # turns on the spot, then goes straight, then brakes straight on); another boat's sweeps one too
