@@ -332,7 +332,7 @@ class SafetyConfig:
                                                   doc="above this heading error the speed falls off (no orbiting)")
     stop_heading_error_deg: float = checked(90.0, check=in_range(1, 180),
                                             doc="at or above this heading error a boat turns on the spot")
-    prediction_horizon_s: float = checked(30.0, check=non_negative,
+    prediction_horizon_s: float = checked(120.0, check=non_negative,
                                           doc="moving obstacles repel from where they will be within this time")
     stall_window_s: float = checked(60.0, check=positive,
                                     doc="the leader must gain progress_m towards the goal within this time")
