@@ -108,7 +108,7 @@ def test_repulsion_measures_from_the_hull_and_the_margin():
 
 def test_moving_obstacle_repels_from_where_it_will_be():
     params = params_from_scenario(scenario())
-    st = settings(params)
+    st = dataclasses.replace(settings(params), horizon_s=30.0)    # the sweep ends 1.5 m short of the boat
     pos, heads = np.zeros((1, 2)), np.zeros(1)
     centre = np.array([[0.0, 6.0]])
     still = Capsules.predicted(centre, np.array([1.0]), np.zeros((1, 2)), st.horizon_s)

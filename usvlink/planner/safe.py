@@ -27,7 +27,7 @@ from usvlink.planner.neighbours import pairs_within
 from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
 from usvlink.planner.safety import SAMPLE_TOLERANCE_M, filter_motions
 from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, grid_path, line_of_sight,
-                                   lookahead_point, push_out, stall_kind, update_progress)
+                                   lookahead_point, path_to_go, push_out, stall_kind, update_progress)
 
 # Tangential (vortex) weight relative to the repulsion: how hard a boat slides round an
 # obstacle that stands between it and its attractor.
@@ -127,6 +127,7 @@ class SafeMemory:
     arrived_steps: int = 0                     # steps since the leader reached the goal
     turn_sign: np.ndarray | None = None        # (N,) -1, 0, +1: the way each boat turned last step
     trail: np.ndarray | None = None            # (K, 2) the leader's recent track, oldest first
+    straight: Progress = Progress()            # the leader's progress in straight-line distance to the goal
 
     @classmethod
     def fresh(cls, n: int) -> "SafeMemory":
@@ -203,7 +204,8 @@ def _soft_rho(rho: np.ndarray, st: SafeSettings) -> np.ndarray:
 
 def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, heads: np.ndarray,
                    targets: np.ndarray, caps: Capsules, others_pos: np.ndarray, others_head: np.ndarray,
-                   self_index: np.ndarray | None, n_real: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   self_index: np.ndarray | None, n_real: int | None = None,
+                   push_from_start: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Repulsion on boats at pos/heads from obstacles (capsules) and other boats, with vortex.
 
     DEPARTURE (hull and margin in every distance): rho in Eq 4 is the exact gap between the hull
@@ -251,6 +253,11 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
             c = closest_on_segments(pos[qi], caps.a[cj], caps.b[cj])
             gap = rect_circle_clearance(pos[qi], heads[qi], L, W, c, caps.r[cj])
             diff = pos[qi] - c
+            if push_from_start is not None:
+                # the leader's lane pushes away from the leader, not only out sideways: a follower in it
+                # with no room to the side (an obstacle there) gives way by going on ahead
+                lane = cj >= push_from_start
+                diff[lane] = pos[qi[lane]] - caps.a[cj[lane]]
             keep = gap - st.margin_m <= st.influence_m
             if keep.any():
                 real = cj[keep] < (len(caps) if n_real is None else n_real)
@@ -339,8 +346,9 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
     c = np.einsum("nki,nki->nk", w, w) - want ** 2
     disc = b * b - c
     root = -b - np.sqrt(np.maximum(disc, 0.0))
-    # only where the boat is outside now (c >= 0), heads closer (b < 0) and would come within want
-    limit = (c >= 0) & (b < 0) & (disc > 0) & room.mask
+    # only where the boat is not inside now (c >= 0: at the floor or below it, want is where it is, up to
+    # rounding), heads closer (b < 0) and would come within want
+    limit = (c >= -1e-9 * np.maximum(want, 1.0) ** 2) & (b < 0) & (disc > 0) & room.mask
     s_cap = np.where(limit, np.maximum(root, 0.0), np.inf).min(axis=1)
     return np.minimum(speeds, s_cap / dt)
 
@@ -370,10 +378,10 @@ def slide_along(pos: np.ndarray, force: np.ndarray, room: Room, floor_m: float, 
 # ---------------------------------------------------------------- the step
 
 def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_head, self_index, speed_cap,
-             dist_for_speed, room: Room, room_floor: float, n_real=None, turn_sign=None):
+             dist_for_speed, room: Room, room_floor: float, n_real=None, turn_sign=None, lane_index=None):
     """Headings and speeds the APF asks for (before the filter), and the forces."""
     rep, repelled, tang = hull_repulsion(params, st, pos, heads, targets, caps, others_pos, others_head, self_index,
-                                         n_real)
+                                         n_real, lane_index)
     att = capped_attraction(attraction(pos, targets, k_att), rep - tang, params.cap_weight, "when-repelled")  # Eqs 8, 17
     total = att + rep                                                           # Eqs 9, 18
     steer = slide_along(pos, total, room, room_floor, speed_cap * params.dt_s)
@@ -450,6 +458,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     # ---- leader: the paper's Eqs 7-14, towards the goal (or an escape sub-goal)
     theta = state.formation_heading
     lead_target = goal
+    lead_k = None
     if d_goal0 > tol:
         target = goal
         if paths[0] is not None:
@@ -458,7 +467,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             if line_of_sight(pos[0], goal[None], caps_apf, inflate + st.influence_m)[0]:
                 paths[0] = None                  # the goal is in plain view: the escape is over
             else:
-                target, _ = lookahead_point(pos[0], paths[0], caps_apf, inflate)
+                target, lead_k = lookahead_point(pos[0], paths[0], caps_apf, inflate)
                 reference[0] = "subgoal"
         lead_target = target
         # DEPARTURE (Eq 7): the leader is not repelled by its followers. They keep out of its way
@@ -501,6 +510,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         # take (a capsule from its new position towards its attractor). Without it, followers that sit
         # in their slots can box in a leader that must turn back or escape from a pocket.
         caps_f = caps_apf
+        lane_index = None
         if d_goal0 > tol:
             lane_dir = lead_target - lead_new
             ln = float(np.hypot(*lane_dir))
@@ -510,6 +520,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                                 np.array([st.hull_radius_m]))
                 caps_f = Capsules(np.vstack([caps_apf.a, lane.a]), np.vstack([caps_apf.b, lane.b]),
                                   np.concatenate([caps_apf.r, lane.r]))
+                lane_index = len(caps_apf)
         targets = push_out(slots[rows], caps_f, inflate)
         # DEPARTURE (Eq 24, the reference of a repelled follower): a follower whose slot is blocked
         # (inside an obstacle grown by hull and margin, or out of sight behind one) follows the
@@ -544,7 +555,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         h, v, a, r, rep_f = _propose(params, st, pf, heads0[rows], targets, params.k_slot, caps_f, others, others_h,
                                      rows, params.follower_max_speed_mps, d_ref,
                                      Room.of(n - 1, obstacles, dt, st.hull_radius_m, others, rows), room_floor,
-                                     n_real=len(caps), turn_sign=turn_sign[rows])
+                                     n_real=len(caps), turn_sign=turn_sign[rows], lane_index=lane_index)
         settled = d_slot <= params.slot_tolerance_m                             # Algorithm 1 line 9
         new_head[rows] = np.where(settled, heads0[rows], h)
         speeds[rows] = np.where(settled, 0.0, v)
@@ -571,6 +582,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     reason = None
     leader_at_goal = dist_end[0] <= tol
     arrived = mem.arrived_steps + 1 if leader_at_goal else 0
+    straight = Progress() if leader_at_goal else mem.straight
     for i in range(n):
         # the leader until it is at the goal; a follower while clearly out of its slot, or, once the
         # leader has arrived, until it is in its slot
@@ -586,7 +598,20 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             # the slot stops moving when the leader arrives: progress towards it counts from now (a follower
             # still on its way round an obstacle was closer to where its slot was long ago)
             progress[i] = Progress()
-        progress[i] = update_progress(progress[i], dist_end[i], moved[i], st.progress_m)
+        togo = dist_end[i]
+        if i == 0:
+            # on an escape path the way to the goal is along it: a leader going back round a pocket makes
+            # progress though it gets no closer to the goal for a while; its straight-line progress is
+            # watched as well, over twice the give-up time, so that escapes that lead back to the same
+            # minimum are reported, not driven round for ever
+            if lead_k is not None and paths[0] is not None:
+                togo = path_to_go(new_pos[0], paths[0], lead_k, goal)
+            straight = update_progress(straight, dist_end[0], moved[0], st.progress_m)
+            if straight.steps >= 2 * st.give_up_steps:
+                reason = (f"leader: no closer to the goal for {straight.steps * dt:.0f} s "
+                          f"({stall_kind(straight, st.progress_m)}), escapes did not help")
+                break
+        progress[i] = update_progress(progress[i], togo, moved[i], st.progress_m)
         if paths[i] is not None:
             esc[i] += 1
         if progress[i].steps >= st.window_steps:
@@ -634,6 +659,9 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                     break
                 paths[i] = path
                 esc[i] = 0
+                if i == 0 and path is not None:
+                    # progress along the new path counts from its start (the give-up time runs on)
+                    progress[0] = replace(progress[0], best_m=path_to_go(new_pos[0], path, 0, goal))
     dh = wrap_angle(new_head - heads0)
     # the turn direction is remembered only while turning on the spot (speed well below its cap)
     spot = speeds < 0.5 * max_speeds
@@ -642,7 +670,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     if not len(trail) or np.hypot(*(new_pos[0] - trail[-1])) >= TRAIL_STEP_M:
         keep = int((float(np.linalg.norm(offsets, axis=1).max(initial=0.0)) + TRAIL_EXTRA_M) / TRAIL_STEP_M) + 1
         trail = np.vstack([trail, new_pos[:1]])[-keep:]
-    new_mem = SafeMemory(tuple(progress), tuple(paths), tuple(esc), reason, arrived, new_sign, trail)
+    new_mem = SafeMemory(tuple(progress), tuple(paths), tuple(esc), reason, arrived, new_sign, trail, straight)
     if reason is not None:
         new_mem = replace(new_mem, escape_steps=(0,) * n)
     return _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_att, f_rep, repelled,

@@ -250,6 +250,12 @@ def lookahead_point(p: np.ndarray, path: np.ndarray, caps: Capsules, inflate_m: 
     return path[k], k
 
 
+def path_to_go(p: np.ndarray, path: np.ndarray, k: int, target: np.ndarray) -> float:
+    """How far p still has to go along the path through its point k, then on to target."""
+    rest = float(np.linalg.norm(np.diff(path[k:], axis=0), axis=1).sum()) if k < len(path) - 1 else 0.0
+    return float(np.hypot(*(path[k] - p))) + rest + float(np.hypot(*(target - path[-1])))
+
+
 @dataclass(frozen=True)
 class Progress:
     """One boat's progress towards where it must end."""
