@@ -83,30 +83,36 @@ def rect_rect_clearance(pos_a, head_a, pos_b, head_b, length_m: float, width_m: 
     one of them, so it is the smallest corner-to-other-hull distance.
     Overlapping: the smallest overlap of the projections on those axes
     (the exact penetration depth for 2-D convex polygons), negated.
+    (Written out in x and y components: it is the planner's innermost loop.)
     """
     pa = np.asarray(pos_a, dtype=float)
     pb = np.asarray(pos_b, dtype=float)
     ha = np.asarray(head_a, dtype=float)
     hb = np.asarray(head_b, dtype=float)
-    pa, pb = np.broadcast_arrays(pa, pb)
-    ha, hb = np.broadcast_arrays(ha, hb)
     a, b = 0.5 * length_m, 0.5 * width_m
-    ua, na = _axes(ha)
-    ub, nb = _axes(hb)
-    d = pb - pa
-    # separating-axis test: overlap of the projections on each edge normal
-    overlaps = []
-    for axis in (ua, na, ub, nb):
-        ra = a * np.abs(np.sum(ua * axis, -1)) + b * np.abs(np.sum(na * axis, -1))
-        rb = a * np.abs(np.sum(ub * axis, -1)) + b * np.abs(np.sum(nb * axis, -1))
-        overlaps.append(ra + rb - np.abs(np.sum(d * axis, -1)))
-    min_overlap = np.min(np.stack(overlaps, axis=-1), axis=-1)
+    uax, uay = np.cos(ha), np.sin(ha)          # along hull a; across (port) is (-uay, uax)
+    ubx, uby = np.cos(hb), np.sin(hb)
+    dx = pb[..., 0] - pa[..., 0]
+    dy = pb[..., 1] - pa[..., 1]
+    # separating-axis test on the edge normals ua, na, ub, nb: the projections of the other hull's
+    # axes on each (|cos|, |sin| of the heading difference) and of the centre offset
+    cab = np.abs(uax * ubx + uay * uby)          # |ua . ub| = |na . nb|
+    sab = np.abs(uax * -uby + uay * ubx)         # |ua . nb| = |na . ub|
+    r_cross = a * cab + b * sab                  # b's half-extent on ua (and a's on ub)
+    r_side = a * sab + b * cab                   # b's half-extent on na (and a's on nb)
+    min_overlap = np.minimum(
+        np.minimum(a + r_cross - np.abs(dx * uax + dy * uay), b + r_side - np.abs(dx * -uay + dy * uax)),
+        np.minimum(r_cross + a - np.abs(dx * ubx + dy * uby), r_side + b - np.abs(dx * -uby + dy * ubx)))
     # corner-to-hull distances, both ways (exact gap when separated)
-    corners_a = hull_corners(pa, ha, length_m, width_m)
-    corners_b = hull_corners(pb, hb, length_m, width_m)
-    d_b_in_a = point_hull_signed_distance(corners_b, pa[..., None, :], ha[..., None], length_m, width_m)
-    d_a_in_b = point_hull_signed_distance(corners_a, pb[..., None, :], hb[..., None], length_m, width_m)
-    gap = np.minimum(d_b_in_a.min(axis=-1), d_a_in_b.min(axis=-1))
+    gap = np.full(np.broadcast_shapes(dx.shape, uax.shape, ubx.shape), np.inf)
+    for sa, sb in ((1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0)):
+        # corner of b in a's frame, and corner of a in b's frame
+        qx = dx + sa * a * ubx - sb * b * uby
+        qy = dy + sa * a * uby + sb * b * ubx
+        gap = np.minimum(gap, _box_signed_distance(qx * uax + qy * uay, qx * -uay + qy * uax, a, b))
+        qx = -dx + sa * a * uax - sb * b * uay
+        qy = -dy + sa * a * uay + sb * b * uax
+        gap = np.minimum(gap, _box_signed_distance(qx * ubx + qy * uby, qx * -uby + qy * ubx, a, b))
     return np.where(min_overlap < 0.0, np.maximum(gap, 0.0), -min_overlap)
 
 
