@@ -64,10 +64,10 @@ def _box_signed_distance(x: np.ndarray, y: np.ndarray, a: float, b: float) -> np
 def point_hull_signed_distance(points, positions, headings, length_m: float, width_m: float) -> np.ndarray:
     """Signed distance from points (..., 2) to hulls (..., 2)/(...): > 0 outside, < 0 inside."""
     q = np.asarray(points, dtype=float) - np.asarray(positions, dtype=float)
-    u, n = _axes(np.asarray(headings, dtype=float))
-    x = np.sum(q * u, axis=-1)
-    y = np.sum(q * n, axis=-1)
-    return _box_signed_distance(x, y, 0.5 * length_m, 0.5 * width_m)
+    h = np.asarray(headings, dtype=float)
+    c, s = np.cos(h), np.sin(h)
+    qx, qy = q[..., 0], q[..., 1]
+    return _box_signed_distance(qx * c + qy * s, qx * -s + qy * c, 0.5 * length_m, 0.5 * width_m)
 
 
 def rect_circle_clearance(positions, headings, length_m: float, width_m: float, centres, radii) -> np.ndarray:
