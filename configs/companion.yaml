@@ -10,6 +10,9 @@ planner: safe
 formation: {shape: wedge, spacing_m: 6.0}
 limits: {leader_speed_mps: 1.5, follower_max_speed_mps: 2.0, max_turn_rate_dps: 45}
 boat: {length_m: 1.2, width_m: 1.0}   # BlueBoat-class hull
+safety:
+  brake_decel_mps2: 1.0     # the filter keeps each boat's braking run-out clear (ATC_DECEL_MAX is about 1 m/s/s)
+  prediction_horizon_s: 30  # a moving vessel's sweep 30 s ahead repels (120 s suits only slow scenario boats)
 vessels:
   - {id: usv0, link: "/dev/ttyAMA0,921600", sysid: 1}      # autopilot on the Pi's UART (TELEM2, SERIAL2_BAUD 921)
   - {id: usv1, link: "/dev/ttyAMA0,921600", sysid: 2}

@@ -12,7 +12,9 @@ limits:
   max_turn_rate_dps: 75
 gains: {goal: 5.0, slot: 5.0, repulsive: 5.0, influence_m: 4.0, cap_weight: 1.0}
 boat: {length_m: 1.0, width_m: 0.8}
-safety: {brake_decel_mps2: 1.0}   # real boats cannot stop at once (ArduRover ATC_DECEL_MAX is about 1 m/s/s)
+safety:
+  brake_decel_mps2: 1.0     # real boats cannot stop at once (ArduRover ATC_DECEL_MAX is about 1 m/s/s)
+  prediction_horizon_s: 30  # how far ahead a moving obstacle's sweep repels (120 s suits 0.1 m/s scenario boats)
 vessels:                  # leader first; the service sends first (udpout), each boat answers every client
   - {id: usv0, link: "udpout:127.0.0.1:14551", sysid: 1}
   - {id: usv1, link: "udpout:127.0.0.1:14552", sysid: 2}
