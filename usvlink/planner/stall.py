@@ -75,10 +75,17 @@ def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m:
     targets = np.asarray(targets, float).reshape(-1, 2)
     if len(caps) == 0:
         return np.ones(len(targets), bool)
-    p = np.asarray(p, float)
-    d = segment_distance(p[..., None, :] if p.ndim == 2 else p[None, None, :], targets[:, None, :],
-                         caps.a[None], caps.b[None])
-    return np.all(d > caps.r[None, :] + inflate_m, axis=1)
+    p = np.broadcast_to(np.asarray(p, float), targets.shape)
+    need = caps.r + inflate_m
+    # every point of a segment is within half its length of its middle: capsules farther than that
+    # from a sight line cannot block it, and only the others need the exact segment distance
+    lower = (np.linalg.norm(0.5 * (p + targets)[:, None, :] - 0.5 * (caps.a + caps.b)[None], axis=-1)
+             - 0.5 * np.linalg.norm(targets - p, axis=1)[:, None] - 0.5 * np.linalg.norm(caps.b - caps.a, axis=1)[None])
+    clear = np.ones(lower.shape, bool)
+    ki, mj = np.nonzero(lower <= need[None, :])
+    if len(ki):
+        clear[ki, mj] = segment_distance(p[ki], targets[ki], caps.a[mj], caps.b[mj]) > need[mj]
+    return clear.all(axis=1)
 
 
 def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: int = 3) -> np.ndarray:
