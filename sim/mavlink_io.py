@@ -30,6 +30,8 @@ from sim.vehicle import Boat
 
 MAX_UDP_CLIENTS = 16
 TCP_SEND_BUFFER_LIMIT = 1 << 20
+# Frames sent together go out in datagrams of up to this size (whole frames; an Ethernet MTU holds it).
+MAX_DATAGRAM_BYTES = 1400
 
 
 def read_key_file(path: str | Path, field: str) -> bytes:
@@ -292,6 +294,7 @@ class BoatLink:
         """Encode and send what the boat left in its outbox, through the link faults."""
         msgs, self.boat.outbox = self.boat.outbox, []
         f = self.boat.faults
+        ready = []
         for m in msgs:
             if f.dead:
                 continue
@@ -303,19 +306,30 @@ class BoatLink:
             if f.latency_s > 0:
                 self.out_queue.append((now + f.latency_s, buf))
             else:
-                self._send(buf)
+                ready.append(buf)
         if self.out_queue:
-            due = [b for t, b in self.out_queue if t <= now]
+            ready += [b for t, b in self.out_queue if t <= now]
             self.out_queue = [(t, b) for t, b in self.out_queue if t > now]
-            for b in due:
-                self._send(b)
+        self._send_frames(ready)
+
+    def _send_frames(self, frames: list[bytes]) -> None:
+        """Whole frames, several to a UDP datagram up to MAX_DATAGRAM_BYTES, as ArduPilot packetises
+        its UDP links (a frame is never split across datagrams)."""
+        self.stats["tx_messages"] += len(frames)
+        chunk = b""
+        for buf in frames:
+            if chunk and len(chunk) + len(buf) > MAX_DATAGRAM_BYTES:
+                self._send(chunk)
+                chunk = b""
+            chunk += buf
+        if chunk:
+            self._send(chunk)
 
     def next_delayed(self) -> float | None:
         times = [t for t, _ in self.in_queue] + [t for t, _ in self.out_queue]
         return min(times) if times else None
 
     def _send(self, buf: bytes) -> None:
-        self.stats["tx_messages"] += 1
         if self.udp is not None:
             for addr in list(self.udp_clients) + self.outputs:
                 try:
