@@ -171,6 +171,28 @@ def test_default_rates_are_1hz_and_set_message_interval_changes_them(make):
     assert mi.interval_us == 100000
 
 
+def test_frames_are_packed_whole_into_datagrams(make):
+    # as ArduPilot packetises UDP: several frames to a datagram, never a frame cut across two
+    from sim.mavlink_io import MAX_DATAGRAM_BYTES
+    from usvlink.mavlink.wire import FrameParser
+
+    e, port = make()
+    c = GcsClient(port)
+    ready(c, arm=False, mode=None)
+    for msgid in (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ATTITUDE):
+        assert c.set_interval(msgid, 10).result == M.MAV_RESULT_ACCEPTED
+    parser = FrameParser(M.MAVLink(None, 255, 190))
+    counts = []
+    end = time.monotonic() + 1.0
+    c.sock.settimeout(0.2)
+    while time.monotonic() < end:
+        data = c.sock.recv(65536)
+        assert len(data) <= MAX_DATAGRAM_BYTES
+        counts.append(len(parser.parse_datagram(data)))
+    assert parser.truncated_datagrams == 0 and parser.bad_frames == 0
+    assert min(counts) >= 1 and max(counts) >= 2
+
+
 def test_request_data_stream_sets_a_group_rate(make):
     e, port = make()
     c = GcsClient(port)
