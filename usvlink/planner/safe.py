@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from usvlink.hull import hull_circumradius, rect_circle_clearance, rect_rect_clearance
+from usvlink.hull import hull_circumradius, planar_norm, rect_circle_clearance, rect_rect_clearance
 # Eq 4's law for pairs with a given rho (forces.py); the safe planner gives it the hull gap minus the margin
 from usvlink.planner.forces import _pair_forces, attraction, capped_attraction
 from usvlink.planner.formation import world_slots
@@ -100,7 +100,7 @@ def _derive_settings(params: PlannerParams) -> SafeSettings:
     slots = np.vstack([np.zeros((1, 2)), params.slot_offsets])
     boat_influence = influence
     if len(slots) > 1:
-        d = np.linalg.norm(slots[:, None, :] - slots[None, :, :], axis=-1)
+        d = planar_norm(slots[:, None, :] - slots[None, :, :])
         d_min = float(d[~np.eye(len(slots), dtype=bool)].min())
         boat_influence = float(np.clip(d_min - 2 * hull_r - s.margin_m - s.hard_margin_m, 0.1 * influence, influence))
     return SafeSettings(
@@ -148,13 +148,13 @@ def _vortex(diff: np.ndarray, force: np.ndarray, to_target: np.ndarray, heading_
     and its attractor, on the side the attractor (and, as a tie-break, the boat's heading) lies.
     The paper's field has a local minimum wherever attraction and repulsion cancel; for a single
     circle this removes it, so boats slide round obstacles instead of stopping in front of them."""
-    d = np.linalg.norm(diff, axis=-1)
+    d = planar_norm(diff)
     u = np.divide(diff, d[..., None], out=np.zeros_like(diff), where=d[..., None] > 0)
     behind = np.maximum(0.0, -np.einsum("...i,...i->...", u, to_target))     # attractor beyond the obstacle
     t = np.stack([-u[..., 1], u[..., 0]], axis=-1)                            # CCW tangent
     side = np.einsum("...i,...i->...", t, to_target + SIDE_HEADING_WEIGHT * heading_u)
     sign = np.where(side >= 0, 1.0, -1.0)
-    mag = np.linalg.norm(force, axis=-1) * behind * VORTEX_GAIN
+    mag = planar_norm(force) * behind * VORTEX_GAIN
     return t * (sign * mag)[..., None]
 
 
@@ -174,7 +174,7 @@ def _with_gap_fillers(caps: Capsules, min_gap_m: float, grid_min_pairs: int) -> 
         i, j = pairs_within(c, c, reach)
         keep = i < j
         i, j = i[keep], j[keep]
-    d = np.linalg.norm(c[j] - c[i], axis=1)
+    d = planar_norm(c[j] - c[i])
     gap = d - r[i] - r[j]
     narrow = (gap > 0) & (gap < min_gap_m)
     if not narrow.any():
@@ -229,7 +229,7 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
     def accumulate(qi, diff, rho, obstacle: np.ndarray | None, influence: float):
         near = rho <= influence
         rho = _soft_rho(rho, st)
-        d = np.linalg.norm(diff, axis=-1)
+        d = planar_norm(diff)
         fx, fy = _pair_forces(diff[:, 0], diff[:, 1], d, rho, params.k_rep, influence)   # Eq 4
         f = np.where(near[:, None], np.stack([fx, fy], axis=-1), 0.0)
         v = _vortex(diff, f, to_t[qi], hu[qi])
@@ -241,12 +241,12 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
 
     if len(caps) and n:
         mid = 0.5 * (caps.a + caps.b)
-        half = 0.5 * np.linalg.norm(caps.b - caps.a, axis=1)
+        half = 0.5 * planar_norm(caps.b - caps.a)
         reach = reach_extra + float((caps.r + half).max())
         qi, cj = _pairs(n, len(caps), pos, mid, reach, params.grid_min_pairs)
         if len(qi):
             # a lower bound of the gap from the capsule's middle: pairs out of range by it need no exact gap
-            d_mid = np.linalg.norm(pos[qi] - mid[cj], axis=1)
+            d_mid = planar_norm(pos[qi] - mid[cj])
             ok = d_mid - half[cj] - caps.r[cj] - st.hull_radius_m - st.margin_m <= st.influence_m + 1e-9
             qi, cj = qi[ok], cj[ok]
         if len(qi):
@@ -269,7 +269,7 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
             qi, cj = qi[ok], cj[ok]
         if len(qi):
             # the circles round the hulls give a lower bound of the gap: pairs out of range by it need no exact gap
-            d_centres = np.linalg.norm(pos[qi] - others_pos[cj], axis=1)
+            d_centres = planar_norm(pos[qi] - others_pos[cj])
             ok = d_centres - 2 * st.hull_radius_m - st.margin_m <= st.boat_influence_m + 1e-9
             qi, cj = qi[ok], cj[ok]
         if len(qi):
@@ -318,7 +318,7 @@ class Room:
     def above_floor(self, pos: np.ndarray, floor_m: float) -> tuple[np.ndarray, np.ndarray]:
         """(n, k) clearance of each boat's circle above floor_m now, and the unit vectors from the circles."""
         diff = pos[:, None, :] - self.now[None]
-        d = np.linalg.norm(diff, axis=-1)
+        d = planar_norm(diff)
         u = np.divide(diff, d[..., None], out=np.zeros_like(diff), where=d[..., None] > 0)
         return d - self.reach[None] - floor_m, u
 
@@ -430,7 +430,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     # by how far it moves while the boat turns round (pi / omega_m) and takes two steps, so that a boat
     # is warned while it can still turn away; it contains the obstacle, so the guarantee is kept.
     t_turn = math.pi / max(params.max_turn_rate_rad_s, 1e-9) + 2.0 * dt
-    filter_growth = np.linalg.norm(obstacles.velocities, axis=1) * t_turn
+    filter_growth = planar_norm(obstacles.velocities) * t_turn
     # the circle round each hull keeps the filter's hard margin plus its sampling slack (room to turn)
     room_floor = st.hard_margin_m + SAMPLE_TOLERANCE_M
 
@@ -500,7 +500,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         slots[1:] = world_slots(lead_new, theta, offsets)                       # Eq 15
         rows = np.arange(1, n)
         pf = pos[rows]
-        d_slot = np.linalg.norm(slots[rows] - pf, axis=1)
+        d_slot = planar_norm(slots[rows] - pf)
         # DEPARTURE (Eq 24): a repelled follower keeps its slot as the attractor instead of the goal.
         # Heading for the goal takes it out of the formation and across its neighbours' paths (the
         # hull-hull contacts of the paper's runs); with the hull repulsion, the vortex and the
@@ -533,7 +533,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             blocked = ~line_of_sight(pf, slots[rows], caps_f, inflate)
             if blocked.any():
                 pts = np.vstack([trail, lead_new[None]])[::-1]                   # newest (leader) first
-                behind = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+                behind = np.concatenate([[0.0], np.cumsum(planar_norm(np.diff(pts, axis=0)))])
                 for k in np.nonzero(blocked)[0]:
                     seen = line_of_sight(pf[k], pts, caps_f, inflate)
                     if seen.any():
@@ -551,7 +551,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                     reference[i] = "subgoal"
         others = np.vstack([lead_new[None], pos[1:]])                           # ERRATA 12
         others_h = np.concatenate([new_head[:1], heads0[1:]])
-        d_ref = np.linalg.norm(targets - pf, axis=1)
+        d_ref = planar_norm(targets - pf)
         h, v, a, r, rep_f = _propose(params, st, pf, heads0[rows], targets, params.k_slot, caps_f, others, others_h,
                                      rows, params.follower_max_speed_mps, d_ref,
                                      Room.of(n - 1, obstacles, dt, st.hull_radius_m, others, rows), room_floor,
@@ -576,7 +576,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     dist_end = np.empty(n)
     dist_end[0] = float(np.hypot(*(goal - new_pos[0])))
     if n > 1:
-        dist_end[1:] = np.linalg.norm(slots[1:] - new_pos[1:], axis=1)
+        dist_end[1:] = planar_norm(slots[1:] - new_pos[1:])
     progress = list(mem.progress)
     esc = list(mem.escape_steps)
     reason = None
@@ -668,7 +668,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     new_sign = np.where(spot & (np.abs(dh) > 1e-9), np.sign(dh), 0.0)
     trail = mem.trail if mem.trail is not None else np.zeros((0, 2))
     if not len(trail) or np.hypot(*(new_pos[0] - trail[-1])) >= TRAIL_STEP_M:
-        keep = int((float(np.linalg.norm(offsets, axis=1).max(initial=0.0)) + TRAIL_EXTRA_M) / TRAIL_STEP_M) + 1
+        keep = int((float(planar_norm(offsets).max(initial=0.0)) + TRAIL_EXTRA_M) / TRAIL_STEP_M) + 1
         trail = np.vstack([trail, new_pos[:1]])[-keep:]
     new_mem = SafeMemory(tuple(progress), tuple(paths), tuple(esc), reason, arrived, new_sign, trail, straight)
     if reason is not None:

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from usvlink.hull import hull_circumradius, rect_circle_clearance, rect_rect_clearance
+from usvlink.hull import hull_circumradius, planar_norm, rect_circle_clearance, rect_rect_clearance
 from usvlink.planner.paper import wrap_angle
 from usvlink.planner.stall import closest_on_segments
 
@@ -111,7 +111,7 @@ def path_samples(p0: np.ndarray, h0: np.ndarray, h1: np.ndarray, v: np.ndarray, 
 
 def _segment_moves(pos: np.ndarray, heads: np.ndarray, radius: float) -> np.ndarray:
     """Largest travel of any hull point on each path segment: (..., S-1)."""
-    dp = np.linalg.norm(np.diff(pos, axis=-2), axis=-1)
+    dp = planar_norm(np.diff(pos, axis=-2))
     return dp + radius * np.abs(np.diff(heads, axis=-1))
 
 
@@ -211,13 +211,13 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
 
     # broad phase: what could come within the hard margin of whom during this step
     reach = vmax * dt_s
-    obs_speed = np.linalg.norm(ovel, axis=1) * dt_s
+    obs_speed = planar_norm(ovel) * dt_s
     if len(radii):
-        gap_obs = np.linalg.norm(pos[:, None, :] - centres[None, :, :], axis=-1) - radii[None, :] - growth[None, :] - rad
+        gap_obs = planar_norm(pos[:, None, :] - centres[None, :, :]) - radii[None, :] - growth[None, :] - rad
         near_obs = gap_obs <= reach[:, None] + obs_speed[None, :] + soft + 1e-9
     else:
         near_obs = np.zeros((n, 0), bool)
-    gap_boat = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1) - 2 * rad
+    gap_boat = planar_norm(pos[:, None, :] - pos[None, :, :]) - 2 * rad
     near_boat = gap_boat <= reach[:, None] + reach[None, :] + soft + 1e-9
     np.fill_diagonal(near_boat, False)
 
@@ -321,9 +321,9 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
             if len(jo):
                 # room to turn: the circle round the hull keeps the margin too (where it does now), so a
                 # boat can always turn on the spot; without reverse, a bow pressed into a pocket is stuck
-                cc = (np.linalg.norm(cp[:, :, None, :] - obs_path[None, :, jo, :], axis=-1)
+                cc = (planar_norm(cp[:, :, None, :] - obs_path[None, :, jo, :])
                       - radii[None, None, jo] - rad)                                          # (C, S, m)
-                dp = np.linalg.norm(np.diff(cp, axis=1), axis=-1)
+                dp = planar_norm(np.diff(cp, axis=1))
                 parts.append((cc, _segment_bound(cc, dp[:, :, None] + obs_moves[None, :, jo]), growth[jo], True))
                 delta = cm[:, :, None] + obs_moves[None, :, jo]
                 need = needs_exact(cc, delta, growth[jo])
@@ -335,7 +335,7 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
             if len(jb):
                 other_pos = path_pos[None, jb].transpose(0, 2, 1, 3)                           # (1, S, k, 2)
                 delta = cm[:, :, None] + moves[jb].T[None, :, :]
-                lower = np.linalg.norm(cp[:, :, None, :] - other_pos, axis=-1) - 2 * rad
+                lower = planar_norm(cp[:, :, None, :] - other_pos) - 2 * rad
                 need = needs_exact(lower, delta, np.zeros(len(jb)))
                 if need.any():
                     jn = jb[need]
@@ -347,7 +347,7 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
                 step_c = gap[:, None, None]
                 if len(jo):
                     end_obs = obs_path[-1][None, None, jo, :]
-                    lower = np.linalg.norm(rp[:, :, None, :] - end_obs, axis=-1) - radii[None, None, jo] - rad
+                    lower = planar_norm(rp[:, :, None, :] - end_obs) - radii[None, None, jo] - rad
                     delta = np.broadcast_to(step_c, lower[:, 1:].shape)
                     need = needs_exact(lower, delta, growth[jo])
                     if need.any():
@@ -360,7 +360,7 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
                     # lower bound: the distance to their run-out segment, less both circumradii
                     a, b = ro_pos[jb, 0], ro_pos[jb, -1]                                       # (k, 2)
                     q = rp[:, :, None, :]
-                    lower = (np.linalg.norm(q - closest_on_segments(q, a, b), axis=-1) - 2 * rad
+                    lower = (planar_norm(q - closest_on_segments(q, a, b)) - 2 * rad
                              - 0.5 * ro_gap[jb][None, None, :])                                # (C, K, k)
                     delta = np.broadcast_to(step_c, lower[:, 1:].shape)
                     need = needs_exact(lower, delta, np.zeros(len(jb)))
@@ -415,7 +415,7 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
                 score, soft_score, real_score, bmin, cp, ch, cm = evaluate(eh, ev)
                 ok_real = np.nonzero(real_score >= -1e-12)[0]
                 if len(ok_real) and len(jo):
-                    g = np.linalg.norm(centres[jo] - pos[i], axis=1) - radii[jo] - growth[jo]
+                    g = planar_norm(centres[jo] - pos[i]) - radii[jo] - growth[jo]
                     threat = centres[jo[int(np.argmin(g))]]
                     away = math.atan2(pos[i][1] - threat[1], pos[i][0] - threat[0])
                     align = np.cos(wrap_angle(eh[ok_real] - away)) + 1e-3 * ev[ok_real]

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from usvlink.hull import planar_norm
+
 # The grid is at most this many cells a side; the cell grows for large areas.
 MAX_GRID_CELLS = 240
 SQRT2 = math.sqrt(2.0)
@@ -59,10 +61,10 @@ def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 def segment_distance(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distance between segments p -> q and a -> b (broadcast): 0 where they cross."""
     d = np.minimum(
-        np.minimum(np.linalg.norm(p - closest_on_segments(p, a, b), axis=-1),
-                   np.linalg.norm(q - closest_on_segments(q, a, b), axis=-1)),
-        np.minimum(np.linalg.norm(a - closest_on_segments(a, p, q), axis=-1),
-                   np.linalg.norm(b - closest_on_segments(b, p, q), axis=-1)))
+        np.minimum(planar_norm(p - closest_on_segments(p, a, b)),
+                   planar_norm(q - closest_on_segments(q, a, b))),
+        np.minimum(planar_norm(a - closest_on_segments(a, p, q)),
+                   planar_norm(b - closest_on_segments(b, p, q))))
     d1, d2 = _cross(q - p, a - p), _cross(q - p, b - p)
     d3, d4 = _cross(b - a, p - a), _cross(b - a, q - a)
     crossing = (d1 * d2 < 0) & (d3 * d4 < 0)
@@ -79,8 +81,8 @@ def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m:
     need = caps.r + inflate_m
     # every point of a segment is within half its length of its middle: capsules farther than that
     # from a sight line cannot block it, and only the others need the exact segment distance
-    lower = (np.linalg.norm(0.5 * (p + targets)[:, None, :] - 0.5 * (caps.a + caps.b)[None], axis=-1)
-             - 0.5 * np.linalg.norm(targets - p, axis=1)[:, None] - 0.5 * np.linalg.norm(caps.b - caps.a, axis=1)[None])
+    lower = (planar_norm(0.5 * (p + targets)[:, None, :] - 0.5 * (caps.a + caps.b)[None])
+             - 0.5 * planar_norm(targets - p)[:, None] - 0.5 * planar_norm(caps.b - caps.a)[None])
     clear = np.ones(lower.shape, bool)
     ki, mj = np.nonzero(lower <= need[None, :])
     if len(ki):
@@ -96,7 +98,7 @@ def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: i
     for _ in range(iterations):
         near = closest_on_segments(pts[:, None, :], caps.a[None], caps.b[None])   # (K, M, 2)
         diff = pts[:, None, :] - near
-        d = np.linalg.norm(diff, axis=-1)
+        d = planar_norm(diff)
         need = caps.r[None, :] + inflate_m
         inside = d < need
         if not inside.any():
@@ -161,12 +163,12 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
     narrow = np.zeros(len(centres), bool)
     # the tight growth only helps a boat that is squeezed now (its start is inside the full growth,
     # or so near it that the cells round it are)
-    squeezed = len(caps) > 0 and bool(np.min(np.linalg.norm(
-        start - closest_on_segments(start[None], caps.a, caps.b), axis=-1) - caps.r) <= inflate_m + SQRT2 * cell)
-    near_start = (np.linalg.norm(centres - start, axis=-1) <= tight_radius_m) & squeezed
+    squeezed = len(caps) > 0 and bool(np.min(planar_norm(
+        start - closest_on_segments(start[None], caps.a, caps.b)) - caps.r) <= inflate_m + SQRT2 * cell)
+    near_start = (planar_norm(centres - start) <= tight_radius_m) & squeezed
     for j in range(len(caps)):
         near = closest_on_segments(centres, caps.a[j], caps.b[j])
-        d = np.linalg.norm(centres - near, axis=-1) - caps.r[j]
+        d = planar_norm(centres - near) - caps.r[j]
         occupied |= d <= np.where(near_start, tight, block)
         narrow |= d <= inflate_m
     cost = np.where(narrow & ~occupied, tight_cost, 1.0).reshape(nx, ny)
@@ -248,7 +250,7 @@ def lookahead_point(p: np.ndarray, path: np.ndarray, caps: Capsules, inflate_m: 
     """The furthest point of the path visible from p (the sub-goal) and its index."""
     seen = line_of_sight(p, path, caps, inflate_m)
     vis = np.nonzero(seen)[0]
-    nearest = int(np.argmin(np.linalg.norm(path - p, axis=1)))
+    nearest = int(np.argmin(planar_norm(path - p)))
     k = int(vis.max()) if len(vis) else -1
     if k <= nearest:
         # nothing visible beyond the nearest point (squeezed, or pushed off the path): the point after
@@ -259,7 +261,7 @@ def lookahead_point(p: np.ndarray, path: np.ndarray, caps: Capsules, inflate_m: 
 
 def path_to_go(p: np.ndarray, path: np.ndarray, k: int, target: np.ndarray) -> float:
     """How far p still has to go along the path through its point k, then on to target."""
-    rest = float(np.linalg.norm(np.diff(path[k:], axis=0), axis=1).sum()) if k < len(path) - 1 else 0.0
+    rest = float(planar_norm(np.diff(path[k:], axis=0)).sum()) if k < len(path) - 1 else 0.0
     return float(np.hypot(*(path[k] - p))) + rest + float(np.hypot(*(target - path[-1])))
 
 
