@@ -44,6 +44,16 @@ def write_config(out: Path, n: int, rate_hz: float = 10.0, planner: str | None =
     return p
 
 
+def _as_batch_job() -> None:
+    """The emulated boats stand in for autopilots on their own hardware: as a SCHED_BATCH job the
+    emulator never preempts the service when a command wakes it (it would otherwise run on the
+    service's core between two of its sends, inflating the service's latency by its own work)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (AttributeError, OSError):  # not Linux: an ordinary process
+        pass
+
+
 def cpu_s(pid: int) -> float:
     """User + system CPU seconds of a process so far (/proc/PID/stat)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -56,7 +66,7 @@ def run_fleet(out: Path, n: int, seconds: float, rate_hz: float = 10.0, progress
     stop it with SIGINT; returns the service's summary.json plus the measured cpu share."""
     cfg = write_config(out, n, rate_hz, planner, zenoh)
     emu = subprocess.Popen(PY + ["emulate", "--config", str(cfg), "--quiet", "--out", str(out / "emu")],
-                           stderr=subprocess.DEVNULL, cwd=REPO)
+                           stderr=subprocess.DEVNULL, cwd=REPO, preexec_fn=_as_batch_job)
     status = out / "status.json"
     svc = subprocess.Popen(PY + ["fleet", "--config", str(cfg), "--out", str(out / "run"), "--quiet",
                                  "--status-file", str(status)], stderr=open(out / "service.log", "w"), cwd=REPO)
