@@ -383,22 +383,20 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
                     bound_min = np.minimum(bound_min, worst.min(axis=1))
             return score, score_soft, score_real, bound_min, cp, ch, cm
 
-        # 1. the proposal itself
-        cand_h = np.array([h1[i]])
-        cand_v = np.array([v[i]])
+        # 1. the proposal itself; else 2. the proposal, slower, then stop after the turn, then turn on
+        #    the spot the other way (a bow pressed against an obstacle may only be able to swing away
+        #    from it), then stop without turning: the first that keeps the soft margin while moving,
+        #    else the first that keeps the hard one (the soft margin slows a boat down; stopping in a
+        #    narrow gap can wedge it). Each candidate's scores depend on its own motion only, so all
+        #    are scored at once: one pass over small arrays costs about what one candidate does.
+        fr = np.array(SLOW_FRACTIONS)
+        way = np.sign(wrap_angle(h1[i] - h0[i])) or 1.0
+        back = wrap_angle(h0[i] - way * max_turn_rad)
+        cand_h = np.concatenate([np.full(len(fr) + 2, h1[i]), [back, h0[i]]])
+        cand_v = np.concatenate([[v[i]], v[i] * fr, [0.0, 0.0, 0.0]])
         score, soft_score, real_score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
         k = 0
         if not soft_score[0] >= -1e-12:
-            # 2. the proposal, slower, then stop after the turn, then turn on the spot the other way (a bow
-            #    pressed against an obstacle may only be able to swing away from it), then stop without
-            #    turning: the first that keeps the soft margin while moving, else the first that keeps
-            #    the hard one (the soft margin slows a boat down; stopping in a narrow gap can wedge it)
-            fr = np.array(SLOW_FRACTIONS)
-            way = np.sign(wrap_angle(h1[i] - h0[i])) or 1.0
-            back = wrap_angle(h0[i] - way * max_turn_rad)
-            cand_h = np.concatenate([np.full(len(fr) + 2, h1[i]), [back, h0[i]]])
-            cand_v = np.concatenate([[v[i]], v[i] * fr, [0.0, 0.0, 0.0]])
-            score, soft_score, real_score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
             ok_soft = np.nonzero((soft_score >= -1e-12) & (cand_v > 0))[0]
             ok = np.nonzero(score >= -1e-12)[0]
             if len(ok_soft):
