@@ -13,6 +13,7 @@ motion committed first); progress, stall detection and escapes (stall.py).
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -136,10 +137,17 @@ class SafeMemory:
 
 # ---------------------------------------------------------------- forces
 
+@functools.lru_cache(maxsize=64)
+def _all_pairs(n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Every (row, column) pair of an n x m table, row-major (read-only: shared between calls)."""
+    qi, cj = np.repeat(np.arange(n), m), np.tile(np.arange(m), n)
+    qi.flags.writeable = cj.flags.writeable = False
+    return qi, cj
+
+
 def _pairs(n: int, m: int, p: np.ndarray, q: np.ndarray, reach: float, grid_min_pairs: int):
     if n * m < grid_min_pairs:
-        qi, cj = np.meshgrid(np.arange(n), np.arange(m), indexing="ij")
-        return qi.ravel(), cj.ravel()
+        return _all_pairs(n, m)
     return pairs_within(p, q, reach)
 
 
