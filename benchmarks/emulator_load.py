@@ -4,7 +4,8 @@ boats sustain with the same streams (every message on time in sim time).
 
 Runs a real `usvlink emulate` process pinned to one core; this script is the client (one UDP
 socket per boat, heartbeats at the vehicle clock, SET_MESSAGE_INTERVAL to 10 Hz) and counts
-messages by their MAVLink 2 header without decoding them, so it stays cheap.
+messages by their MAVLink 2 headers without decoding them (walking the frames of each
+datagram), so it stays cheap.
 
     python benchmarks/emulator_load.py [--boats 100] [--seconds 5] [--windows 3] [--json]
 """
@@ -96,15 +97,16 @@ class Fleet:
                         data = s.recv(4096)
                     except BlockingIOError:
                         break
-                    if len(data) < 12 or data[0] != 0xFD:
-                        continue
-                    msgid = data[7] | data[8] << 8 | data[9] << 16
-                    if msgid in counts:
-                        counts[msgid][i] += 1
-                        if msgid == GPI:
-                            t = int.from_bytes(data[10:14].ljust(4, b"\0"), "little")
-                            first[i] = t if first[i] is None else first[i]
-                            last[i] = t
+                    off = 0  # a datagram carries whole frames, several at a time
+                    while off + 12 <= len(data) and data[off] == 0xFD:
+                        msgid = data[off + 7] | data[off + 8] << 8 | data[off + 9] << 16
+                        if msgid in counts:
+                            counts[msgid][i] += 1
+                            if msgid == GPI:
+                                t = int.from_bytes(data[off + 10:off + 14].ljust(4, b"\0"), "little")
+                                first[i] = t if first[i] is None else first[i]
+                                last[i] = t
+                        off += 12 + data[off + 1] + (13 if data[off + 2] & 1 else 0)
         sel.close()
         return {"counts": counts, "first": first, "last": last}
 
