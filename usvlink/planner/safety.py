@@ -140,8 +140,9 @@ def _point_segment_distance(px: float, py: float, ax: float, ay: float, bx: floa
 
 
 def _segment_distance(a: tuple, b: tuple, c: tuple, d: tuple) -> float:
-    """Distance between segments a-b and c-d in the plane (plain floats: one pair at a time is
-    faster so than with numpy); 0 where they cross."""
+    """Distance between segments a-b and c-d in the plane; 0 where they cross. The scalar twin of
+    stall.segment_distance: the quick acceptance asks for a few pairs at a time, where plain floats
+    cost a tenth of a numpy call."""
     (ax, ay), (bx, by), (cx, cy), (dx, dy) = a, b, c, d
     d1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
     d2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
