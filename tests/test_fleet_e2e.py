@@ -67,6 +67,8 @@ def test_demo_runs_the_paper_scenario_to_the_goal(tmp_path):
     steps = steps_of(out / "run")
     last = steps[-1]
     assert last["leader_at_goal"] and any("station keeping" in e["event"] for s in steps for e in s["events"])
+    # the obstacles stay in the log to its last line (the figures draw the last step's scene)
+    assert len(obstacles_per_step(steps)[-1]) == 3
     for k, b in enumerate(emu["boats"]):
         assert b["final"]["mode"] == "HOLD", b
         sx, sy = last["slots"][k]
