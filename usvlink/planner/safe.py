@@ -332,7 +332,7 @@ class Room:
 
 
 def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt: float, room: Room,
-                     floor_m: float) -> np.ndarray:
+                     floor_m: float, clear: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """DEPARTURE (room to turn): speeds capped so that the circle round each hull closes on an obstacle
     or another boat's circle by at most a share of what is left above ``floor_m`` per step (a discrete
     barrier: h' >= (1 - share) h; CAP_SHARE_OBSTACLE, CAP_SHARE_BOAT).
@@ -342,12 +342,13 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
     drives a boat pushed by a neighbour straight up to an obstacle, where its hull may end up with
     no room to turn either way and without reverse it is wedged for good (the campaign's follower
     stalls, and leaders pinned by a follower they drove up to). Circles already closer (a moving
-    obstacle came nearer by itself) are left to the filter. Returns the capped speeds (n,).
+    obstacle came nearer by itself) are left to the filter. ``clear``: room.above_floor(pos, floor_m)
+    if the caller has it already. Returns the capped speeds (n,).
     """
     if len(pos) == 0 or len(room.reach) == 0:
         return speeds
     u = np.stack([np.cos(heads), np.sin(heads)], axis=-1)
-    h, _ = room.above_floor(pos, floor_m)
+    h, _ = room.above_floor(pos, floor_m) if clear is None else clear
     want = floor_m + np.where(h > 0, (1.0 - room.share[None]) * h, h) + room.reach[None]     # least centre distance
     w = pos[:, None, :] - room.end[None]
     b = np.einsum("nki,ni->nk", w, u)
@@ -361,15 +362,17 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
     return np.minimum(speeds, s_cap / dt)
 
 
-def slide_along(pos: np.ndarray, force: np.ndarray, room: Room, floor_m: float, step_m: float) -> np.ndarray:
+def slide_along(pos: np.ndarray, force: np.ndarray, room: Room, floor_m: float, step_m: float,
+                clear: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """DEPARTURE (sliding): near the room-to-turn floor, the part of the total force that points into an
     obstacle or boat circle is taken out, so the boat turns along it instead of pressing on. Where a
     neighbour's push drives a boat onto an obstacle (or a leader onto a follower in its way) the APF
     heading points into it, the speed cap holds the boat, and both stay pinned for good; with the
-    inward part removed the boat slides off sideways. A force with nothing left keeps its direction."""
+    inward part removed the boat slides off sideways. A force with nothing left keeps its direction.
+    ``clear``: room.above_floor(pos, floor_m) if the caller has it already."""
     if len(pos) == 0 or len(room.reach) == 0:
         return force
-    h, u = room.above_floor(pos, floor_m)
+    h, u = room.above_floor(pos, floor_m) if clear is None else clear
     active = room.mask & (h < step_m / room.share[None])
     out = force.copy()
     for i in np.nonzero(active.any(axis=1))[0]:
@@ -392,7 +395,8 @@ def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_he
                                          n_real, lane_index)
     att = capped_attraction(attraction(pos, targets, k_att), rep - tang, params.cap_weight, "when-repelled")  # Eqs 8, 17
     total = att + rep                                                           # Eqs 9, 18
-    steer = slide_along(pos, total, room, room_floor, speed_cap * params.dt_s)
+    clear = room.above_floor(pos, room_floor) if len(pos) and len(room.reach) else None   # for both below
+    steer = slide_along(pos, total, room, room_floor, speed_cap * params.dt_s, clear)
     want = desired_heading(steer, heads, "atan2")                               # Eqs 10-11, 19-20
     turned = limit_turn(heads, want, params.max_turn_rad, "wrapped")            # Eqs 12-13, 21-22
     if turn_sign is not None:
@@ -404,7 +408,7 @@ def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_he
         turned = np.where(keep, wrap_angle(heads + turn_sign * params.max_turn_rad), turned)
     err = wrap_angle(want - turned)
     v = follower_speed(dist_for_speed, speed_cap, params.dt_s, "per-dt") * speed_factor(err, st)  # Eq 25 + slow-down
-    v = room_to_turn_cap(pos, turned, v, params.dt_s, room, room_floor)
+    v = room_to_turn_cap(pos, turned, v, params.dt_s, room, room_floor, clear)
     return turned, v, att, rep, repelled
 
 
