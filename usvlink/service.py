@@ -164,8 +164,7 @@ class FleetService:
         self._zenoh_listen = zenoh_listen
         self._zenoh_connect = zenoh_connect
         self._last_progress = 0.0
-        self._last_obstacles = None
-        self._recorded_obstacles = Obstacles.empty()
+        self._recorded_obstacles: Obstacles | None = None  # the last obstacles the run log was given
         self._pending_events: list = []
         self._bus_obstacles: set = set()
         self._tick_latency_ms: Optional[float] = None
@@ -720,10 +719,9 @@ class FleetService:
                 in_slot[v.index] = bool(result.in_slot[k])
             leader_at_goal = leader_at_goal or bool(result.leader_at_goal)
         # the log repeats the obstacle list only when it changes: compare the raw arrays, cheaply
-        self._recorded_obstacles = obstacles
-        fingerprint = (obstacles.centres.tobytes(), obstacles.radii.tobytes(), obstacles.velocities.tobytes())
-        changed = fingerprint != self._last_obstacles
-        self._last_obstacles = fingerprint
+        prev, self._recorded_obstacles = self._recorded_obstacles, obstacles
+        changed = prev is None or not all(np.array_equal(a, b) for a, b in (
+            (prev.centres, obstacles.centres), (prev.radii, obstacles.radii), (prev.velocities, obstacles.velocities)))
         rows_now = obstacles_rows(obstacles.centres, obstacles.radii, obstacles.velocities) if changed else None
         status = {v.id: ("row" if v in rows else next((w for lv, w in lost if lv is v), "unknown"))
                   for v in self.vessels}
@@ -929,7 +927,8 @@ class FleetService:
             self.event(time.monotonic(), "HOLD not confirmed before the deadline", vid)
         if self.log is not None:
             # the last line keeps the obstacles as they were (the figures draw the scene of the last step)
-            self._record(time.monotonic(), self.goals()[self.goal_index], [], [], self._recorded_obstacles, None, {})
+            self._record(time.monotonic(), self.goals()[self.goal_index], [], [],
+                         Obstacles.empty() if self._recorded_obstacles is None else self._recorded_obstacles, None, {})
             self.log.close({"wall_time_s": round(time.monotonic() - self.t0, 3), "stop_reason": self.stop_reason,
                             "at_goal": self.at_final_goal, "events": self.summary.events})
             self.log = None
