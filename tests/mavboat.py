@@ -186,5 +186,8 @@ class ScriptedBoat:
             if m.type_mask == 3559:
                 self.vx, self.vy = m.vy, m.vx  # NED -> ENU
                 self.target = None
+            elif m.type_mask == 2559:  # heading only: Rover stops and turns on the spot (this boat never turns)
+                self.vx = self.vy = 0.0
+                self.target = None
             elif m.type_mask == 3580:  # a position target: driven to at 1.5 m/s, then held
                 self.target = HOME.to_local(m.lat_int, m.lon_int)

@@ -226,6 +226,14 @@ def test_yaw_and_yaw_rate_targets(mask, kind, moving):
     assert "target not received last 3secs, stopping" in texts(b) and b.guided_kind == "loiter"
 
 
+def test_a_zero_velocity_target_turns_the_boat_north():
+    """Rover takes a velocity target's course as atan2(vy, vx): for a zero vector that is 0, north. A
+    client holding a boat still must send a heading-only target instead (the fleet service does)."""
+    b = ready_boat(heading_rad=0.0)  # pointing east
+    run(b, 4.0, 0.1, Gcs().target(3559, vn=0.0, ve=0.0))
+    assert b.hull.heading_rad == pytest.approx(math.pi / 2, abs=0.05) and abs(b.hull.speed_mps) < 0.05
+
+
 def test_position_target_arrives_reports_once_and_loiters_without_timeout():
     b = ready_boat()
     lat, lon = FRAME.to_global(0.0, 15.0)

@@ -43,6 +43,19 @@ def mavlogdump(tlog: Path) -> str:
     return r.stdout
 
 
+def track_turning_deg_per_m(steps: list[dict]) -> float:
+    """How much the followers' tracks turn per metre travelled, on average (positions every 5 ticks)."""
+    per_follower = []
+    for b in range(1, len(steps[0]["positions"])):
+        xy = [s["positions"][b] for s in steps[::5]]
+        legs = [(x1 - x0, y1 - y0) for (x0, y0), (x1, y1) in zip(xy, xy[1:])]
+        legs = [d for d in legs if math.hypot(*d) > 0.05]
+        courses = [math.atan2(dy, dx) for dx, dy in legs]
+        turned = sum(abs(math.remainder(c1 - c0, math.tau)) for c0, c1 in zip(courses, courses[1:]))
+        per_follower.append(math.degrees(turned) / sum(math.hypot(*d) for d in legs))
+    return sum(per_follower) / len(per_follower)
+
+
 def children_alive(marker: str) -> list[str]:
     r = subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True)
     return [line for line in r.stdout.splitlines() if marker in line and "ps -eo" not in line]
@@ -74,10 +87,15 @@ def test_demo_runs_the_paper_scenario_to_the_goal(tmp_path):
         sx, sy = last["slots"][k]
         near = math.hypot(b["final"]["x_m"] - sx, b["final"]["y_m"] - sy)
         assert near < NEAR_SLOT_M, (b["id"], b["final"], (sx, sy))
-    # every tick commanded every boat (velocity targets while underway, positions at the goal)
+    # every tick commanded every boat (velocity targets while underway, or a heading where the planner
+    # holds a boat still; positions at the goal)
     underway = [s for s in steps if s["phase"] == "underway"]
     assert len(underway) > 300
-    assert all(len(s["commands"]) == 6 and all(c[0] == "velocity" for c in s["commands"].values()) for s in underway)
+    assert all(len(s["commands"]) == 6 and all(c[0] in ("velocity", "heading") for c in s["commands"].values())
+               for s in underway)
+    # followers do not weave: their tracks turn about 6-9 deg per metre on the way (16 when the planner
+    # turned from its own headings instead of the measured ones)
+    assert track_turning_deg_per_m(underway) < 12.0
     # the service's summary: telemetry-driven ticks, latency, nothing dropped
     summary = json.loads((out / "run" / "summary.json").read_text())
     assert summary["latency_ms"]["p50"] < 20 and summary["links"]["usv3"]["bad_frames"] == 0

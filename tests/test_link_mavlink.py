@@ -1,6 +1,7 @@
 """The vessel link against a tiny pymavlink boat over real loopback sockets."""
 from __future__ import annotations
 
+import math
 import select
 import socket
 import struct
@@ -13,7 +14,8 @@ import pytest
 from conftest import free_port
 from mavboat import HOME, TinyBoat
 from usvlink.config import MavlinkConfig, VesselConfig
-from usvlink.mavlink.link import FORCE_ARM_MAGIC, GUIDED, TYPE_MASK_POSITION, TYPE_MASK_VELOCITY, VesselLink
+from usvlink.mavlink.link import (FORCE_ARM_MAGIC, GUIDED, TYPE_MASK_HEADING, TYPE_MASK_POSITION, TYPE_MASK_VELOCITY,
+                                  VesselLink)
 from usvlink.mavlink.wire import FrameParser, mavlink, new_mav, read_signing_key, signing_timestamp
 
 
@@ -154,11 +156,15 @@ def test_guided_targets_and_message_intervals(boat_and_link):
     link.request_telemetry(10.0)
     link.send_velocity(0.6, -0.8)  # ENU: east 0.6, south 0.8
     link.send_position(10.0, 20.0)
+    link.send_heading(math.radians(-30.0))  # ENU: 30 deg south of east, compass 120 deg
     msgs = boat.recv_all(0.1)
     intervals = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 511]
     assert sorted(m.param1 for m in intervals) == [30, 33] and all(m.param2 == 100_000 for m in intervals)
     targets = [m for m in msgs if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]
-    vel, pos = targets
+    vel, pos, hdg = targets
+    # heading only (velocity, position, acceleration and yaw rate ignored): a turn on the spot
+    assert hdg.type_mask == TYPE_MASK_HEADING == 0x9FF and hdg.yaw == pytest.approx(math.radians(120.0))
+    assert link.counters.heading_targets == 1 and link.counters.velocity_targets == 1
     assert vel.type_mask == TYPE_MASK_VELOCITY == 3559 and (vel.vx, vel.vy) == pytest.approx((-0.8, 0.6))
     assert vel.type_mask & 0x1C0 == 0x1C0 and pos.type_mask & 0x1C0 == 0x1C0  # acceleration ignored
     assert vel.target_system == 1 and vel.target_component == 1

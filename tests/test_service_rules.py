@@ -274,3 +274,38 @@ def test_a_follower_far_from_its_station_is_steered_there_not_sent_a_position_ta
     # the leader holds the goal (after the arrival tick, which was still steered)
     assert all(s["commands"].get("usv0", ["position"])[0] == "position" for s in at_goal[1:])
     assert math.dist((boats[1].x, boats[1].y), at_goal[-1]["slots"][1]) < 3.0
+
+
+def test_a_boat_held_still_is_told_a_heading_turned_from_its_measured_one(tmp_path):
+    """A follower facing away from its slot turns on the spot (safe planner: speed 0). A zero velocity
+    target would turn it north (Rover's atan2(0, 0)), so it gets heading-only targets; and the planner
+    turns from the heading the boat reports, not from the one it planned last tick: this boat never
+    turns, so every heading asked for stays within one step's turn (6 deg) of east."""
+    base = free_port_block(2)
+    data = yaml.safe_load(open(fleet_yaml(tmp_path, base)))
+    data["vessels"] = data["vessels"][:2]
+    data["planner"] = "safe"
+    cfg = tmp_path / "turn.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    out = tmp_path / "run"
+    svc = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(cfg), "--out", str(out),
+                            "--quiet"], stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL, cwd=REPO)
+    # the follower 6 m ahead of its slot (4 m left of the leader), both heading east
+    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0).start(), ScriptedBoat(base + 1, 2, 6, 4, refuse_arms=0).start()]
+    try:
+        wait_for(lambda: len(boats[1].received(TARGET)) >= 15, 30, "15 targets to the follower")
+        svc.send_signal(signal.SIGTERM)
+        assert svc.wait(10) == 0
+    finally:
+        svc.kill()
+        for b in boats:
+            b.stop()
+    headings = [m for m in boats[1].received(TARGET) if m.type_mask == 2559]
+    assert len(headings) >= 5
+    east = math.pi / 2  # compass
+    assert all(abs(m.yaw - east) <= math.radians(6.0) + 1e-6 for m in headings), [m.yaw for m in headings]
+    assert any(abs(m.yaw - east) > math.radians(3.0) for m in headings)  # it does ask for a turn
+    for b in boats:  # no zero-velocity target ever
+        assert all(math.hypot(m.vx, m.vy) >= 1e-3 for m in b.received(TARGET) if m.type_mask == 3559)
+    steps = [json.loads(line) for line in (out / "run.jsonl").read_text().splitlines()[1:]]
+    assert any(s["kind"] == "step" and s["commands"].get("usv1", [""])[0] == "heading" for s in steps)

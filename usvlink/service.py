@@ -65,6 +65,7 @@ STATION_RESEND_S = 1.0    # vessel seconds between station-keeping position targ
 # a position target is driven to in a straight line (no avoidance): only this close to the station;
 # farther away the planner keeps steering the vessel there (LOIT_RADIUS 2 m plus a metre)
 STATION_NEAR_M = 3.0
+MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: it is told a heading instead
 STOP_DEADLINE_S = 1.2     # wall seconds to wait for HOLD acknowledgements at shutdown
 PROGRESS_EVERY_S = 1.0    # wall seconds between progress lines
 MIN_TICK_SPACING = 0.25   # periods: a late telemetry burst followed by an on-time one does not wait long
@@ -102,7 +103,6 @@ class Vessel:
     next_arm_vt: float = -math.inf
     next_mode_vt: float = -math.inf
     intervals_requested: bool = False
-    planned_heading: Optional[float] = None
     was_row: bool = False
     was_fresh: bool = False
     last_xy: Optional[tuple[float, float]] = None
@@ -295,7 +295,6 @@ class FleetService:
             v.confirmed_rx = link.heartbeat_rx
             v.lost_contact = False
             v.leaving_mode = None
-            v.was_row = False  # the planner starts it from its measured heading
             self.event(now, f"failsafe cleared: back in {MODE_NAMES[target]} (confirmed by heartbeat), rejoins", v.id)
             return
         if link.custom_mode != v.failsafe_mode or not link.armed:
@@ -509,12 +508,9 @@ class FleetService:
             if far:  # still on its way to its station: the planner steers it round obstacles
                 result = self._plan(now, rows, goal, obstacles)
                 for k, v in enumerate(rows):
-                    v.planned_heading = float(result.state.headings[k])
                     if v in far:
-                        vx, vy = (float(a) for a in result.velocities[k])
-                        v.link.send_velocity(vx, vy, now)
+                        self._steer(v, result, k, now, commands)
                         v.next_station_vt = -math.inf  # a position target as soon as it is near
-                        commands[v.id] = ["velocity", round(vx, 4), round(vy, 4)]
             self._station_keep(now, [v for v in rows if v not in far], commands)
         elif not rows or rows[0] is not leader:
             if self.phase != "leader-lost":
@@ -533,12 +529,8 @@ class FleetService:
                 self.phase = "underway"
             result = self._plan(now, rows, goal, obstacles)
             for k, v in enumerate(rows):
-                v.planned_heading = float(result.state.headings[k])
                 if v.own:
-                    vx, vy = (float(a) for a in result.velocities[k])
-                    v.link.send_velocity(vx, vy, now)
-                    v.commanded = True
-                    commands[v.id] = ["velocity", round(vx, 4), round(vy, 4)]
+                    self._steer(v, result, k, now, commands)
             if leader.own:
                 d = float(np.hypot(*(leader.last_xy - goal)))
                 if d <= self.cfg.mission.arrival_radius_m or result.leader_at_goal:
@@ -567,10 +559,10 @@ class FleetService:
 
     def _planner_inputs(self, rows: list) -> tuple[FleetState, np.ndarray]:
         positions = np.array([v.last_xy for v in rows], float)
-        # the planner's own headings carry its turn-rate limit from tick to tick; a boat that was
-        # not steered last tick starts from its measured heading
-        headings = np.array([v.planned_heading if (v.was_row and v.planned_heading is not None)
-                             else v.last_heading for v in rows], float)
+        # measured headings, not the planner's own from the last tick: a boat lags behind the course it
+        # is given, and a planner turning from where it thinks the boat points weaves it from side to
+        # side (and would check its next motion for contacts from the wrong heading)
+        headings = np.array([v.last_heading for v in rows], float)
         speeds = np.array([v.last_speed for v in rows], float)
         theta = self.formation_heading if self.formation_heading is not None else float(headings[0])
         memory = self.state_memory if tuple(v.id for v in rows) == self.memory_rows else None
@@ -600,6 +592,19 @@ class FleetService:
         if result.stalled and self.phase != "stalled":
             self.event(now, f"planner reports the leader stalled: {result.stall_reason}")
         return result
+
+    def _steer(self, v: Vessel, result, k: int, now: float, commands: dict) -> None:
+        """Send row k's planned motion: a velocity target, or, where the planner holds the boat still
+        (turning on the spot or stopped), a heading-only target; a zero velocity would turn it north."""
+        vx, vy = (float(a) for a in result.velocities[k])
+        if math.hypot(vx, vy) >= MIN_VELOCITY_MPS:
+            v.link.send_velocity(vx, vy, now)
+            commands[v.id] = ["velocity", round(vx, 4), round(vy, 4)]
+        else:
+            heading = float(result.state.headings[k])
+            v.link.send_heading(heading, now)
+            commands[v.id] = ["heading", round(heading, 4)]
+        v.commanded = True
 
     def _arrive(self, now: float, goal: np.ndarray) -> None:
         self.at_final_goal = True

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from usvlink.config import MavlinkConfig, VesselConfig
-from usvlink.geo import LocalFrame, compass_to_enu_rad, hdg_cdeg_to_enu_rad, ned_to_enu
+from usvlink.geo import LocalFrame, compass_to_enu_rad, enu_to_compass_rad, hdg_cdeg_to_enu_rad, ned_to_enu
 from usvlink.mavlink.transport import Transport, open_transport
 from usvlink.mavlink.wire import FrameParser, mavlink, new_mav, signing_timestamp
 
@@ -46,6 +46,7 @@ AUTOPILOT_COMPONENT = 1
 # SET_POSITION_TARGET_GLOBAL_INT type_masks (acceleration-ignore bits set, or ArduRover refuses them)
 TYPE_MASK_VELOCITY = 3559  # vx, vy only: course atan2(vy, vx), speed |v|; times out after GUID_TIMEOUT
 TYPE_MASK_POSITION = 3580  # lat, lon only: drive there at WP_SPEED, then hold; never times out
+TYPE_MASK_HEADING = 2559   # yaw only: turn to that heading at speed 0; times out after GUID_TIMEOUT
 FORCE_ARM_MAGIC = 21196
 
 # Rover::failsafe_trigger (failsafe.cpp): "<type> Failsafe" (WARNING) before its mode change,
@@ -102,6 +103,7 @@ class LinkCounters:
     tx_messages: int = 0
     heartbeats_sent: int = 0
     velocity_targets: int = 0
+    heading_targets: int = 0
     position_targets: int = 0
 
 
@@ -387,6 +389,16 @@ class VesselLink:
         self.send(self.mav.set_position_target_global_int_encode(
             self._time_boot_ms(now), self.sysid, AUTOPILOT_COMPONENT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
             TYPE_MASK_VELOCITY, 0, 0, 0.0, vy_north_mps, vx_east_mps, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+    def send_heading(self, heading_enu_rad: float, now: float | None = None) -> None:
+        """A heading-only guided target (type_mask 2559): stop and turn on the spot to that heading;
+        expires after GUID_TIMEOUT. A velocity target cannot say this: Rover takes the course of a
+        zero vector as atan2(0, 0), north, and would turn the boat north."""
+        now = self.clock() if now is None else now
+        self.counters.heading_targets += 1
+        self.send(self.mav.set_position_target_global_int_encode(
+            self._time_boot_ms(now), self.sysid, AUTOPILOT_COMPONENT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            TYPE_MASK_HEADING, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, enu_to_compass_rad(heading_enu_rad), 0.0))
 
     def send_position(self, x_m: float, y_m: float, now: float | None = None) -> None:
         """A position-only guided target (type_mask 3580) at a local point; held, never expires."""
