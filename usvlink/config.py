@@ -517,7 +517,8 @@ class DriftConfig:
 class FaultConfig:
     """`usvlink emulate`: one scheduled fault (times in sim seconds after start)."""
 
-    kind: Literal["link-drop", "packet-loss", "latency", "gps-jump", "dead-autopilot", "takeover"] = checked()
+    kind: Literal["link-drop", "packet-loss", "latency", "gps-jump", "dead-autopilot", "takeover", "rc-loss",
+                  "battery-low"] = checked()
     at_s: float = checked(0.0, check=non_negative, doc="when it starts")
     duration_s: Optional[float] = checked(None, check=positive, doc="how long; null: until the end")
     vessels: tuple[str, ...] = checked((), doc="vessel ids it hits; empty: every boat")
@@ -526,6 +527,7 @@ class FaultConfig:
     north_m: float = checked(0.0, doc="gps-jump: reported position offset north")
     east_m: float = checked(0.0, doc="gps-jump: reported position offset east")
     mode: Literal["MANUAL", "HOLD"] = checked("HOLD", doc="takeover: the mode the operator switches to")
+    voltage_v: float = checked(10.0, check=non_negative, doc="battery-low: what the battery monitor reads meanwhile")
 
 
 @dataclass(frozen=True)
