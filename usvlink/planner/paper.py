@@ -29,6 +29,12 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     return w
 
 
+def wrap_angle1(a: float) -> float:
+    """wrap_angle of one angle, on plain floats (bit for bit: Python's float % is numpy's mod); a tenth of its cost."""
+    w = (a + math.pi) % TWO_PI - math.pi
+    return math.pi if w == -math.pi else w
+
+
 def desired_heading(force: np.ndarray, current: np.ndarray | float, reading: str = "atan2") -> np.ndarray | float:
     """Eqs 10-11, 19-20: the heading of the combined force; ERRATA 4 atan2, literal arctan(Im/Re).
     A zero force keeps the current heading (ERRATA 14)."""

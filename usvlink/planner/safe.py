@@ -115,6 +115,55 @@ def _derive_settings(params: PlannerParams) -> SafeSettings:
         brake_decel_mps2=s.brake_decel_mps2)
 
 
+@dataclass(frozen=True)
+class _Scene:
+    """What a step derives from the obstacles alone (read-only arrays, shared between steps)."""
+
+    caps: Capsules               # the obstacles as capsules over the prediction horizon
+    caps_apf: Capsules           # ... and the field's gap fillers
+    filter_growth: np.ndarray    # (M,) the filter's growth of each obstacle
+    room_end: np.ndarray         # (M, 2) the obstacles' centres at the end of the step (Room)
+    room_reach: np.ndarray       # (M,) centre distance at which a hull's circle touches each obstacle (Room)
+
+
+# _scene() of the last few obstacle sets: the obstacles of a run seldom change from one step to the next
+_SCENE_CACHE: dict[tuple, tuple[PlannerParams, _Scene]] = {}
+
+
+def _scene(params: PlannerParams, st: SafeSettings, obstacles: Obstacles) -> _Scene:
+    """The scene of ``obstacles`` (memoised on their values and the parameter object: a pure function of them)."""
+    c, r, v = obstacles.centres, obstacles.radii, obstacles.velocities
+    key = (id(params), len(r), c.tobytes(), r.tobytes(), v.tobytes())
+    hit = _SCENE_CACHE.get(key)
+    if hit is not None and hit[0] is params:
+        return hit[1]
+    if len(_SCENE_CACHE) >= 8:
+        _SCENE_CACHE.clear()
+    # copies: a caller may change its arrays in place later, and the cache must not see it
+    c = np.array(c, float).reshape(-1, 2)
+    r = np.array(r, float).reshape(-1)
+    v = np.array(v, float).reshape(-1, 2)
+    caps = Capsules.predicted(c, r, v, st.horizon_s)
+    caps_apf = _with_gap_fillers(caps, _min_gap(params, st), params.grid_min_pairs)
+    # DEPARTURE (moving obstacles, filter): the filter keeps each boat clear of a moving obstacle grown
+    # by how far it moves while the boat turns round (pi / omega_m) and takes two steps, so that a boat
+    # is warned while it can still turn away; it contains the obstacle, so the guarantee is kept.
+    t_turn = math.pi / max(params.max_turn_rate_rad_s, 1e-9) + 2.0 * params.dt_s
+    scene = _Scene(caps, caps_apf, planar_norm(v) * t_turn, c + v * params.dt_s, r + st.hull_radius_m)
+    for a in (caps.a, caps.b, caps.r, caps_apf.a, caps_apf.b, caps_apf.r, scene.filter_growth, scene.room_end,
+              scene.room_reach):
+        a.flags.writeable = False
+    _SCENE_CACHE[key] = (params, scene)
+    return scene
+
+
+def _min_gap(params: PlannerParams, st: SafeSettings) -> float:
+    """Gaps the field and the search treat as closed: narrower than the hull's circle with the margin on
+    both sides, plus the margin once more each side (in a gap narrower than that the repulsions from
+    both sides swing with the hull's heading and a boat spins on the spot at its mouth)."""
+    return 2.0 * (st.hull_radius_m + st.margin_m) + 2.0 * st.margin_m
+
+
 # ---------------------------------------------------------------- memory
 
 @dataclass(frozen=True)
@@ -313,15 +362,18 @@ class Room:
     @classmethod
     def of(cls, n: int, obstacles: Obstacles, dt: float, hull_r: float, others: np.ndarray,
            others_self: np.ndarray | None) -> "Room":
-        k_obs, k_boats = len(obstacles.radii), len(others)
-        mask = np.ones((n, k_obs + k_boats), bool)
-        if others_self is not None:
-            mask[np.arange(n), k_obs + np.asarray(others_self)] = False
+        return cls.of_parts(n, obstacles.centres, obstacles.centres + obstacles.velocities * dt,
+                            obstacles.radii + hull_r, hull_r, others, others_self)
+
+    @classmethod
+    def of_parts(cls, n: int, centres: np.ndarray, centres_end: np.ndarray, reach_obs: np.ndarray, hull_r: float,
+                 others: np.ndarray, others_self: np.ndarray | None) -> "Room":
+        """Room.of, given the obstacles' centres now and at the end of the step and their reach (radius + hull_r)."""
         others = np.asarray(others, float).reshape(-1, 2)
-        return cls(np.vstack([obstacles.centres, others]),
-                   np.vstack([obstacles.centres + obstacles.velocities * dt, others]),
-                   np.concatenate([obstacles.radii + hull_r, np.full(k_boats, 2.0 * hull_r)]),
-                   np.concatenate([np.full(k_obs, CAP_SHARE_OBSTACLE), np.full(k_boats, CAP_SHARE_BOAT)]), mask)
+        mask, share, reach_boats = _room_consts(n, len(reach_obs), len(others), hull_r,
+                                                None if others_self is None else np.asarray(others_self, np.int64).tobytes())
+        return cls(np.concatenate([centres, others]), np.concatenate([centres_end, others]),
+                   np.concatenate([reach_obs, reach_boats]), share, mask)
 
     def above_floor(self, pos: np.ndarray, floor_m: float) -> tuple[np.ndarray, np.ndarray]:
         """(n, k) clearance of each boat's circle above floor_m now, and the unit vectors from the circles."""
@@ -329,6 +381,20 @@ class Room:
         d = planar_norm(diff)
         u = np.divide(diff, d[..., None], out=np.zeros_like(diff), where=d[..., None] > 0)
         return d - self.reach[None] - floor_m, u
+
+
+@functools.lru_cache(maxsize=64)
+def _room_consts(n: int, k_obs: int, k_boats: int, hull_r: float, others_self: bytes | None):
+    """Room's mask (n, k) and share (k,), and the boats' reach (k_boats,), read-only (shared between steps).
+    ``others_self``: the bytes of the int64 index of each boat among the others (None: none of them)."""
+    mask = np.ones((n, k_obs + k_boats), bool)
+    if others_self is not None:
+        mask[np.arange(n), k_obs + np.frombuffer(others_self, dtype=np.int64)] = False
+    share = np.concatenate([np.full(k_obs, CAP_SHARE_OBSTACLE), np.full(k_boats, CAP_SHARE_BOAT)])
+    reach = np.full(k_boats, 2.0 * hull_r)
+    for a in (mask, share, reach):
+        a.flags.writeable = False
+    return mask, share, reach
 
 
 def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt: float, room: Room,
@@ -425,24 +491,18 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     offsets = params.slot_offsets[ids]
     mem = state.memory if isinstance(state.memory, SafeMemory) and len(state.memory.progress) == n \
         else SafeMemory.fresh(n)
-    caps = Capsules.predicted(obstacles.centres, obstacles.radii, obstacles.velocities, st.horizon_s)
+    scene = _scene(params, st, obstacles)
+    caps = scene.caps
     # the escape search and the sub-goal's line of sight keep the hull's circumradius plus the margin
     inflate = st.hull_radius_m + st.margin_m
     # ... but where a boat is squeezed (a pocket, a narrow gap) the search may pass at half the beam
     # plus the filter's margin, the least a hull going straight needs
     tight = 0.5 * params.boat_width_m + st.hard_margin_m
-    # gaps the field and the search treat as closed: narrower than the hull's circle with the margin on
-    # both sides, plus the margin once more each side (in a gap narrower than that the repulsions from
-    # both sides swing with the hull's heading and a boat spins on the spot at its mouth)
-    min_gap = 2.0 * inflate + 2.0 * st.margin_m
+    min_gap = _min_gap(params, st)
     max_speeds = np.full(n, params.follower_max_speed_mps)
     max_speeds[0] = params.leader_speed_mps
-    caps_apf = _with_gap_fillers(caps, min_gap, params.grid_min_pairs)
-    # DEPARTURE (moving obstacles, filter): the filter keeps each boat clear of a moving obstacle grown
-    # by how far it moves while the boat turns round (pi / omega_m) and takes two steps, so that a boat
-    # is warned while it can still turn away; it contains the obstacle, so the guarantee is kept.
-    t_turn = math.pi / max(params.max_turn_rate_rad_s, 1e-9) + 2.0 * dt
-    filter_growth = planar_norm(obstacles.velocities) * t_turn
+    caps_apf = scene.caps_apf
+    filter_growth = scene.filter_growth
     # the circle round each hull keeps the filter's hard margin plus its sampling slack (room to turn)
     room_floor = st.hard_margin_m + SAMPLE_TOLERANCE_M
 
@@ -487,7 +547,9 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         # followers packed round it in a pocket can be held in an equilibrium it never leaves.
         h, v, a, r, rep0 = _propose(params, st, pos[:1], np.array([theta]), target[None], params.k_goal, caps_apf,
                                     np.zeros((0, 2)), np.zeros(0), None, params.leader_speed_mps,
-                                    np.array([d_goal0]), Room.of(1, obstacles, dt, st.hull_radius_m, pos[1:], None),
+                                    np.array([d_goal0]),
+                                    Room.of_parts(1, obstacles.centres, scene.room_end, scene.room_reach,
+                                                  st.hull_radius_m, pos[1:], None),
                                     room_floor, n_real=len(caps), turn_sign=turn_sign[:1])
         new_head[0], speeds[0] = h[0], v[0]
         f_att[0], f_rep[0], repelled[0] = a[0], r[0], rep0[0]
@@ -566,7 +628,8 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         d_ref = planar_norm(targets - pf)
         h, v, a, r, rep_f = _propose(params, st, pf, heads0[rows], targets, params.k_slot, caps_f, others, others_h,
                                      rows, params.follower_max_speed_mps, d_ref,
-                                     Room.of(n - 1, obstacles, dt, st.hull_radius_m, others, rows), room_floor,
+                                     Room.of_parts(n - 1, obstacles.centres, scene.room_end, scene.room_reach, st.hull_radius_m,
+                                                   others, rows), room_floor,
                                      n_real=len(caps), turn_sign=turn_sign[rows], lane_index=lane_index)
         settled = d_slot <= params.slot_tolerance_m                             # Algorithm 1 line 9
         new_head[rows] = np.where(settled, heads0[rows], h)

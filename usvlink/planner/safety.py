@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from usvlink.hull import hull_circumradius, planar_norm, rect_circle_clearance, rect_rect_clearance
-from usvlink.planner.paper import wrap_angle
+from usvlink.planner.paper import wrap_angle, wrap_angle1
 from usvlink.planner.stall import closest_on_segments
 
 # Sampling tolerance: path samples are at most this far apart (m of hull-point travel).
@@ -203,12 +203,6 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     soft = hard_margin_m if soft_margin_m is None else max(soft_margin_m, hard_margin_m)
     n_turn, n_straight = sample_counts(max_turn_rad, float(vmax.max(initial=0.0)) * dt_s, length_m, width_m)
     n_samples = n_turn + n_straight + 1
-    tau = np.linspace(0.0, 1.0, n_samples)
-
-    # committed paths: boats not yet filtered stand still at their current pose
-    path_pos = np.repeat(pos[:, None, :], n_samples, axis=1)
-    path_head = np.repeat(h0[:, None], n_samples, axis=1)
-    moves = np.zeros((n, n_samples - 1))
 
     # broad phase: what could come within the hard margin of whom during this step
     reach = vmax * dt_s
@@ -225,17 +219,31 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     limited = np.zeros(n, bool)
     unsafe = np.zeros(n, bool)
     min_bound = np.full(n, np.inf)
-    obs_path = centres[None, :, :] + (tau[:, None, None] * dt_s) * ovel[None, :, :]     # (S, M, 2)
-    obs_moves = np.broadcast_to(obs_speed[None, :] / (n_samples - 1), (n_samples - 1, len(radii)))
-
     if brake_decel_mps2:
         v_now = np.zeros(n) if current_speeds is None else np.abs(np.asarray(current_speeds, float).reshape(-1))
         longest = float(max(vmax.max(initial=0.0), v_now.max(initial=0.0))) ** 2 / (2.0 * brake_decel_mps2)
         k_ro = max(2, int(math.ceil(longest / RUNOUT_SPACING_M)) + 1)
-        ro_pos, ro_head, ro_gap = runout_samples(pos, h0, v_now, brake_decel_mps2, k_ro)
         near_boat |= (gap_boat <= reach[:, None] + reach[None, :] + 2 * longest + soft + 1e-9) & ~np.eye(n, dtype=bool)
         if len(radii):
             near_obs |= gap_obs <= reach[:, None] + longest + obs_speed[None, :] + soft + 1e-9
+
+    # The sampled paths (and run-outs) are set up only when some boat needs the full check: most steps
+    # every boat is quickly accepted (below) or has nothing near, and never looks at them.
+    path_pos = path_head = moves = obs_path = obs_moves = ro_pos = ro_head = ro_gap = None
+
+    def sample_setup() -> None:
+        nonlocal path_pos, path_head, moves, obs_path, obs_moves, ro_pos, ro_head, ro_gap
+        tau = np.linspace(0.0, 1.0, n_samples)
+        # committed paths: boats not yet filtered stand still at their current pose
+        path_pos = np.repeat(pos[:, None, :], n_samples, axis=1)
+        path_head = np.repeat(h0[:, None], n_samples, axis=1)
+        moves = np.zeros((n, n_samples - 1))
+        obs_path = centres[None, :, :] + (tau[:, None, None] * dt_s) * ovel[None, :, :]     # (S, M, 2)
+        obs_moves = np.broadcast_to(obs_speed[None, :] / (n_samples - 1), (n_samples - 1, len(radii)))
+        if brake_decel_mps2:
+            ro_pos, ro_head, ro_gap = runout_samples(pos, h0, v_now, brake_decel_mps2, k_ro)
+        if committed is not None:
+            take_proposals(committed)
 
     def take_proposals(idx) -> None:
         """Boats idx take their proposed motions: their paths (and run-outs) become the committed ones."""
@@ -247,8 +255,6 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
                 ro_pos[idx], ro_head[idx], ro_gap[idx] = runout_samples(path_pos[idx, -1], path_head[idx, -1], v[idx],
                                                                         brake_decel_mps2, k_ro)
 
-    if committed is not None:
-        take_proposals(committed)
     # boats with nothing near keep their proposals (below), and nobody's check looks at their paths
     # (near_boat is symmetric)
 
@@ -261,36 +267,43 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     def run_out_m(speed: float) -> float:
         return speed * speed / (2.0 * brake_decel_mps2) if brake_decel_mps2 else 0.0
 
-    def sweep(p, heading, step_m, speed):
+    def sweep(px: float, py: float, heading: float, step_m: float, speed: float):
         d = step_m + run_out_m(speed)
-        return (float(p[0]), float(p[1])), (float(p[0] + d * math.cos(heading)), float(p[1] + d * math.sin(heading)))
+        return (px, py), (px + d * math.cos(heading), py + d * math.sin(heading))
 
-    v_still = v_now if brake_decel_mps2 else np.zeros(n)
-    sweeps = [sweep(pos[j], h0[j], 0.0, v_still[j]) for j in range(n)]
+    # (plain floats: the quick acceptance takes a few scalars per pair, where a numpy call costs more)
+    pos_l, h0_l, rad2 = pos.tolist(), h0.tolist(), 2 * rad
+    v_still = v_now.tolist() if brake_decel_mps2 else [0.0] * n
+    sweeps = [sweep(*pos_l[j], h0_l[j], 0.0, v_still[j]) for j in range(n)]
     for j in ([] if committed is None else committed):
-        sweeps[j] = sweep(pos[j], h1[j], abs(v[j]) * dt_s, v[j])
-    obs_sweeps = [((float(c[0]), float(c[1])), (float(c[0] + u[0] * dt_s), float(c[1] + u[1] * dt_s)))
-                  for c, u in zip(centres, ovel)]
+        sweeps[j] = sweep(*pos_l[j], float(h1[j]), abs(float(v[j])) * dt_s, float(v[j]))
+    obs_sweeps = [((cx, cy), (cx + ux * dt_s, cy + uy * dt_s)) for (cx, cy), (ux, uy) in zip(centres.tolist(), ovel.tolist())]
+    obs_rg = [(r, max(g, 0.0)) for r, g in zip(radii.tolist(), growth.tolist())]
     slack = SAMPLE_TOLERANCE_M + RUNOUT_SPACING_M + 0.5 * float(obs_speed.max(initial=0.0)) / (n_samples - 1) + 1e-6
     pending = []     # quickly accepted boats whose sampled paths are not filled in yet
+    near_any = (near_obs.any(axis=1) | near_boat.any(axis=1)).tolist()
 
     for i in order:
+        if not near_any[i]:
+            continue
         jo = np.nonzero(near_obs[i])[0]
         jb = np.nonzero(near_boat[i])[0]
-        if len(jo) == 0 and len(jb) == 0:
-            continue
-        if quick_accept and 0.0 <= v[i] <= vmax[i] and abs(wrap_angle(h1[i] - h0[i])) <= max_turn_rad + 1e-12:
-            mine = sweep(pos[i], h1[i], abs(v[i]) * dt_s, v[i])
+        vi, h1i = float(v[i]), float(h1[i])
+        if quick_accept and 0.0 <= vi <= vmax[i] and abs(wrap_angle1(h1i - h0_l[i])) <= max_turn_rad + 1e-12:
+            mine = sweep(*pos_l[i], h1i, abs(vi) * dt_s, vi)
             worst = math.inf
-            for j in jo:
-                worst = min(worst, _segment_distance(*mine, *obs_sweeps[j]) - radii[j] - max(growth[j], 0.0) - rad)
-            for j in jb:
-                worst = min(worst, _segment_distance(*mine, *sweeps[j]) - 2 * rad)
+            for j in jo.tolist():
+                r, g = obs_rg[j]
+                worst = min(worst, _segment_distance(*mine, *obs_sweeps[j]) - r - g - rad)
+            for j in jb.tolist():
+                worst = min(worst, _segment_distance(*mine, *sweeps[j]) - rad2)
             if worst - slack >= soft:
                 sweeps[i] = mine
                 min_bound[i] = worst - slack
                 pending.append(i)
                 continue
+        if path_pos is None:
+            sample_setup()
         take_proposals(pending)      # the full check below looks at their sampled paths
         pending.clear()
 
@@ -428,7 +441,7 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
             limited[i] = k != 0
             h1[i], v[i] = cand_h[k], cand_v[k]
         path_pos[i], path_head[i], moves[i] = cp[k], ch[k], cm[k]
-        sweeps[i] = sweep(pos[i], h1[i], abs(v[i]) * dt_s, v[i])
+        sweeps[i] = sweep(*pos_l[i], float(h1[i]), abs(float(v[i])) * dt_s, float(v[i]))
         min_bound[i] = bmin[k]
         if brake_decel_mps2:
             ro_pos[i], ro_head[i], ro_gap[i] = runout_samples(cp[k][-1], ch[k][-1], cand_v[k], brake_decel_mps2, k_ro)
