@@ -5,7 +5,11 @@ packet in or out lost with a probability), latency (each packet in and out
 delayed), gps-jump (the reported and navigated position is offset: the
 autopilot believes it, so position control drives the true hull the other
 way), dead-autopilot (silent, motors off), takeover (the operator switches
-the boat to MANUAL or HOLD once, at at_s).
+the boat to MANUAL or HOLD once, at at_s), rc-loss (the safety pilot's RC
+link is lost: Rover's radio failsafe, FS_THR_ENABLE), battery-low (the
+battery monitor reads voltage_v: Rover's battery failsafe once it is below
+BATT_LOW_VOLT for BATT_LOW_TIMER). What the boat does about the last two is
+in sim/vehicle.py.
 """
 from __future__ import annotations
 
@@ -22,6 +26,8 @@ class ActiveFaults:
     latency_s: float = 0.0
     gps_offset_ne: tuple[float, float] = (0.0, 0.0)
     dead: bool = False
+    rc_lost: bool = False
+    battery_v: float | None = None  # None: the healthy pack
 
 
 NO_FAULTS = ActiveFaults()
@@ -71,7 +77,8 @@ class FaultSchedule:
         loss = 0.0
         latency = 0.0
         north = east = 0.0
-        link_down = dead = False
+        link_down = dead = rc_lost = False
+        battery_v = None
         for f in hit:
             k = f.cfg.kind
             if k == "link-drop":
@@ -85,7 +92,11 @@ class FaultSchedule:
                 east += f.cfg.east_m
             elif k == "dead-autopilot":
                 dead = True
-        return ActiveFaults(link_down, loss, latency, (north, east), dead)
+            elif k == "rc-loss":
+                rc_lost = True
+            elif k == "battery-low":
+                battery_v = f.cfg.voltage_v if battery_v is None else min(battery_v, f.cfg.voltage_v)
+        return ActiveFaults(link_down, loss, latency, (north, east), dead, rc_lost, battery_v)
 
     def due_takeovers(self, vessel_id: str, now: float) -> list[str]:
         """Modes the operator switches this boat to now (each takeover fires once per boat)."""

@@ -38,6 +38,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("FS_GCS_TIMEOUT", 5.0, REAL32, lo=0.0, hi=3600.0),
     ParamSpec("FS_TIMEOUT", 1.5, REAL32, lo=0.0, hi=3600.0),  # a failsafe must last this long to act
     ParamSpec("FS_ACTION", 2, INT8, lo=0, hi=6),
+    ParamSpec("FS_THR_ENABLE", 1, INT8, lo=0, hi=2),  # the radio (throttle) failsafe; Rover's default is on
+    ParamSpec("BATT_LOW_VOLT", 0.0, REAL32, lo=0.0, hi=1000.0),  # 0: no voltage failsafe (Rover's default)
+    ParamSpec("BATT_LOW_TIMER", 10, INT8, lo=0, hi=120),  # seconds below BATT_LOW_VOLT before it acts
+    ParamSpec("BATT_FS_LOW_ACT", 0, INT8, lo=0, hi=5),  # 0 none, 1 RTL, 2 HOLD, 3/4 SmartRTL, 5 disarm
     ParamSpec("SYSID_THISMAV", 1, INT16, aliases=("MAV_SYSID",), lo=1, hi=255),
     ParamSpec("SYSID_MYGCS", 255, INT16, aliases=("MAV_GCS_SYSID",), lo=1, hi=255),
     ParamSpec("ARMING_CHECK", 1, INT32),

@@ -1,11 +1,12 @@
-"""One emulated ArduRover boat: modes, arming, GUIDED targets, failsafe, telemetry.
+"""One emulated ArduRover boat: modes, arming, GUIDED targets, failsafes, telemetry.
 
 Pure of I/O: the boat is driven by explicit sim time (``advance(now)``), takes
 decoded MAVLink messages (``receive(msg, now)``) and leaves the messages it
 sends in ``outbox`` (pymavlink message objects; the endpoint encodes, signs
 and sends them). Behaviour follows DESIGN.md ("Commanding an ArduRover boat",
 "What a real ArduRover SITL boat was seen to do") and Rover's own sources
-(GCS_MAVLink_Rover.cpp, mode_guided.cpp, failsafe.cpp) where DESIGN is silent.
+(GCS_MAVLink_Rover.cpp, mode_guided.cpp, failsafe.cpp, radio.cpp, AP_BattMonitor.cpp)
+where DESIGN is silent.
 
 Positions are kept in the fleet's local ENU frame; the EKF origin of a boat is
 where it was when its origin was set, as on a real boat.
@@ -50,6 +51,11 @@ GLOBAL_FRAMES = {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT, mavlink
 LOCAL_FRAMES = {mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED, mavlink.MAV_FRAME_BODY_NED,
                 mavlink.MAV_FRAME_BODY_OFFSET_NED}
 FS_ACTIONS = {0: None, 1: RTL, 2: HOLD, 3: RTL, 4: RTL, 5: HOLD, 6: HOLD}  # SmartRTL -> RTL; terminate -> HOLD
+BATT_FS_DISARM = 5  # BATT_FS_LOW_ACT "Terminate": disarm (Rover without the advanced failsafe)
+# Rover's failsafe.bits (defines.h): the events failsafe_trigger() tracks together
+FAILSAFE_EVENT_THROTTLE, FAILSAFE_EVENT_GCS = 1 << 0, 1 << 1
+BATTERY_HEALTHY_V = 12.6
+BATTERY_CURRENT_A = 1.2  # what SYS_STATUS reports; "used ... mAh" integrates it
 
 # message ids the boat can stream, and the REQUEST_DATA_STREAM groups they belong to (ArduPilot's)
 M = mavlink
@@ -118,9 +124,13 @@ class Boat:
         self.mode = MANUAL
         self.armed = False
         self.ekf_failsafe = False
-        self.gcs_failsafe = False
-        self.gcs_lost_since: float | None = None
+        # Rover::failsafe: the events on now (bits), those that acted (triggered), since when any is on
+        self.fs_bits = 0
+        self.fs_triggered = 0
+        self.fs_start = 0.0
         self.last_gcs_heartbeat: float | None = None
+        self.battery_low_since: float | None = None
+        self.battery_failsafe: str | None = None  # the STATUSTEXT it said; latched, as AP_BattMonitor does
 
         # GUIDED state (mode_guided.cpp): "wp", "heading", "turn_rate" or "loiter"
         self.guided_kind = "loiter"
@@ -190,29 +200,86 @@ class Boat:
             if t - self.att_time > timeout:
                 self.text(M.MAV_SEVERITY_WARNING, f"target not received last {timeout:g}secs, stopping")
                 self._start_loiter()
+        self._radio_failsafe_check(t)
         self._gcs_failsafe_check(t)
+        self._battery_failsafe_check(t)
+
+    @property
+    def gcs_failsafe(self) -> bool:
+        return bool(self.fs_triggered & FAILSAFE_EVENT_GCS)
+
+    @property
+    def radio_failsafe(self) -> bool:
+        return bool(self.fs_triggered & FAILSAFE_EVENT_THROTTLE)
+
+    def _radio_failsafe_check(self, t: float) -> None:
+        """Rover::radio_failsafe_check: with FS_THR_ENABLE, no valid RC frames (the rc-loss fault) is
+        the throttle event, called "Radio"."""
+        if self.params["FS_THR_ENABLE"]:
+            self._failsafe_trigger(FAILSAFE_EVENT_THROTTLE, "Radio", self.faults.rc_lost, t)
 
     def _gcs_failsafe_check(self, t: float) -> None:
-        """Rover::gcs_failsafe_check + failsafe_trigger: only heartbeats from SYSID_MYGCS count, nothing
-        happens before the first one; lost for FS_GCS_TIMEOUT, then FS_TIMEOUT more, and not in RTL or
-        HOLD, it triggers FS_ACTION. When heartbeats return it clears, and the mode stays."""
-        lost = bool(self.params["FS_GCS_ENABLE"]) and self.last_gcs_heartbeat is not None and \
-            t - self.last_gcs_heartbeat >= self.params["FS_GCS_TIMEOUT"]
-        if not lost:
-            self.gcs_lost_since = None
-            if self.gcs_failsafe:
-                self.gcs_failsafe = False
-                self.text(M.MAV_SEVERITY_INFO, "GCS Failsafe Cleared")
+        """Rover::gcs_failsafe_check: only heartbeats from SYSID_MYGCS count, nothing happens before the
+        first one; lost for FS_GCS_TIMEOUT is the GCS event."""
+        if not self.params["FS_GCS_ENABLE"] or self.last_gcs_heartbeat is None:
             return
-        if self.gcs_lost_since is None:
-            self.gcs_lost_since = t
-        if not self.gcs_failsafe and t - self.gcs_lost_since > self.params["FS_TIMEOUT"] \
+        lost = t - self.last_gcs_heartbeat >= self.params["FS_GCS_TIMEOUT"]
+        self._failsafe_trigger(FAILSAFE_EVENT_GCS, "GCS", lost, t)
+
+    def _failsafe_trigger(self, event: int, type_str: str, on: bool, t: float) -> None:
+        """Rover::failsafe_trigger (failsafe.cpp). The events share one timer and one trigger: the
+        first event on starts the timer; FS_TIMEOUT later, if nothing has acted yet and the boat is
+        not in RTL or HOLD, it says "<type> Failsafe" and goes to FS_ACTION's mode; when the last event
+        goes off, "<type> Failsafe Cleared" (named by the event that went off last), and the mode stays."""
+        old = self.fs_bits
+        self.fs_bits = old | event if on else old & ~event
+        if old == 0 and self.fs_bits:
+            self.fs_start = t
+        if self.fs_triggered and not self.fs_bits:
+            self.text(M.MAV_SEVERITY_INFO, f"{type_str} Failsafe Cleared")
+        self.fs_triggered &= self.fs_bits
+        if not self.fs_triggered and self.fs_bits and t - self.fs_start > self.params["FS_TIMEOUT"] \
                 and self.mode not in (HOLD, RTL):
-            self.gcs_failsafe = True
-            self.text(M.MAV_SEVERITY_WARNING, "GCS Failsafe")
-            action = FS_ACTIONS.get(int(self.params["FS_ACTION"]))
-            if action is not None and not self.set_mode(action) and action != HOLD:
-                self.set_mode(HOLD)
+            self.fs_triggered = self.fs_bits
+            self.text(M.MAV_SEVERITY_WARNING, f"{type_str} Failsafe")
+            self._failsafe_action(int(self.params["FS_ACTION"]))
+
+    def _failsafe_action(self, action_param: int) -> None:
+        action = FS_ACTIONS.get(action_param)
+        if action is not None and not self.set_mode(action) and action != HOLD:
+            self.set_mode(HOLD)
+
+    def battery_v(self) -> float:
+        return BATTERY_HEALTHY_V if self.faults.battery_v is None else self.faults.battery_v
+
+    def consumed_mah(self) -> float:
+        return BATTERY_CURRENT_A * 1000.0 * self.t / 3600.0
+
+    def _battery_failsafe_check(self, t: float) -> None:
+        """AP_BattMonitor::check_failsafes (armed only) and Rover::handle_battery_failsafe: below
+        BATT_LOW_VOLT (0: off) for more than BATT_LOW_TIMER (0: never), "Battery 1 is low ..." and
+        BATT_FS_LOW_ACT, whatever the mode. It never clears (until reboot); it is not CRITICAL in the
+        heartbeat (Rover's vehicle_system_status looks at failsafe.triggered and the EKF only)."""
+        if not self.armed or self.battery_failsafe is not None:
+            return
+        volts = self.battery_v()
+        low_v = self.params["BATT_LOW_VOLT"]
+        if not (low_v > 0 and volts < low_v):
+            self.battery_low_since = None
+            return
+        if self.battery_low_since is None:
+            self.battery_low_since = t
+            return
+        timer = self.params["BATT_LOW_TIMER"]
+        if timer <= 0 or t - self.battery_low_since <= timer:
+            return
+        self.battery_failsafe = f"Battery 1 is low {volts:.2f}V used {self.consumed_mah():.0f} mAh"
+        self.text(M.MAV_SEVERITY_WARNING, self.battery_failsafe)
+        action = int(self.params["BATT_FS_LOW_ACT"])
+        if action == BATT_FS_DISARM:
+            self.disarm()
+        else:
+            self._failsafe_action(action)
 
     # ------------------------------------------------------------ navigation
 
@@ -363,7 +430,7 @@ class Boat:
         if t == "HEARTBEAT":
             if msg.get_srcSystem() == int(self.params["SYSID_MYGCS"]):
                 self.last_gcs_heartbeat = now
-                if self.gcs_failsafe:
+                if self.fs_bits & FAILSAFE_EVENT_GCS:
                     self._gcs_failsafe_check(now)
             return
         handler = _HANDLERS.get(t)
@@ -697,7 +764,7 @@ class Boat:
         return b
 
     def system_status(self) -> int:
-        if self.gcs_failsafe or self.ekf_failsafe:
+        if self.fs_triggered or self.ekf_failsafe:  # GCS_MAVLINK_Rover::vehicle_system_status
             return M.MAV_STATE_CRITICAL
         if self.mode == HOLD:
             return M.MAV_STATE_STANDBY
@@ -753,7 +820,8 @@ class Boat:
         health = sensors if self.ekf_origin_xy is not None else \
             sensors & ~(M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_PREARM_CHECK)
         health |= M.MAV_SYS_STATUS_GEOFENCE  # no fence, no breach: ArduPilot reports it healthy
-        return M.MAVLink_sys_status_message(sensors, sensors, health, 150, 12600, 120, 90, 0, 0, 0, 0, 0, 0)
+        return M.MAVLink_sys_status_message(sensors, sensors, health, 150, int(round(self.battery_v() * 1000)),
+                                            int(BATTERY_CURRENT_A * 100), 90, 0, 0, 0, 0, 0, 0)
 
     def _b_system_time(self):
         return M.MAVLink_system_time_message(int(time.time() * 1e6), self.time_boot_ms())
@@ -817,6 +885,7 @@ class Boat:
             "heading_deg": round(math.degrees(self.hull.heading_rad), 2), "speed_mps": round(self.hull.speed_mps, 3),
             "lat_deg": lat * 1e-7, "lon_deg": lon * 1e-7, "gps_fix": self.gps_fix,
             "ekf_origin": self.ekf_origin_xy is not None, "gcs_failsafe": self.gcs_failsafe,
+            "radio_failsafe": self.radio_failsafe, "battery_failsafe": self.battery_failsafe is not None,
             "ekf_failsafe": self.ekf_failsafe, "guided": self.guided_kind if self.mode == GUIDED else None,
             "distance_m": round(self.distance_m, 3), **self.counters,
         }

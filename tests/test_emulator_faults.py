@@ -134,6 +134,33 @@ def test_operator_takeover_from_config_and_at_runtime(emu):
     c.wait("HEARTBEAT", lambda m: m.custom_mode == HOLD, timeout=3)
 
 
+def test_rc_loss_from_config_is_the_radio_failsafe_over_mavlink(emu):
+    """rc-loss scheduled in the config, on one boat, for a while: what a ground station sees of it."""
+    e, base = emu(n=2, faults=(FaultConfig(kind="rc-loss", at_s=3.0, duration_s=4.0, vessels=("b2",)),))
+    c1, c2 = GcsClient(base, target=1), GcsClient(base + 1, target=2)
+    ready(c1)
+    ready(c2)
+    hb = c2.wait("HEARTBEAT", lambda m: m.custom_mode == HOLD, timeout=3)
+    assert e.now >= 4.5 and hb.system_status == M.MAV_STATE_CRITICAL and hb.base_mode & 128
+    assert "Radio Failsafe" in c2.texts()
+    hb = c2.wait("HEARTBEAT", lambda m: m.system_status != M.MAV_STATE_CRITICAL, timeout=3)
+    assert e.now >= 7.0 and hb.custom_mode == HOLD and "Radio Failsafe Cleared" in c2.texts()  # stays in HOLD
+    assert c1.wait("HEARTBEAT").custom_mode == GUIDED  # the other boat never had it
+    assert "Radio Failsafe" not in c1.texts()
+    assert e.schedule.describe()[0] == {"kind": "rc-loss", "start_s": 3.0, "end_s": 7.0, "vessels": ["b2"]}
+
+
+def test_battery_low_at_runtime(emu):
+    e, port = emu(params={"BATT_LOW_VOLT": 10.5, "BATT_LOW_TIMER": 2, "BATT_FS_LOW_ACT": 1})
+    c = GcsClient(port)
+    ready(c)
+    e.inject({"kind": "battery-low", "voltage_v": 10.1})
+    hb = c.wait("HEARTBEAT", lambda m: m.custom_mode == 11, timeout=3)  # RTL
+    assert hb.system_status != M.MAV_STATE_CRITICAL
+    assert any(t.startswith("Battery 1 is low 10.10V used ") for t in c.texts())
+    assert c.wait("SYS_STATUS", timeout=3).voltage_battery == 10100
+
+
 def test_fault_hits_only_the_named_vessel(emu):
     e, base = emu(n=2)
     e.inject({"kind": "dead-autopilot", "vessels": ["b2"], "duration_s": 100})

@@ -316,11 +316,119 @@ def test_gcs_failsafe_holds_and_stays_in_hold_when_heartbeats_return():
     run(b, 5.3)  # FS_GCS_TIMEOUT 5 s + FS_TIMEOUT 1.5 s after the last heartbeat
     assert b.mode == GUIDED and not b.gcs_failsafe
     run(b, 0.4)
-    assert b.mode == HOLD and b.gcs_failsafe and "GCS Failsafe" in texts(b)
+    # Rover's failsafe_trigger names the failsafe after its first caller to see FS_TIMEOUT run out: with
+    # FS_THR_ENABLE (the default) that is read_radio, which runs first and five times as often as
+    # gcs_failsafe_check; the clearance is named by the event that goes off last, ours
+    assert b.mode == HOLD and b.gcs_failsafe and not b.radio_failsafe and texts(b) == ["Radio Failsafe"]
     assert b.system_status() == M.MAV_STATE_CRITICAL
     b.outbox.clear()
     run(b, 3.0, 1.0, g.heartbeat())
-    assert not b.gcs_failsafe and b.mode == HOLD and "GCS Failsafe Cleared" in texts(b)
+    assert not b.gcs_failsafe and b.mode == HOLD and texts(b) == ["GCS Failsafe Cleared"]
+    assert b.system_status() == M.MAV_STATE_STANDBY
+
+
+def test_gcs_failsafe_says_gcs_without_the_radio_failsafe():
+    emu = EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0,
+                         params={"FS_GCS_ENABLE": 1, "FS_THR_ENABLE": 0})
+    b = ready_boat(emu)
+    b.receive(Gcs().heartbeat(), b.t)
+    run(b, 7.0)
+    assert b.mode == HOLD and texts(b) == ["GCS Failsafe"]
+
+
+def test_radio_failsafe_holds_is_critical_and_stays_in_hold_when_cleared():
+    """rc-loss: the throttle event; FS_TIMEOUT (1.5 s) later "Radio Failsafe" and FS_ACTION's HOLD,
+    CRITICAL while it lasts; "Radio Failsafe Cleared" when RC is back, and it stays in HOLD."""
+    b = ready_boat()
+    b.faults = ActiveFaults(rc_lost=True)
+    run(b, 1.4)
+    assert b.mode == GUIDED and not b.radio_failsafe and b.system_status() == M.MAV_STATE_ACTIVE
+    run(b, 0.3)
+    assert b.mode == HOLD and b.radio_failsafe and not b.gcs_failsafe and texts(b) == ["Radio Failsafe"]
+    assert b.system_status() == M.MAV_STATE_CRITICAL and b.status()["radio_failsafe"]
+    b.outbox.clear()
+    run(b, 5.0)
+    assert b.mode == HOLD and b.system_status() == M.MAV_STATE_CRITICAL and texts(b) == []
+    b.faults = ActiveFaults()
+    run(b, 0.2)
+    assert texts(b) == ["Radio Failsafe Cleared"] and not b.radio_failsafe
+    run(b, 5.0)
+    assert b.mode == HOLD and b.system_status() == M.MAV_STATE_STANDBY  # stays: the pilot must take it back
+
+
+def test_radio_failsafe_fs_action_rtl_and_disabled():
+    b = ready_boat(EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0,
+                                  params={"FS_ACTION": 1}))
+    b.faults = ActiveFaults(rc_lost=True)
+    run(b, 2.0)
+    assert b.mode == RTL and b.radio_failsafe
+    b = ready_boat(EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0,
+                                  params={"FS_THR_ENABLE": 0}))
+    b.faults = ActiveFaults(rc_lost=True)
+    run(b, 5.0)
+    assert b.mode == GUIDED and texts(b) == [] and b.system_status() == M.MAV_STATE_ACTIVE
+    b = ready_boat(mode=HOLD)  # already stopped: nothing to do (Rover ignores failsafes in HOLD)
+    b.faults = ActiveFaults(rc_lost=True)
+    run(b, 5.0)
+    assert texts(b) == [] and b.system_status() == M.MAV_STATE_STANDBY
+
+
+def test_radio_loss_during_a_gcs_failsafe_clears_silently_with_ours():
+    """One trigger for both events (failsafe.triggered): RC lost while the GCS failsafe has acted says
+    nothing; our heartbeats back, the GCS event goes off with the radio one still on: no clearance
+    text, not CRITICAL, still in HOLD; asked for GUIDED it gets it, and the radio failsafe acts at once."""
+    emu = EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0, params={"FS_GCS_ENABLE": 1})
+    b = ready_boat(emu)
+    g = Gcs()
+    b.receive(g.heartbeat(), b.t)
+    run(b, 7.0)
+    assert b.gcs_failsafe and b.mode == HOLD
+    b.faults = ActiveFaults(rc_lost=True)
+    run(b, 0.5)
+    b.outbox.clear()
+    run(b, 2.0, 1.0, g.heartbeat())
+    assert texts(b) == [] and b.mode == HOLD and b.system_status() == M.MAV_STATE_STANDBY
+    assert b.set_mode(GUIDED)
+    run(b, 0.1)
+    assert b.mode == HOLD and b.radio_failsafe and texts(b) == ["Radio Failsafe"]
+
+
+def test_battery_failsafe_after_batt_low_timer_latched_not_critical():
+    """battery-low: below BATT_LOW_VOLT for more than BATT_LOW_TIMER, "Battery 1 is low <V>V used <mAh>
+    mAh" and BATT_FS_LOW_ACT (here HOLD); never cleared, never CRITICAL; nothing while disarmed."""
+    emu = EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0,
+                         params={"BATT_LOW_VOLT": 10.5, "BATT_FS_LOW_ACT": 2})
+    b = ready_boat(emu, armed=False, mode=None)
+    b.faults = ActiveFaults(battery_v=10.2)
+    run(b, 15.0)
+    assert texts(b) == [] and b.battery_failsafe is None  # disarmed: the monitor does not act
+    assert b.arm(force=False) and b.set_mode(GUIDED)
+    b.outbox.clear()
+    run(b, 9.9)
+    assert b.mode == GUIDED and texts(b) == []
+    run(b, 0.3)
+    [text] = texts(b)
+    assert text.startswith("Battery 1 is low 10.20V used ") and text.endswith(" mAh") and b.mode == HOLD
+    assert b.system_status() == M.MAV_STATE_STANDBY and b.status()["battery_failsafe"]
+    sys_status = b._msg(M.MAVLINK_MSG_ID_SYS_STATUS)
+    assert sys_status.voltage_battery == 10200
+    b.faults = ActiveFaults()
+    b.set_mode(GUIDED)
+    b.outbox.clear()
+    run(b, 20.0)
+    assert b.mode == GUIDED and texts(b) == [] and b.battery_failsafe is not None  # latched: said once
+
+
+def test_battery_failsafe_default_is_off_and_disarm_action():
+    b = ready_boat()  # BATT_LOW_VOLT 0: Rover's default, no voltage failsafe
+    b.faults = ActiveFaults(battery_v=3.0)
+    run(b, 20.0)
+    assert texts(b) == [] and b.mode == GUIDED
+    b = ready_boat(EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0,
+                                  params={"BATT_LOW_VOLT": 10.5, "BATT_FS_LOW_ACT": 5, "BATT_LOW_TIMER": 2}))
+    b.faults = ActiveFaults(battery_v=10.0)
+    run(b, 2.5)
+    assert not b.armed and b.mode == GUIDED and "Throttle disarmed" in texts(b)
 
 
 def test_gcs_failsafe_does_not_act_in_hold_and_fs_action_rtl():
