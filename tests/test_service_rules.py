@@ -309,3 +309,91 @@ def test_a_boat_held_still_is_told_a_heading_turned_from_its_measured_one(tmp_pa
         assert all(math.hypot(m.vx, m.vy) >= 1e-3 for m in b.received(TARGET) if m.type_mask == 3559)
     steps = [json.loads(line) for line in (out / "run.jsonl").read_text().splitlines()[1:]]
     assert any(s["kind"] == "step" and s["commands"].get("usv1", [""])[0] == "heading" for s in steps)
+
+
+def radio_failsafe_config(tmp_path, base: int):
+    data = yaml.safe_load(open(fleet_yaml(tmp_path, base)))
+    data["mission"] = {"goal": {"x_m": 300.0, "y_m": 0.0}}
+    data["mavlink"]["telemetry_timeout_s"] = 1.5
+    for v, y in zip(data["vessels"], (0.0, 4.0, -4.0)):
+        v["start"] = {"x_m": 0.0, "y_m": y, "heading_deg": 90.0}
+    data["emulator"] = {"faults": [
+        # usv1: its safety pilot's RC link lost for 6 s (FS_TIMEOUT 1.5 s later: "Radio Failsafe", HOLD)
+        {"kind": "rc-loss", "at_s": 12.0, "duration_s": 6.0, "vessels": ["usv1"]},
+        # usv2: the same, but its telemetry link is down when the failsafe acts, so its "Radio Failsafe"
+        # is lost: the service sees HOLD and a CRITICAL heartbeat after a link loss, like a GCS failsafe
+        {"kind": "link-drop", "at_s": 11.0, "duration_s": 4.0, "vessels": ["usv2"]},
+        {"kind": "rc-loss", "at_s": 12.0, "duration_s": 8.0, "vessels": ["usv2"]},
+    ]}
+    p = tmp_path / "radio.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+def guided_requests(tlog) -> list[float]:
+    """Unix times at which the service asked this vessel for GUIDED (its tlog holds what it sent)."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
+    out = []
+    while (m := log.recv_match(type=["COMMAND_LONG", "SET_MODE"])) is not None:
+        if m.get_srcSystem() == 255 and (getattr(m, "command", None) == MAV_CMD_DO_SET_MODE and int(m.param2) == GUIDED
+                                         or getattr(m, "custom_mode", None) == GUIDED):
+            out.append(m._timestamp)
+    return out
+
+
+def test_a_radio_failsafe_is_hands_off_naming_it_and_never_asked_for_guided_again(tmp_path):
+    """The boats' own radio failsafe is not ours to undo: the follower is hands-off for good with a
+    reason that names it (not "another hand"), even when its STATUSTEXT was lost with the link and
+    only a CRITICAL heartbeat in HOLD was seen (usv2: the service waits as for a GCS failsafe, and
+    "Radio Failsafe Cleared" tells it whose failsafe it was); the leader goes on; after the failsafes
+    clear, neither follower is asked for GUIDED, and both are still in HOLD at the end."""
+    base = free_port_block(3)
+    cfg = radio_failsafe_config(tmp_path, base)
+    status = tmp_path / "status.json"
+    emu = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "emulate", "--config", str(cfg), "--speedup", "10",
+                            "--quiet", "--out", str(tmp_path / "emu")], stderr=subprocess.DEVNULL, cwd=REPO)
+    svc = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(cfg), "--speedup", "10",
+                            "--out", str(tmp_path / "run"), "--quiet", "--status-file", str(status)],
+                           stderr=open(tmp_path / "svc.err", "w"), cwd=REPO)
+
+    def st():
+        try:
+            return json.loads(status.read_text())
+        except (OSError, ValueError):
+            return {}
+
+    try:
+        wait_for(lambda: st().get("vessels", {}).get("usv2", {}).get("phase") == "hands-off", 30, "usv2 hands-off")
+        t_clear = time.time()  # both rc-loss faults are over (sim 18 and 20 s) once usv2 is hands-off
+        time.sleep(1.0)  # 10 vessel seconds after the clearance
+        assert svc.poll() is None and st()["vessels"]["usv0"]["phase"] == "active"
+        svc.send_signal(signal.SIGINT)
+        assert svc.wait(20) == 0, (tmp_path / "svc.err").read_text()[-3000:]
+        emu.send_signal(signal.SIGINT)
+        emu.wait(20)
+    finally:
+        for p in (svc, emu):
+            if p.poll() is None:
+                p.kill()
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    events = [e["event"] for e in summary["events"]]
+    for vid in ("usv1", "usv2"):
+        link = summary["links"][vid]
+        assert link["phase"] == "hands-off" and link["hands_off_reason"] == "Radio failsafe put it in HOLD", link
+        assert not any("another hand" in e for e in events if vid in e)
+    assert not any(e["vessel"] == "usv1" and "GCS failsafe" in e["event"] for e in summary["events"] if "vessel" in e)
+    assert any(e.get("vessel") == "usv2" and "GCS failsafe" in e["event"] for e in summary["events"])  # seen as one
+    assert summary["links"]["usv0"]["phase"] == "active"
+    final = {b["id"]: b["final"] for b in json.loads((tmp_path / "emu" / "emulator-summary.json").read_text())["boats"]}
+    assert final["usv1"]["mode"] == final["usv2"]["mode"] == "HOLD" and not final["usv1"]["radio_failsafe"]
+    assert final["usv0"]["mode"] == "HOLD" and final["usv0"]["x_m"] > 20  # driven on, HOLD at the stop
+    for vid in ("usv1", "usv2"):
+        asked = guided_requests(tmp_path / "run" / "tlogs" / f"{vid}.tlog")
+        assert asked and all(t < t_clear - 0.5 for t in asked), (vid, asked, t_clear)  # only at start-up
+    # the leader was steered all along, the hands-off followers not after their failsafe
+    steps = [json.loads(x) for x in (tmp_path / "run" / "run.jsonl").read_text().splitlines()[1:]]
+    steps = [s for s in steps if s["kind"] == "step"]
+    off = [s for s in steps if s["status"]["usv1"] == "hands-off"]
+    assert len(off) > 50 and all("usv1" not in s["commands"] and "usv0" in s["commands"] for s in off[:-1])

@@ -17,11 +17,13 @@ The imperative shell around the pure planner. One thread, one event loop
   commanded, is an obstacle at its last position, and rejoins when fresh;
   only configured sysids are commanded; SIGINT/SIGTERM put every commanded
   vessel in HOLD and exit 0;
-- the boat's own GCS failsafe (our heartbeats lost: HOLD, or FS_ACTION's mode)
-  is told from an operator's hand by what the boat says (STATUSTEXT
-  "GCS Failsafe", or a CRITICAL heartbeat after a link loss): the vessel is an
-  obstacle until "GCS Failsafe Cleared", then asked back into GUIDED; a mode
-  change meanwhile (other than the failsafe's own) is hands-off;
+- the boat's GCS failsafe (our heartbeats lost: HOLD, or FS_ACTION's mode) is
+  ours to recover: told from an operator's hand and from the boat's other
+  failsafes by what it says (see _gcs_failsafe_seen), the vessel is an obstacle
+  until the failsafe clears, then asked back into GUIDED; a mode change
+  meanwhile (other than the failsafe's own) is hands-off;
+- any other failsafe (radio, battery, EKF) means the boat or its safety
+  pilot's link is in trouble: hands-off at once, the reason naming it;
 - Zenoh: publishes the vessels it drives (and, with the leader, the
   formation); peers driven by other processes join the planner's picture,
   obstacles from anyone are avoided until their TTL runs out;
@@ -52,7 +54,8 @@ from usvlink import planner as planner_pkg
 from usvlink.config import ConfigError, FleetConfig, GeoPointConfig, load_fleet
 from usvlink.geo import LocalFrame, compass_to_enu_rad, enu_to_compass_rad
 from usvlink.hull import hull_circumradius
-from usvlink.mavlink.link import FAILSAFE_MODES, GUIDED, HOLD, LOITER, MODE_NAMES, VesselLink
+from usvlink.mavlink.link import (FAILSAFE_MODES, GUIDED, HEARTBEAT_GAP_FOR_GCS_FAILSAFE_S, HOLD, LOITER,
+                                  MODE_NAMES, VesselLink)
 from usvlink.mavlink.wire import read_signing_key
 from usvlink.planner.formation import world_slots
 from usvlink.planner.model import FleetState, Obstacles
@@ -247,8 +250,8 @@ class FleetService:
                 self._check_mode(v, now)
 
     def _check_mode(self, v: Vessel, now: float) -> None:
-        """Hands-off when a vessel we steer leaves the mode we put it in by someone else's hand;
-        a failsafe when the vessel's own GCS failsafe did it (see _failsafe_step)."""
+        """Hands-off when a vessel we steer leaves the mode we put it in by someone else's hand, or
+        reports a failsafe of its own; a failsafe phase when its GCS failsafe did it (_failsafe_step)."""
         if self.phase == "stopping":
             return  # the HOLD we send at shutdown is our own hand
         link = v.link
@@ -256,6 +259,10 @@ class FleetService:
             self._failsafe_step(v, now)
             return
         if v.phase in ("active", "station") and link.heartbeat is not None:
+            own = self._boat_failsafe(v, now)
+            if own is not None:
+                self.hands_off(v, now, own)
+                return
             if link.custom_mode == v.expected_mode:
                 v.leaving_mode = None  # our own mode change is confirmed
                 if link.armed:
@@ -266,29 +273,63 @@ class FleetService:
             if link.custom_mode != v.expected_mode or not link.armed:
                 got = link.mode_name + ("" if link.armed else ", disarmed")
                 was = MODE_NAMES.get(v.expected_mode, v.expected_mode)
-                if link.armed and link.custom_mode in FAILSAFE_MODES and self._failsafe_seen(v):
+                if link.armed and link.custom_mode in FAILSAFE_MODES and self._gcs_failsafe_seen(v, now):
                     v.phase = "failsafe"
                     v.failsafe_mode = link.custom_mode
                     v.resume_phase = "station" if v.expected_mode != GUIDED else "active"
                     v.next_mode_vt = -math.inf
                     self.event(now, f"GCS failsafe: left {was} for {got} by itself; an obstacle until it "
                                     f"clears, then back to {was}", v.id)
+                elif link.critical:
+                    self.hands_off(v, now, f"a failsafe of its own put it in {got} (CRITICAL heartbeat; "
+                                           f"no failsafe STATUSTEXT received)")
                 else:
                     self.hands_off(v, now, f"left {was} by another hand ({got})")
 
-    def _failsafe_seen(self, v: Vessel) -> bool:
-        """Did the vessel's own GCS failsafe act since it last confirmed our mode? Its STATUSTEXT
-        ("GCS Failsafe", or "... Cleared" when the trigger was lost), or a CRITICAL heartbeat after
-        the link was down (the text went with it)."""
+    def _ours_possible(self, v: Vessel, now: float) -> bool:
+        """Could our heartbeats have stopped reaching the vessel since it last confirmed our mode? Its
+        telemetry went stale (a link loss is both ways), or we paused sending them long enough."""
+        return v.lost_contact or \
+            v.link.heartbeat_gap_s(v.confirmed_rx, now) >= HEARTBEAT_GAP_FOR_GCS_FAILSAFE_S
+
+    def _gcs_failsafe_seen(self, v: Vessel, now: float) -> bool:
+        """Did the vessel's GCS failsafe act since it last confirmed our mode? "GCS Failsafe" (or
+        "... Cleared" when the trigger was lost), or a "Radio Failsafe" text or CRITICAL heartbeat
+        while our heartbeats could not reach it: Rover announces its GCS failsafe as "Radio
+        Failsafe" (see usvlink.mavlink.link), and a text may be lost with the link."""
         link = v.link
         texts = [t for t in (link.failsafe_rx, link.failsafe_cleared_rx) if t is not None]
-        return link.gcs_failsafe or any(t >= v.confirmed_rx for t in texts) or (link.critical and v.lost_contact)
+        if link.gcs_failsafe or any(t >= v.confirmed_rx for t in texts):
+            return True
+        triggered = link.critical or any(not r.cleared for r in link.failsafe_reports_since(v.confirmed_rx))
+        return triggered and self._ours_possible(v, now)
+
+    def _boat_failsafe(self, v: Vessel, now: float) -> Optional[str]:
+        """A failsafe of the vessel's own reported since it last confirmed our mode, as a hands-off
+        reason naming it; None if none. Battery and EKF failsafes say so; the radio failsafe by its
+        clearance ("Radio Failsafe Cleared": the RC link was what went last), or by "Radio Failsafe"
+        while our heartbeats were reaching the vessel (then the GCS failsafe cannot have done it)."""
+        link = v.link
+        for r in reversed(link.failsafe_reports_since(v.confirmed_rx)):
+            if r.kind in ("Battery", "EKF") or (r.kind != "GCS" and (r.cleared or not self._ours_possible(v, now))):
+                if not link.armed:
+                    did = "disarmed it"
+                elif link.custom_mode == v.expected_mode:
+                    did = f"left it in {link.mode_name}"
+                else:
+                    did = f"put it in {link.mode_name}"
+                return f"{r.kind} failsafe {did}" + (f": {r.text}" if r.kind == "Battery" else "")
+        return None
 
     def _failsafe_step(self, v: Vessel, now: float) -> None:
         """A vessel in its own failsafe mode: wait until the failsafe clears (our heartbeats reach it
         again), then ask for the mode we had it in, until the heartbeat confirms; any other mode
         change meanwhile is the operator's: hands-off."""
         link = v.link
+        own = self._boat_failsafe(v, now)
+        if own is not None:
+            self.hands_off(v, now, own)
+            return
         target = GUIDED if v.resume_phase == "active" else v.expected_mode
         if link.custom_mode == target and link.armed:
             v.phase = v.resume_phase
@@ -360,6 +401,7 @@ class FleetService:
         if v.phase == "to-guided":
             if link.in_guided and (link.armed or not self.cfg.startup.arm):
                 v.phase = "active"
+                v.confirmed_rx = link.heartbeat_rx  # failsafes before we had it are not ours to judge
                 v.expected_mode = GUIDED
                 v.commanded = True
                 v.was_fresh = True

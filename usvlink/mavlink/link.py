@@ -19,6 +19,7 @@ Positions are converted to the local ENU frame here, once (``usvlink.geo``).
 from __future__ import annotations
 
 import math
+import re
 import struct
 import time
 from dataclasses import dataclass
@@ -49,13 +50,48 @@ TYPE_MASK_POSITION = 3580  # lat, lon only: drive there at WP_SPEED, then hold; 
 TYPE_MASK_HEADING = 2559   # yaw only: turn to that heading at speed 0; times out after GUID_TIMEOUT
 FORCE_ARM_MAGIC = 21196
 
-# Rover::failsafe_trigger (failsafe.cpp): "<type> Failsafe" (WARNING) before its mode change,
-# "<type> Failsafe Cleared" (INFO) when the cause is gone; the GCS failsafe's type is "GCS"
-GCS_FAILSAFE_TEXT = "GCS Failsafe"
-GCS_FAILSAFE_CLEARED_TEXT = "GCS Failsafe Cleared"
+# What ArduRover says about its failsafes (STATUSTEXT):
+# - Rover::failsafe_trigger (failsafe.cpp) runs the radio (RC, FS_THR_ENABLE: type "Radio") and GCS
+#   (our heartbeats, FS_GCS_ENABLE: "GCS") events together, with one timer and one trigger: "<type>
+#   Failsafe" (WARNING) before FS_ACTION's mode change, "<type> Failsafe Cleared" (INFO) when the last
+#   event goes off. <type> is whoever called it at that moment, not the cause: read_radio calls it
+#   first and five times as often, so with FS_THR_ENABLE on (the default) a GCS failsafe is announced
+#   "Radio Failsafe". Only a clearance names a cause: the event that went off last.
+# - ekf_check.cpp: "EKF failsafe" (HOLD by FS_EKF_ACTION), "EKF failsafe cleared".
+# - AP_BattMonitor::check_failsafes: "Battery <n> is low|critical <V>V used <mAh> mAh" (WARNING) and
+#   BATT_FS_LOW_ACT / BATT_FS_CRT_ACT (RTL, HOLD, SmartRTL or disarm); never cleared.
+TRIGGER_FAILSAFE_TEXT = re.compile(r"^(\w+) Failsafe( Cleared)?$")
+EKF_FAILSAFE_TEXT = re.compile(r"^EKF failsafe( cleared)?$")
+BATTERY_FAILSAFE_TEXT = re.compile(r"^Battery \d+ is (low|critical) ")
+# our heartbeats paused this long (vessel seconds) could have tripped a GCS failsafe: Rover's
+# FS_GCS_TIMEOUT can be as short as 2 s (older firmware: a fixed 2 s, then FS_TIMEOUT)
+HEARTBEAT_GAP_FOR_GCS_FAILSAFE_S = 2.0
 
 MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 MAV_RESULT_IN_PROGRESS = getattr(mavlink, "MAV_RESULT_IN_PROGRESS", 5)
+
+
+@dataclass(frozen=True)
+class FailsafeReport:
+    """One failsafe STATUSTEXT of the vessel's (see parse_failsafe_text)."""
+
+    kind: str      # "Radio", "GCS" (failsafe_trigger's type), "EKF", "Battery"
+    cleared: bool  # "... Cleared"
+    text: str
+    rx: float      # monotonic
+
+
+def parse_failsafe_text(text: str) -> Optional[tuple[str, bool]]:
+    """(kind, cleared) of an ArduRover failsafe STATUSTEXT, or None for any other text."""
+    m = TRIGGER_FAILSAFE_TEXT.match(text)
+    if m:
+        return m.group(1), m.group(2) is not None
+    m = EKF_FAILSAFE_TEXT.match(text)
+    if m:
+        return "EKF", m.group(1) is not None
+    if BATTERY_FAILSAFE_TEXT.match(text):
+        return "Battery", False
+    return None
 
 
 @dataclass
@@ -137,12 +173,15 @@ class VesselLink:
         self.telemetry: Optional[Telemetry] = None
         self.yaw_rad: Optional[float] = None  # ENU, from ATTITUDE
         self.statustexts: list[str] = []
-        # the GCS failsafe as the vessel reports it: its STATUSTEXTs, and HEARTBEAT.system_status
-        # (ArduRover says MAV_STATE_CRITICAL while any failsafe has triggered)
-        self.gcs_failsafe = False
+        # the vessel's failsafes as it reports them: its STATUSTEXTs, and HEARTBEAT.system_status
+        # (ArduRover says MAV_STATE_CRITICAL while the radio/GCS failsafe has acted, or the EKF's)
+        self.failsafe_reports: list[FailsafeReport] = []  # the newest 20
+        self.gcs_failsafe = False  # "GCS Failsafe" said and not cleared
         self.failsafe_rx: Optional[float] = None  # monotonic: the newest "GCS Failsafe"
         self.failsafe_cleared_rx: Optional[float] = None  # monotonic: the newest "GCS Failsafe Cleared"
         self.critical = False
+        self._heartbeat_sent_vt: Optional[float] = None  # our newest heartbeat, in vessel seconds
+        self._heartbeat_gaps: list[tuple[float, float]] = []  # (monotonic end, vessel s) of long pauses
         self._clock_ref: Optional[tuple[float, float]] = None  # (vehicle s, monotonic) of the newest time_boot_ms
         self._next_heartbeat_vt: Optional[float] = None
         self.pending: list[PendingCommand] = []
@@ -277,12 +316,34 @@ class VesselLink:
             text = text.rstrip("\x00")
             self.statustexts.append(text)
             del self.statustexts[:-20]
-            if text == GCS_FAILSAFE_TEXT:
-                self.gcs_failsafe = True
-                self.failsafe_rx = now
-            elif text == GCS_FAILSAFE_CLEARED_TEXT:
-                self.gcs_failsafe = False
+            parsed = parse_failsafe_text(text)
+            if parsed is not None:
+                self._failsafe_text(*parsed, text, now)
+
+    def _failsafe_text(self, kind: str, cleared: bool, text: str, now: float) -> None:
+        self.failsafe_reports.append(FailsafeReport(kind, cleared, text, now))
+        del self.failsafe_reports[:-20]
+        if kind in ("EKF", "Battery"):
+            return
+        if cleared:  # failsafe_trigger's events went off together
+            self.gcs_failsafe = False
+            if kind == "GCS":
                 self.failsafe_cleared_rx = now
+        elif kind == "GCS":
+            self.gcs_failsafe = True
+            self.failsafe_rx = now
+
+    def failsafe_reports_since(self, since: float) -> list[FailsafeReport]:
+        return [r for r in self.failsafe_reports if r.rx >= since]
+
+    def heartbeat_gap_s(self, since: float, now: float) -> float:
+        """The longest pause in our heartbeats to the vessel (vessel seconds) that ended at or after
+        ``since`` (monotonic), the one still open at ``now`` included: did the vessel go without them
+        long enough for its GCS failsafe? (A pause of the service, or a send that failed.)"""
+        gaps = [g for end, g in self._heartbeat_gaps if end >= since]
+        if self._heartbeat_sent_vt is not None:
+            gaps.append(self.vehicle_time_s(now) - self._heartbeat_sent_vt)
+        return max(gaps, default=0.0)
 
     def relocalise(self, frame: LocalFrame) -> None:
         """Set the local frame (e.g. from the leader's first fix) and convert the newest fix."""
@@ -303,6 +364,11 @@ class VesselLink:
         if nxt is None or vt >= nxt or nxt - vt > 2 * period:  # > 2 periods ahead: the vessel rebooted
             self.send_heartbeat()
             self._next_heartbeat_vt = vt + period
+            last = self._heartbeat_sent_vt
+            if last is not None and vt - last >= HEARTBEAT_GAP_FOR_GCS_FAILSAFE_S:
+                self._heartbeat_gaps.append((now, vt - last))
+                del self._heartbeat_gaps[:-10]
+            self._heartbeat_sent_vt = vt
         for p in self.pending:
             if not p.done and now >= p.deadline:
                 if p.retries_left > 0:
