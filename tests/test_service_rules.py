@@ -315,15 +315,18 @@ def radio_failsafe_config(tmp_path, base: int):
     data = yaml.safe_load(open(fleet_yaml(tmp_path, base)))
     data["mission"] = {"goal": {"x_m": 300.0, "y_m": 0.0}}
     data["mavlink"]["telemetry_timeout_s"] = 1.5
-    for v, y in zip(data["vessels"], (0.0, 4.0, -4.0)):
+    data["vessels"].append({"id": "usv3", "link": f"udpout:127.0.0.1:{base + 3}", "sysid": 4})
+    for v, y in zip(data["vessels"], (0.0, 4.0, -4.0, 8.0)):
         v["start"] = {"x_m": 0.0, "y_m": y, "heading_deg": 90.0}
-    data["emulator"] = {"faults": [
+    data["emulator"] = {"params": {"BATT_LOW_VOLT": 10.5, "BATT_LOW_TIMER": 2, "BATT_FS_LOW_ACT": 2}, "faults": [
         # usv1: its safety pilot's RC link lost for 6 s (FS_TIMEOUT 1.5 s later: "Radio Failsafe", HOLD)
         {"kind": "rc-loss", "at_s": 12.0, "duration_s": 6.0, "vessels": ["usv1"]},
         # usv2: the same, but its telemetry link is down when the failsafe acts, so its "Radio Failsafe"
         # is lost: the service sees HOLD and a CRITICAL heartbeat after a link loss, like a GCS failsafe
         {"kind": "link-drop", "at_s": 11.0, "duration_s": 4.0, "vessels": ["usv2"]},
         {"kind": "rc-loss", "at_s": 12.0, "duration_s": 8.0, "vessels": ["usv2"]},
+        # usv3: its battery reads 10.1 V (BATT_LOW_VOLT 10.5): 2 s later the battery failsafe, HOLD
+        {"kind": "battery-low", "at_s": 12.0, "voltage_v": 10.1, "vessels": ["usv3"]},
     ]}
     p = tmp_path / "radio.yaml"
     p.write_text(yaml.safe_dump(data))
@@ -348,8 +351,9 @@ def test_a_radio_failsafe_is_hands_off_naming_it_and_never_asked_for_guided_agai
     reason that names it (not "another hand"), even when its STATUSTEXT was lost with the link and
     only a CRITICAL heartbeat in HOLD was seen (usv2: the service waits as for a GCS failsafe, and
     "Radio Failsafe Cleared" tells it whose failsafe it was); the leader goes on; after the failsafes
-    clear, neither follower is asked for GUIDED, and both are still in HOLD at the end."""
-    base = free_port_block(3)
+    clear, neither follower is asked for GUIDED, and both are still in HOLD at the end. A battery
+    failsafe (usv3) is hands-off too, its reason quoting the boat's own words."""
+    base = free_port_block(4)
     cfg = radio_failsafe_config(tmp_path, base)
     status = tmp_path / "status.json"
     emu = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "emulate", "--config", str(cfg), "--speedup", "10",
@@ -386,10 +390,13 @@ def test_a_radio_failsafe_is_hands_off_naming_it_and_never_asked_for_guided_agai
     assert not any(e["vessel"] == "usv1" and "GCS failsafe" in e["event"] for e in summary["events"] if "vessel" in e)
     assert any(e.get("vessel") == "usv2" and "GCS failsafe" in e["event"] for e in summary["events"])  # seen as one
     assert summary["links"]["usv0"]["phase"] == "active"
+    reason = summary["links"]["usv3"]["hands_off_reason"]
+    assert reason.startswith("Battery failsafe put it in HOLD: Battery 1 is low 10.10V used "), reason
     final = {b["id"]: b["final"] for b in json.loads((tmp_path / "emu" / "emulator-summary.json").read_text())["boats"]}
-    assert final["usv1"]["mode"] == final["usv2"]["mode"] == "HOLD" and not final["usv1"]["radio_failsafe"]
+    assert final["usv1"]["mode"] == final["usv2"]["mode"] == final["usv3"]["mode"] == "HOLD"
+    assert not final["usv1"]["radio_failsafe"] and final["usv3"]["battery_failsafe"]
     assert final["usv0"]["mode"] == "HOLD" and final["usv0"]["x_m"] > 20  # driven on, HOLD at the stop
-    for vid in ("usv1", "usv2"):
+    for vid in ("usv1", "usv2", "usv3"):
         asked = guided_requests(tmp_path / "run" / "tlogs" / f"{vid}.tlog")
         assert asked and all(t < t_clear - 0.5 for t in asked), (vid, asked, t_clear)  # only at start-up
     # the leader was steered all along, the hands-off followers not after their failsafe
@@ -397,3 +404,20 @@ def test_a_radio_failsafe_is_hands_off_naming_it_and_never_asked_for_guided_agai
     steps = [s for s in steps if s["kind"] == "step"]
     off = [s for s in steps if s["status"]["usv1"] == "hands-off"]
     assert len(off) > 50 and all("usv1" not in s["commands"] and "usv0" in s["commands"] for s in off[:-1])
+
+
+def test_failsafe_texts_are_parsed_into_kind_and_clearance():
+    """ArduRover's failsafe STATUSTEXTs (failsafe.cpp, ekf_check.cpp, AP_BattMonitor.cpp); nothing else."""
+    from usvlink.mavlink.link import parse_failsafe_text
+
+    assert parse_failsafe_text("Radio Failsafe") == ("Radio", False)
+    assert parse_failsafe_text("Radio Failsafe Cleared") == ("Radio", True)
+    assert parse_failsafe_text("GCS Failsafe") == ("GCS", False)
+    assert parse_failsafe_text("GCS Failsafe Cleared") == ("GCS", True)
+    assert parse_failsafe_text("EKF failsafe") == ("EKF", False)
+    assert parse_failsafe_text("EKF failsafe cleared") == ("EKF", True)
+    assert parse_failsafe_text("Battery 1 is low 10.20V used 1234 mAh") == ("Battery", False)
+    assert parse_failsafe_text("Battery 2 is critical 9.80V used 2000 mAh") == ("Battery", False)
+    for other in ("Failsafe - Continuing Auto Mode", "EKF variance", "Arm: EKF not ready", "Radio Failsafe!",
+                  "target not received last 3secs, stopping", ""):
+        assert parse_failsafe_text(other) is None, other
