@@ -60,7 +60,7 @@ class TinyBoat:
 
 class ScriptedBoat:
     """A TinyBoat that behaves like a (very simple) ArduRover in real time, in a thread of the test:
-    1 Hz heartbeat, GLOBAL_POSITION_INT + ATTITUDE at 10 Hz, acks every COMMAND_LONG, takes
+    1 Hz heartbeat, GLOBAL_POSITION_INT + ATTITUDE at 10 Hz (or as asked), acks every COMMAND_LONG, takes
     DO_SET_MODE, refuses the first ``refuse_arms`` normal arms (STATUSTEXT, like an EKF that is not
     ready), integrates velocity targets in GUIDED. Records every message it receives with a time.
     ``silent`` stops all its output (a dead link); ``garbage`` adds a junk datagram to each burst."""
@@ -77,6 +77,8 @@ class ScriptedBoat:
         self.silent = False
         self.target = None  # a position target (local x, y) being driven to
         self.garbage = False
+        self.telemetry_period_s = 0.1  # GLOBAL_POSITION_INT + ATTITUDE (SET_MESSAGE_INTERVAL sets it)
+        self.lose_interval_requests = 0  # the first N SET_MESSAGE_INTERVALs never arrive
         self.intruder = None  # a MAVLink encoder of another system id, sent from the same socket
         self.log: list[tuple[float, object]] = []
         self.t0 = time.monotonic()
@@ -146,7 +148,7 @@ class ScriptedBoat:
                 self.y += self.vy * dt
             tbm = int((now - self.t0) * 1000)
             if now >= next_tel:
-                next_tel += 0.1
+                next_tel += self.telemetry_period_s
                 fixed = now - self.t0 >= self.fix_after_s
                 lat, lon = HOME.to_global(self.x, self.y) if fixed else (0, 0)
                 self._send(b.mav.global_position_int_encode(tbm, int(round(lat)), int(round(lon)), 0, 0,
@@ -181,6 +183,12 @@ class ScriptedBoat:
                 self.mode = int(m.param2)
                 if self.mode != 15:
                     self.vx = self.vy = 0.0
+            elif m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                if self.lose_interval_requests > 0:  # lost on the way: no change, no ack
+                    self.lose_interval_requests -= 1
+                    return
+                if int(m.param1) == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT and m.param2 > 0:
+                    self.telemetry_period_s = m.param2 / 1e6
             self._send(b.mav.command_ack_encode(m.command, result))
         elif t == "SET_POSITION_TARGET_GLOBAL_INT" and m.target_system == self.sysid and self.mode == 15:
             if m.type_mask == 3559:

@@ -158,8 +158,16 @@ def test_guided_targets_and_message_intervals(boat_and_link):
     link.send_position(10.0, 20.0)
     link.send_heading(math.radians(-30.0))  # ENU: 30 deg south of east, compass 120 deg
     msgs = boat.recv_all(0.1)
+    # the message intervals one at a time: COMMAND_ACK names only the command
     intervals = [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 511]
-    assert sorted(m.param1 for m in intervals) == [30, 33] and all(m.param2 == 100_000 for m in intervals)
+    assert [(m.param1, m.param2) for m in intervals] == [(33, 100_000)] and link.telemetry_request_pending()
+    boat.send(boat.mav.command_ack_encode(511, mavlink.MAV_RESULT_ACCEPTED))
+    pump(link, 0.05)
+    second = [m for m in boat.recv_all(0.1) if m.get_type() == "COMMAND_LONG" and m.command == 511]
+    assert [(m.param1, m.param2) for m in second] == [(30, 100_000)]
+    boat.send(boat.mav.command_ack_encode(511, mavlink.MAV_RESULT_ACCEPTED))
+    pump(link, 0.05)
+    assert not link.telemetry_request_pending()
     targets = [m for m in msgs if m.get_type() == "SET_POSITION_TARGET_GLOBAL_INT"]
     vel, pos, hdg = targets
     # heading only (velocity, position, acceleration and yaw rate ignored): a turn on the spot

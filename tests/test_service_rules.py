@@ -421,3 +421,35 @@ def test_failsafe_texts_are_parsed_into_kind_and_clearance():
     for other in ("Failsafe - Continuing Auto Mode", "EKF variance", "Arm: EKF not ready", "Radio Failsafe!",
                   "target not received last 3secs, stopping", ""):
         assert parse_failsafe_text(other) is None, other
+
+
+def test_telemetry_rates_are_asked_for_again_when_positions_come_slowly(tmp_path):
+    """A follower streaming at 1 Hz (its autopilot's default) whose first SET_MESSAGE_INTERVAL and all
+    its retries are lost: the service sees positions come at ~1 Hz, asks again, and gets 10 Hz."""
+    base = free_port_block(2)
+    data = yaml.safe_load(open(fleet_yaml(tmp_path, base)))
+    data["vessels"] = data["vessels"][:2]
+    cfg = tmp_path / "slow.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    out = tmp_path / "run"
+    svc = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(cfg), "--out", str(out),
+                            "--quiet"], stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL, cwd=REPO)
+    slow = ScriptedBoat(base + 1, 2, 0, 4, refuse_arms=0)
+    slow.telemetry_period_s = 1.0
+    slow.lose_interval_requests = 8  # GLOBAL_POSITION_INT and ATTITUDE, each sent 1 + 3 retries
+    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0).start(), slow.start()]
+    try:
+        wait_for(lambda: slow.telemetry_period_s == 0.1, 20, "the follower's stream at 10 Hz")
+        svc.send_signal(signal.SIGTERM)
+        assert svc.wait(10) == 0
+    finally:
+        svc.kill()
+        for b in boats:
+            b.stop()
+    asked = [m for m in slow.received("COMMAND_LONG") if m.command == 511 and int(m.param1) == 33]
+    assert len(asked) >= 5 and all(m.param2 == 100_000 for m in asked)
+    lead = [m for m in boats[0].received("COMMAND_LONG") if m.command == 511]
+    assert len(lead) == 2  # the leader's were answered: asked once
+    steps = [json.loads(line) for line in (out / "run.jsonl").read_text().splitlines()[1:]]
+    events = [e for s in steps for e in s.get("events", [])]
+    assert any(e.get("vessel") == "usv1" and "telemetry rates asked for again" in e["event"] for e in events)

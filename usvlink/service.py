@@ -68,6 +68,7 @@ STATION_RESEND_S = 1.0    # vessel seconds between station-keeping position targ
 # a position target is driven to in a straight line (no avoidance): only this close to the station;
 # farther away the planner keeps steering the vessel there (LOIT_RADIUS 2 m plus a metre)
 STATION_NEAR_M = 3.0
+STREAM_CHECK_S = 5.0      # vessel seconds between checks that positions come at the rate asked for
 MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: it is told a heading instead
 STOP_DEADLINE_S = 1.2     # wall seconds to wait for HOLD acknowledgements at shutdown
 PROGRESS_EVERY_S = 1.0    # wall seconds between progress lines
@@ -106,6 +107,7 @@ class Vessel:
     next_arm_vt: float = -math.inf
     next_mode_vt: float = -math.inf
     intervals_requested: bool = False
+    stream_check: Optional[tuple[float, int, float]] = None  # (vessel s, position reports, monotonic) of the last check
     was_row: bool = False
     was_fresh: bool = False
     last_xy: Optional[tuple[float, float]] = None
@@ -410,6 +412,27 @@ class FleetService:
                 link.set_mode(GUIDED, now)
                 v.commanded = True  # from here on it gets HOLD at shutdown
                 v.next_mode_vt = vt + MODE_RETRY_S
+
+    def _watch_stream(self, v: Vessel, now: float) -> None:
+        """Ask again for the control-rate telemetry of a vessel whose positions come slower than half of
+        it: the request (and its retries) was lost, or the autopilot rebooted, which forgets message
+        intervals; the planner would otherwise steer on second-old positions for good."""
+        link = v.link
+        vt = link.vehicle_time_s(now)
+        n = link.counters.position_reports
+        if v.stream_check is None or vt < v.stream_check[0]:  # the first look, or its clock started again
+            v.stream_check = (vt, n, now)
+            return
+        vt0, n0, t0 = v.stream_check
+        if vt - vt0 < STREAM_CHECK_S:
+            return
+        v.stream_check = (vt, n, now)
+        rate_hz = (n - n0) / (vt - vt0)
+        heard = link.heartbeat_rx is not None and link.heartbeat_rx >= t0  # a silent link is the freshness rules' matter
+        if heard and rate_hz < 0.5 * self.cfg.control_rate_hz and not link.telemetry_request_pending():
+            link.request_telemetry(self.cfg.control_rate_hz, now)
+            self.event(now, f"positions at {rate_hz:.1f} Hz, not {self.cfg.control_rate_hz:g}: "
+                            f"telemetry rates asked for again", v.id)
 
     def _missing(self, v: Vessel) -> str:
         link = v.link
@@ -880,6 +903,8 @@ class FleetService:
                 if now >= v.next_poll:  # heartbeat, retries: only when due (cheap loop turns)
                     v.link.poll(now)
                     v.next_poll = min(v.link.next_deadline(now), now + 0.05)
+                    if v.intervals_requested:
+                        self._watch_stream(v, now)
                 if not ready or v.phase in ("waiting", "arming", "to-guided"):
                     self._startup_step(v, now)
             if not ready:

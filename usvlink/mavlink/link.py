@@ -138,6 +138,7 @@ class LinkCounters:
     foreign_messages: int = 0  # other sysids or components: ignored
     tx_messages: int = 0
     heartbeats_sent: int = 0
+    position_reports: int = 0  # GLOBAL_POSITION_INT accepted
     velocity_targets: int = 0
     heading_targets: int = 0
     position_targets: int = 0
@@ -185,6 +186,7 @@ class VesselLink:
         self._clock_ref: Optional[tuple[float, float]] = None  # (vehicle s, monotonic) of the newest time_boot_ms
         self._next_heartbeat_vt: Optional[float] = None
         self.pending: list[PendingCommand] = []
+        self._interval_requests: list[tuple[int, float]] = []  # (message id, interval us) not sent yet
         self.listeners: list[Callable[[object, float], None]] = []  # called with every accepted message
         if signing_key is not None:
             self.setup_signing(signing_key)
@@ -287,6 +289,7 @@ class VesselLink:
             ve, vn = ned_to_enu(m.vx / 100.0, m.vy / 100.0)
             course = None if m.hdg == 65535 else hdg_cdeg_to_enu_rad(m.hdg)
             self.telemetry = Telemetry(m.time_boot_ms, m.lat, m.lon, x, y, ve, vn, course, now)
+            self.counters.position_reports += 1
         elif t == "ATTITUDE":
             self._set_clock(m.time_boot_ms, now)
             self.yaw_rad = compass_to_enu_rad(m.yaw)
@@ -311,6 +314,7 @@ class VesselLink:
                     p.result = "accepted" if m.result == MAV_RESULT_ACCEPTED else "rejected"
                     break
             self.pending = [p for p in self.pending if not p.done]
+            self._next_interval_request(now)
         elif t == "STATUSTEXT":
             text = m.text if isinstance(m.text, str) else m.text.decode("utf-8", "replace")
             text = text.rstrip("\x00")
@@ -379,6 +383,7 @@ class VesselLink:
                 else:
                     p.result = "timeout"
         self.pending = [p for p in self.pending if not p.done]
+        self._next_interval_request(now)
         if self._tlog is not None and now - self._tlog_flushed > 1.0:
             self._tlog.flush()
             self._tlog_flushed = now
@@ -436,14 +441,26 @@ class VesselLink:
         return self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, FORCE_ARM_MAGIC if force else 0,
                                  now=now)
 
-    def request_telemetry(self, rate_hz: float, now: float | None = None) -> list[PendingCommand]:
-        """GLOBAL_POSITION_INT and ATTITUDE at rate_hz (vessel seconds), MAV_CMD_SET_MESSAGE_INTERVAL."""
+    def request_telemetry(self, rate_hz: float, now: float | None = None) -> None:
+        """GLOBAL_POSITION_INT and ATTITUDE at rate_hz (vessel seconds), MAV_CMD_SET_MESSAGE_INTERVAL,
+        one after the other: COMMAND_ACK names only the command, so two in flight could not be told
+        apart (and a second request would supersede the first, which would then never be retried)."""
         interval_us = 1e6 / rate_hz
-        out = []
-        for msg_id in (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE):
-            # one pending per message id: COMMAND_ACK names only the command, so send them one by one
-            out.append(self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us, now=now))
-        return out
+        self._interval_requests = [(msg_id, interval_us) for msg_id in
+                                   (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mavlink.MAVLINK_MSG_ID_ATTITUDE)]
+        self._next_interval_request(now)
+
+    def _interval_in_flight(self) -> bool:
+        return any(p.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL and not p.done for p in self.pending)
+
+    def _next_interval_request(self, now: float | None) -> None:
+        if self._interval_requests and not self._interval_in_flight():
+            msg_id, interval_us = self._interval_requests.pop(0)
+            self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us, now=now)
+
+    def telemetry_request_pending(self) -> bool:
+        """Is a telemetry-rate request still queued or waiting for its acknowledgement?"""
+        return bool(self._interval_requests) or self._interval_in_flight()
 
     def _time_boot_ms(self, now: float) -> int:
         return int(self.vehicle_time_s(now) * 1000) & 0xFFFFFFFF
