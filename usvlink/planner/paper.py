@@ -23,7 +23,7 @@ TWO_PI = 2.0 * math.pi
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     """Wrap angles into (-pi, pi] (vectorised; geo.wrap_pi is the scalar one)."""
     w = np.mod(np.asarray(a, float) + math.pi, TWO_PI) - math.pi
-    if np.ndim(w) == 0:
+    if w.ndim == 0:
         return np.float64(math.pi) if w == -math.pi else w
     w[w == -math.pi] = math.pi
     return w

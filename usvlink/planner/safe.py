@@ -19,14 +19,14 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from usvlink.hull import hull_circumradius, planar_norm, rect_circle_clearance, rect_rect_clearance
+from usvlink.hull import hull_circumradius, planar_norm, planar_stack, rect_circle_clearance, rect_rect_clearance
 # Eq 4's law for pairs with a given rho (forces.py); the safe planner gives it the hull gap minus the margin
 from usvlink.planner.forces import _pair_forces, attraction, capped_attraction
 from usvlink.planner.formation import world_slots
 from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult, in_slot_flags
 from usvlink.planner.neighbours import pairs_within
 from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
-from usvlink.planner.safety import SAMPLE_TOLERANCE_M, filter_motions
+from usvlink.planner.safety import SAMPLE_TOLERANCE_M, motion_filter
 from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, grid_path, line_of_sight,
                                    lookahead_point, path_to_go, push_out, stall_kind, update_progress)
 
@@ -208,7 +208,7 @@ def _vortex(diff: np.ndarray, force: np.ndarray, to_target: np.ndarray, heading_
     d = planar_norm(diff)
     u = np.divide(diff, d[..., None], out=np.zeros_like(diff), where=d[..., None] > 0)
     behind = np.maximum(0.0, -np.einsum("...i,...i->...", u, to_target))     # attractor beyond the obstacle
-    t = np.stack([-u[..., 1], u[..., 0]], axis=-1)                            # CCW tangent
+    t = planar_stack(-u[..., 1], u[..., 0])                                   # CCW tangent
     side = np.einsum("...i,...i->...", t, to_target + SIDE_HEADING_WEIGHT * heading_u)
     sign = np.where(side >= 0, 1.0, -1.0)
     mag = planar_norm(force) * behind * VORTEX_GAIN
@@ -246,7 +246,7 @@ def _with_gap_fillers(caps: Capsules, min_gap_m: float, grid_min_pairs: int) -> 
 def _with_boats(caps: Capsules, positions: np.ndarray, skip: int, radius_m: float) -> Capsules:
     """The capsules and every boat's circle but boat ``skip``'s."""
     others = np.delete(positions, skip, axis=0)
-    return Capsules(np.vstack([caps.a, others]), np.vstack([caps.b, others]),
+    return Capsules(np.concatenate([caps.a, others]), np.concatenate([caps.b, others]),
                     np.concatenate([caps.r, np.full(len(others), radius_m)]))
 
 
@@ -277,18 +277,21 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
     tang = np.zeros((n, 2))
     repelled = np.zeros(n, bool)
     L, W = params.boat_length_m, params.boat_width_m
-    to_t = targets - pos
-    dt_norm = np.linalg.norm(to_t, axis=1, keepdims=True)
-    to_t = np.divide(to_t, dt_norm, out=np.zeros_like(to_t), where=dt_norm > 0)
-    hu = np.stack([np.cos(heads), np.sin(heads)], axis=-1)
     reach_extra = st.margin_m + st.influence_m + st.hull_radius_m
+    units = []    # the unit vectors to each target and along each heading (for the vortex), once some pair is near
 
     def accumulate(qi, diff, rho, obstacle: np.ndarray | None, influence: float):
+        if not units:
+            to_t = targets - pos
+            dt_norm = np.linalg.norm(to_t, axis=1, keepdims=True)
+            units.extend((np.divide(to_t, dt_norm, out=np.zeros_like(to_t), where=dt_norm > 0),
+                          planar_stack(np.cos(heads), np.sin(heads))))
+        to_t, hu = units
         near = rho <= influence
         rho = _soft_rho(rho, st)
         d = planar_norm(diff)
         fx, fy = _pair_forces(diff[:, 0], diff[:, 1], d, rho, params.k_rep, influence)   # Eq 4
-        f = np.where(near[:, None], np.stack([fx, fy], axis=-1), 0.0)
+        f = np.where(near[:, None], planar_stack(fx, fy), 0.0)
         v = _vortex(diff, f, to_t[qi], hu[qi])
         for k in range(2):
             force[:, k] += np.bincount(qi, weights=f[:, k] + v[:, k], minlength=n)
@@ -297,9 +300,8 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
             repelled[:] |= np.bincount(qi, weights=near & obstacle, minlength=n) > 0
 
     if len(caps) and n:
-        mid = 0.5 * (caps.a + caps.b)
-        half = 0.5 * planar_norm(caps.b - caps.a)
-        reach = reach_extra + float((caps.r + half).max())
+        mid, half = caps.mid, caps.half
+        reach = reach_extra + caps.reach
         qi, cj = _pairs(n, len(caps), pos, mid, reach, params.grid_min_pairs)
         if len(qi):
             # a lower bound of the gap from the capsule's middle: pairs out of range by it need no exact gap
@@ -413,7 +415,7 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
     """
     if len(pos) == 0 or len(room.reach) == 0:
         return speeds
-    u = np.stack([np.cos(heads), np.sin(heads)], axis=-1)
+    u = planar_stack(np.cos(heads), np.sin(heads))
     h, _ = room.above_floor(pos, floor_m) if clear is None else clear
     want = floor_m + np.where(h > 0, (1.0 - room.share[None]) * h, h) + room.reach[None]     # least centre distance
     w = pos[:, None, :] - room.end[None]
@@ -554,15 +556,17 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         new_head[0], speeds[0] = h[0], v[0]
         f_att[0], f_rep[0], repelled[0] = a[0], r[0], rep0[0]
     if st.filter_on:
+        # the filter's setup (broad phase, boats standing still) is shared by the leader's and the followers' calls
+        motion = motion_filter(pos, heads0, dt_s=dt, length_m=params.boat_length_m, width_m=params.boat_width_m,
+                               obstacle_centres=obstacles.centres, obstacle_radii=obstacles.radii,
+                               obstacle_growth_m=filter_growth, obstacle_velocities=obstacles.velocities,
+                               hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m,
+                               max_turn_rad=params.max_turn_rad, brake_decel_mps2=st.brake_decel_mps2,
+                               current_speeds=state.speeds, max_speeds=max_speeds)
         prop_h = heads0.copy()
         prop_v = np.zeros(n)
         prop_h[0], prop_v[0] = new_head[0], speeds[0]
-        fr = filter_motions(pos, heads0, prop_h, prop_v, dt_s=dt, length_m=params.boat_length_m,
-                            width_m=params.boat_width_m, obstacle_centres=obstacles.centres,
-                            obstacle_radii=obstacles.radii, obstacle_growth_m=filter_growth, obstacle_velocities=obstacles.velocities,
-                            hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m, max_turn_rad=params.max_turn_rad,
-                            brake_decel_mps2=st.brake_decel_mps2, current_speeds=state.speeds,
-                            max_speeds=max_speeds, order=np.array([0]))
+        fr = motion(prop_h, prop_v, order=np.array([0]))
         new_head[0], speeds[0] = fr.headings[0], fr.speeds[0]
     theta = float(new_head[0]) if d_goal0 > tol else theta
     lead_new = advance(pos[:1], new_head[:1], speeds[:1], dt)[0]                # Eq 14
@@ -592,7 +596,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                 lane_m = 3.0 * params.boat_length_m + 5.0 * params.leader_speed_mps
                 lane = Capsules(lead_new[None], (lead_new + lane_dir / ln * min(lane_m, ln))[None],
                                 np.array([st.hull_radius_m]))
-                caps_f = Capsules(np.vstack([caps_apf.a, lane.a]), np.vstack([caps_apf.b, lane.b]),
+                caps_f = Capsules(np.concatenate([caps_apf.a, lane.a]), np.concatenate([caps_apf.b, lane.b]),
                                   np.concatenate([caps_apf.r, lane.r]))
                 lane_index = len(caps_apf)
         targets = push_out(slots[rows], caps_f, inflate)
@@ -606,7 +610,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         if trail is not None and len(trail):
             blocked = ~line_of_sight(pf, slots[rows], caps_f, inflate)
             if blocked.any():
-                pts = np.vstack([trail, lead_new[None]])[::-1]                   # newest (leader) first
+                pts = np.concatenate([trail, lead_new[None]])[::-1]                  # newest (leader) first
                 behind = np.concatenate([[0.0], np.cumsum(planar_norm(np.diff(pts, axis=0)))])
                 for k in np.nonzero(blocked)[0]:
                     seen = line_of_sight(pf[k], pts, caps_f, inflate)
@@ -623,7 +627,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                 else:
                     targets[k], _ = lookahead_point(pf[k], paths[i], seen_by, inflate)
                     reference[i] = "subgoal"
-        others = np.vstack([lead_new[None], pos[1:]])                           # ERRATA 12
+        others = np.concatenate([lead_new[None], pos[1:]])                      # ERRATA 12
         others_h = np.concatenate([new_head[:1], heads0[1:]])
         d_ref = planar_norm(targets - pf)
         h, v, a, r, rep_f = _propose(params, st, pf, heads0[rows], targets, params.k_slot, caps_f, others, others_h,
@@ -636,12 +640,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         speeds[rows] = np.where(settled, 0.0, v)
         f_att[rows], f_rep[rows], repelled[rows] = a, r, rep_f
         if st.filter_on:
-            fr = filter_motions(pos, heads0, new_head, speeds, dt_s=dt, length_m=params.boat_length_m,
-                                width_m=params.boat_width_m, obstacle_centres=obstacles.centres,
-                                obstacle_radii=obstacles.radii, obstacle_growth_m=filter_growth, obstacle_velocities=obstacles.velocities,
-                                hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m, max_turn_rad=params.max_turn_rad,
-                                brake_decel_mps2=st.brake_decel_mps2, current_speeds=state.speeds,
-                                max_speeds=max_speeds, order=rows, committed=np.array([0]))
+            fr = motion(new_head, speeds, order=rows, committed=np.array([0]))
             new_head[rows], speeds[rows] = fr.headings[rows], fr.speeds[rows]
 
     new_pos = advance(pos, new_head, speeds, dt)                                # Eqs 14, 26
@@ -744,7 +743,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     trail = mem.trail if mem.trail is not None else np.zeros((0, 2))
     if not len(trail) or np.hypot(*(new_pos[0] - trail[-1])) >= TRAIL_STEP_M:
         keep = int((float(planar_norm(offsets).max(initial=0.0)) + TRAIL_EXTRA_M) / TRAIL_STEP_M) + 1
-        trail = np.vstack([trail, new_pos[:1]])[-keep:]
+        trail = np.concatenate([trail, new_pos[:1]])[-keep:]
     new_mem = SafeMemory(tuple(progress), tuple(paths), tuple(esc), reason, arrived, new_sign, trail, straight)
     if reason is not None:
         new_mem = replace(new_mem, escape_steps=(0,) * n)

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from usvlink.hull import hull_circumradius, planar_norm, rect_circle_clearance, rect_rect_clearance
+from usvlink.hull import hull_circumradius, planar_norm, planar_stack, rect_circle_clearance, rect_rect_clearance
 from usvlink.planner.paper import wrap_angle, wrap_angle1
 from usvlink.planner.stall import closest_on_segments
 
@@ -104,7 +104,7 @@ def path_samples(p0: np.ndarray, h0: np.ndarray, h1: np.ndarray, v: np.ndarray, 
     turn, go = _path_grid(n_turn, n_straight)
     heads = h0[..., None] + dh[..., None] * turn
     h_end = h0 + dh
-    step = (v * dt_s)[..., None] * np.stack([np.cos(h_end), np.sin(h_end)], axis=-1)   # (..., 2)
+    step = (v * dt_s)[..., None] * planar_stack(np.cos(h_end), np.sin(h_end))          # (..., 2)
     pos = p0[..., None, :] + go[:, None] * step[..., None, :]
     return pos, heads
 
@@ -126,7 +126,7 @@ def runout_samples(end_pos: np.ndarray, end_head: np.ndarray, v: np.ndarray, dec
     headings (..., K), and the spacing of the samples (...)."""
     runout = np.asarray(v, float) ** 2 / (2.0 * decel)
     s = _runout_grid(k_samples)
-    ahead = np.stack([np.cos(end_head), np.sin(end_head)], axis=-1)
+    ahead = planar_stack(np.cos(end_head), np.sin(end_head))
     rp = end_pos[..., None, :] + (s[:, None] * runout[..., None, None]) * ahead[..., None, :]
     rh = np.repeat(np.asarray(end_head, float)[..., None], k_samples, axis=-1)
     return rp, rh, runout / (k_samples - 1)
@@ -155,18 +155,36 @@ def _segment_distance(a: tuple, b: tuple, c: tuple, d: tuple) -> float:
 
 
 def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np.ndarray, speeds: np.ndarray,
-                   *, dt_s: float, length_m: float, width_m: float,
-                   obstacle_centres: np.ndarray, obstacle_radii: np.ndarray, obstacle_velocities: np.ndarray,
-                   hard_margin_m: float, max_turn_rad: float, max_speeds: np.ndarray,
-                   order: np.ndarray | None = None, soft_margin_m: float | None = None,
-                   obstacle_growth_m: np.ndarray | None = None,
-                   brake_decel_mps2: float | None = None,
-                   current_speeds: np.ndarray | None = None,
-                   committed: np.ndarray | None = None, quick_accept: bool = True) -> FilterResult:
+                   *, order: np.ndarray | None = None, committed: np.ndarray | None = None, quick_accept: bool = True,
+                   **setup) -> FilterResult:
     """Make every boat's proposed motion (turn to new_headings[i], then go at speeds[i]) contact-free.
 
+    ``setup``: motion_filter's keyword arguments (the boats' limits, the obstacles, the margins).
     Returns the motions actually to be taken. Proposals must respect the turn limit
     and max_speeds (the planner's own limits); the filter never exceeds them either.
+    ``committed`` lists boats whose proposed motion was filtered before (an
+    earlier call): it is taken as it is, and the boats in ``order`` are checked
+    against it. Boats in neither stand still.
+    ``quick_accept`` (a shortcut that decides the same, tested so) takes a proposal
+    without the sampled check when whole swept segments are far enough apart.
+    """
+    return motion_filter(positions, headings, **setup)(new_headings, speeds, order=order, committed=committed,
+                                                       quick_accept=quick_accept)
+
+
+def motion_filter(positions: np.ndarray, headings: np.ndarray,
+                  *, dt_s: float, length_m: float, width_m: float,
+                  obstacle_centres: np.ndarray, obstacle_radii: np.ndarray, obstacle_velocities: np.ndarray,
+                  hard_margin_m: float, max_turn_rad: float, max_speeds: np.ndarray,
+                  soft_margin_m: float | None = None,
+                  obstacle_growth_m: np.ndarray | None = None,
+                  brake_decel_mps2: float | None = None,
+                  current_speeds: np.ndarray | None = None):
+    """The safety filter for boats at ``positions``/``headings``: a function (new_headings, speeds, *, order,
+    committed, quick_accept) -> FilterResult, which filter_motions calls once. What does not depend on the
+    proposals (the broad phase, the sweeps of boats standing still) is derived here once, so a planner
+    that filters the leader's proposal and then the followers' against it pays for it once a step.
+
     With ``soft_margin_m`` (> hard margin) a slower motion that keeps that larger
     margin (or does not go deeper into it) is preferred to a faster one that does
     not; stopping is never preferred to a motion that keeps the hard margin.
@@ -182,26 +200,21 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     boat's own run-out (boats not yet filtered brake from ``current_speeds``
     along their current heading), so that standing still stays a fallback that
     a boat with momentum can really take.
-    ``committed`` lists boats whose proposed motion was filtered before (an
-    earlier call): it is taken as it is, and the boats in ``order`` are checked
-    against it. Boats in neither stand still.
-    ``quick_accept`` (a shortcut that decides the same, tested so) takes a proposal
-    without the sampled check when whole swept segments are far enough apart.
     """
     pos = np.asarray(positions, float).reshape(-1, 2)
     h0 = np.asarray(headings, float).reshape(-1)
-    h1 = np.asarray(new_headings, float).reshape(-1).copy()
-    v = np.asarray(speeds, float).reshape(-1).copy()
-    vmax = np.broadcast_to(np.asarray(max_speeds, float), h0.shape)
+    vmax = np.asarray(max_speeds, float)
+    if vmax.shape != h0.shape:
+        vmax = np.broadcast_to(vmax, h0.shape)
     n = len(pos)
     centres = np.asarray(obstacle_centres, float).reshape(-1, 2)
     radii = np.asarray(obstacle_radii, float).reshape(-1)
     ovel = np.asarray(obstacle_velocities, float).reshape(-1, 2)
     growth = np.zeros(len(radii)) if obstacle_growth_m is None else np.asarray(obstacle_growth_m, float).reshape(-1)
-    order = np.arange(n) if order is None else np.asarray(order)
     rad = hull_circumradius(length_m, width_m)
     soft = hard_margin_m if soft_margin_m is None else max(soft_margin_m, hard_margin_m)
-    n_turn, n_straight = sample_counts(max_turn_rad, float(vmax.max(initial=0.0)) * dt_s, length_m, width_m)
+    vmax_top = float(np.maximum.reduce(vmax, initial=0.0))     # vmax.max(initial=0.0), without its Python wrapper
+    n_turn, n_straight = sample_counts(max_turn_rad, vmax_top * dt_s, length_m, width_m)
     n_samples = n_turn + n_straight + 1
 
     # broad phase: what could come within the hard margin of whom during this step
@@ -216,47 +229,13 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     near_boat = gap_boat <= reach[:, None] + reach[None, :] + soft + 1e-9
     np.fill_diagonal(near_boat, False)
 
-    limited = np.zeros(n, bool)
-    unsafe = np.zeros(n, bool)
-    min_bound = np.full(n, np.inf)
     if brake_decel_mps2:
         v_now = np.zeros(n) if current_speeds is None else np.abs(np.asarray(current_speeds, float).reshape(-1))
-        longest = float(max(vmax.max(initial=0.0), v_now.max(initial=0.0))) ** 2 / (2.0 * brake_decel_mps2)
+        longest = float(max(vmax_top, float(np.maximum.reduce(v_now, initial=0.0)))) ** 2 / (2.0 * brake_decel_mps2)
         k_ro = max(2, int(math.ceil(longest / RUNOUT_SPACING_M)) + 1)
         near_boat |= (gap_boat <= reach[:, None] + reach[None, :] + 2 * longest + soft + 1e-9) & ~np.eye(n, dtype=bool)
         if len(radii):
             near_obs |= gap_obs <= reach[:, None] + longest + obs_speed[None, :] + soft + 1e-9
-
-    # The sampled paths (and run-outs) are set up only when some boat needs the full check: most steps
-    # every boat is quickly accepted (below) or has nothing near, and never looks at them.
-    path_pos = path_head = moves = obs_path = obs_moves = ro_pos = ro_head = ro_gap = None
-
-    def sample_setup() -> None:
-        nonlocal path_pos, path_head, moves, obs_path, obs_moves, ro_pos, ro_head, ro_gap
-        tau = np.linspace(0.0, 1.0, n_samples)
-        # committed paths: boats not yet filtered stand still at their current pose
-        path_pos = np.repeat(pos[:, None, :], n_samples, axis=1)
-        path_head = np.repeat(h0[:, None], n_samples, axis=1)
-        moves = np.zeros((n, n_samples - 1))
-        obs_path = centres[None, :, :] + (tau[:, None, None] * dt_s) * ovel[None, :, :]     # (S, M, 2)
-        obs_moves = np.broadcast_to(obs_speed[None, :] / (n_samples - 1), (n_samples - 1, len(radii)))
-        if brake_decel_mps2:
-            ro_pos, ro_head, ro_gap = runout_samples(pos, h0, v_now, brake_decel_mps2, k_ro)
-        if committed is not None:
-            take_proposals(committed)
-
-    def take_proposals(idx) -> None:
-        """Boats idx take their proposed motions: their paths (and run-outs) become the committed ones."""
-        if len(idx):
-            idx = np.asarray(idx)
-            path_pos[idx], path_head[idx] = path_samples(pos[idx], h0[idx], h1[idx], v[idx], dt_s, n_turn, n_straight)
-            moves[idx] = _segment_moves(path_pos[idx], path_head[idx], rad)
-            if brake_decel_mps2:
-                ro_pos[idx], ro_head[idx], ro_gap[idx] = runout_samples(path_pos[idx, -1], path_head[idx, -1], v[idx],
-                                                                        brake_decel_mps2, k_ro)
-
-    # boats with nothing near keep their proposals (below), and nobody's check looks at their paths
-    # (near_boat is symmetric)
 
     # Quick acceptance. A boat's centre sweeps one straight segment over the step and its run-out (it
     # turns on the spot, then goes straight, then brakes straight on); another boat's sweeps one too
@@ -274,175 +253,219 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
     # (plain floats: the quick acceptance takes a few scalars per pair, where a numpy call costs more)
     pos_l, h0_l, rad2 = pos.tolist(), h0.tolist(), 2 * rad
     v_still = v_now.tolist() if brake_decel_mps2 else [0.0] * n
-    sweeps = [sweep(*pos_l[j], h0_l[j], 0.0, v_still[j]) for j in range(n)]
-    for j in ([] if committed is None else committed):
-        sweeps[j] = sweep(*pos_l[j], float(h1[j]), abs(float(v[j])) * dt_s, float(v[j]))
+    still_sweeps = [sweep(*pos_l[j], h0_l[j], 0.0, v_still[j]) for j in range(n)]
     obs_sweeps = [((cx, cy), (cx + ux * dt_s, cy + uy * dt_s)) for (cx, cy), (ux, uy) in zip(centres.tolist(), ovel.tolist())]
     obs_rg = [(r, max(g, 0.0)) for r, g in zip(radii.tolist(), growth.tolist())]
-    slack = SAMPLE_TOLERANCE_M + RUNOUT_SPACING_M + 0.5 * float(obs_speed.max(initial=0.0)) / (n_samples - 1) + 1e-6
-    pending = []     # quickly accepted boats whose sampled paths are not filled in yet
+    slack = SAMPLE_TOLERANCE_M + RUNOUT_SPACING_M + 0.5 * float(np.maximum.reduce(obs_speed, initial=0.0)) / (n_samples - 1) + 1e-6
     near_any = (near_obs.any(axis=1) | near_boat.any(axis=1)).tolist()
 
-    for i in order:
-        if not near_any[i]:
-            continue
-        jo = np.nonzero(near_obs[i])[0]
-        jb = np.nonzero(near_boat[i])[0]
-        vi, h1i = float(v[i]), float(h1[i])
-        if quick_accept and 0.0 <= vi <= vmax[i] and abs(wrap_angle1(h1i - h0_l[i])) <= max_turn_rad + 1e-12:
-            mine = sweep(*pos_l[i], h1i, abs(vi) * dt_s, vi)
-            worst = math.inf
-            for j in jo.tolist():
-                r, g = obs_rg[j]
-                worst = min(worst, _segment_distance(*mine, *obs_sweeps[j]) - r - g - rad)
-            for j in jb.tolist():
-                worst = min(worst, _segment_distance(*mine, *sweeps[j]) - rad2)
-            if worst - slack >= soft:
-                sweeps[i] = mine
-                min_bound[i] = worst - slack
-                pending.append(i)
-                continue
-        if path_pos is None:
-            sample_setup()
-        take_proposals(pending)      # the full check below looks at their sampled paths
-        pending.clear()
+    def decide(new_headings: np.ndarray, speeds: np.ndarray, *, order: np.ndarray | None = None,
+               committed: np.ndarray | None = None, quick_accept: bool = True) -> FilterResult:
+        h1 = np.asarray(new_headings, float).reshape(-1).copy()
+        v = np.asarray(speeds, float).reshape(-1).copy()
+        order = np.arange(n) if order is None else np.asarray(order)
+        limited = np.zeros(n, bool)
+        unsafe = np.zeros(n, bool)
+        min_bound = np.full(n, np.inf)
 
-        def evaluate(cand_h: np.ndarray, cand_v: np.ndarray):
-            """Scores (C,): the smallest (bound - required) over segments and objects, at the hard
-            margin, at the soft margin (both with obstacles grown), and at the hard margin to the
-            real obstacles; the nearest grown obstacle at the end; and the paths.
+        # The sampled paths (and run-outs) are set up only when some boat needs the full check: most steps
+        # every boat is quickly accepted (below) or has nothing near, and never looks at them.
+        path_pos = path_head = moves = obs_path = obs_moves = ro_pos = ro_head = ro_gap = None
 
-            The exact hull clearances are computed only for objects that the circle round the hull
-            cannot already clear by the soft margin on every candidate: the circle's clearance is a
-            lower bound of the hull's, so an object it clears adds only scores >= 0, which no choice
-            below depends on (they test scores for >= 0, or take the largest of negative ones)."""
-            cp, ch = path_samples(pos[i], h0[i], cand_h, cand_v, dt_s, n_turn, n_straight)   # (C, S, 2), (C, S)
-            cm = _segment_moves(cp, ch, rad)                                                  # (C, S-1)
-            inf = np.full(len(cand_h), np.inf)
-            score, score_soft, score_real, bound_min = inf.copy(), inf.copy(), inf.copy(), inf.copy()
-            parts = []      # (clearance (C, S, k), bound (C, S-1, k), growth (k,), is_circle)
-
-            def needs_exact(lower: np.ndarray, delta: np.ndarray, g: np.ndarray) -> np.ndarray:
-                """(k,) objects whose lower-bound clearance does not keep the soft margin (grown by g)
-                on every candidate; the bound of the others still counts in bound_min."""
-                nonlocal bound_min
-                worst = _segment_bound(lower, delta).min(axis=1)                             # (C, k)
-                need = (worst - np.maximum(g, 0.0)[None, :] < soft).any(axis=0)
-                if (~need).any():
-                    bound_min = np.minimum(bound_min, worst[:, ~need].min(axis=1))
-                return need
-
-            if len(jo):
-                # room to turn: the circle round the hull keeps the margin too (where it does now), so a
-                # boat can always turn on the spot; without reverse, a bow pressed into a pocket is stuck
-                cc = (planar_norm(cp[:, :, None, :] - obs_path[None, :, jo, :])
-                      - radii[None, None, jo] - rad)                                          # (C, S, m)
-                dp = planar_norm(np.diff(cp, axis=1))
-                parts.append((cc, _segment_bound(cc, dp[:, :, None] + obs_moves[None, :, jo]), growth[jo], True))
-                delta = cm[:, :, None] + obs_moves[None, :, jo]
-                need = needs_exact(cc, delta, growth[jo])
-                if need.any():
-                    jn = jo[need]
-                    c = rect_circle_clearance(cp[:, :, None, :], ch[:, :, None], length_m, width_m,
-                                              obs_path[None, :, jn, :], radii[None, None, jn])    # (C, S, m')
-                    parts.append((c, _segment_bound(c, delta[:, :, need]), growth[jn], False))
-            if len(jb):
-                other_pos = path_pos[None, jb].transpose(0, 2, 1, 3)                           # (1, S, k, 2)
-                delta = cm[:, :, None] + moves[jb].T[None, :, :]
-                lower = planar_norm(cp[:, :, None, :] - other_pos) - 2 * rad
-                need = needs_exact(lower, delta, np.zeros(len(jb)))
-                if need.any():
-                    jn = jb[need]
-                    c = rect_rect_clearance(cp[:, :, None, :], ch[:, :, None], other_pos[:, :, need],
-                                            path_head[None, jn].transpose(0, 2, 1), length_m, width_m)  # (C, S, k')
-                    parts.append((c, _segment_bound(c, delta[:, :, need]), np.zeros(len(jn)), False))
+        def sample_setup() -> None:
+            nonlocal path_pos, path_head, moves, obs_path, obs_moves, ro_pos, ro_head, ro_gap
+            tau = np.linspace(0.0, 1.0, n_samples)
+            # committed paths: boats not yet filtered stand still at their current pose
+            path_pos = np.repeat(pos[:, None, :], n_samples, axis=1)
+            path_head = np.repeat(h0[:, None], n_samples, axis=1)
+            moves = np.zeros((n, n_samples - 1))
+            obs_path = centres[None, :, :] + (tau[:, None, None] * dt_s) * ovel[None, :, :]     # (S, M, 2)
+            obs_moves = np.broadcast_to(obs_speed[None, :] / (n_samples - 1), (n_samples - 1, len(radii)))
             if brake_decel_mps2:
-                rp, rh, gap = runout_samples(cp[:, -1], ch[:, -1], cand_v, brake_decel_mps2, k_ro)  # (C, K, 2)
-                step_c = gap[:, None, None]
+                ro_pos, ro_head, ro_gap = runout_samples(pos, h0, v_now, brake_decel_mps2, k_ro)
+            if committed is not None:
+                take_proposals(committed)
+
+        def take_proposals(idx) -> None:
+            """Boats idx take their proposed motions: their paths (and run-outs) become the committed ones."""
+            if len(idx):
+                idx = np.asarray(idx)
+                path_pos[idx], path_head[idx] = path_samples(pos[idx], h0[idx], h1[idx], v[idx], dt_s, n_turn, n_straight)
+                moves[idx] = _segment_moves(path_pos[idx], path_head[idx], rad)
+                if brake_decel_mps2:
+                    ro_pos[idx], ro_head[idx], ro_gap[idx] = runout_samples(path_pos[idx, -1], path_head[idx, -1], v[idx],
+                                                                            brake_decel_mps2, k_ro)
+
+        # boats with nothing near keep their proposals (below), and nobody's check looks at their paths
+        # (near_boat is symmetric)
+
+        sweeps = list(still_sweeps)
+        for j in ([] if committed is None else committed):
+            sweeps[j] = sweep(*pos_l[j], float(h1[j]), abs(float(v[j])) * dt_s, float(v[j]))
+        pending = []     # quickly accepted boats whose sampled paths are not filled in yet
+
+        for i in order:
+            if not near_any[i]:
+                continue
+            jo = np.nonzero(near_obs[i])[0]
+            jb = np.nonzero(near_boat[i])[0]
+            vi, h1i = float(v[i]), float(h1[i])
+            if quick_accept and 0.0 <= vi <= vmax[i] and abs(wrap_angle1(h1i - h0_l[i])) <= max_turn_rad + 1e-12:
+                mine = sweep(*pos_l[i], h1i, abs(vi) * dt_s, vi)
+                worst = math.inf
+                for j in jo.tolist():
+                    r, g = obs_rg[j]
+                    worst = min(worst, _segment_distance(*mine, *obs_sweeps[j]) - r - g - rad)
+                for j in jb.tolist():
+                    worst = min(worst, _segment_distance(*mine, *sweeps[j]) - rad2)
+                if worst - slack >= soft:
+                    sweeps[i] = mine
+                    min_bound[i] = worst - slack
+                    pending.append(i)
+                    continue
+            if path_pos is None:
+                sample_setup()
+            take_proposals(pending)      # the full check below looks at their sampled paths
+            pending.clear()
+
+            def evaluate(cand_h: np.ndarray, cand_v: np.ndarray):
+                """Scores (C,): the smallest (bound - required) over segments and objects, at the hard
+                margin, at the soft margin (both with obstacles grown), and at the hard margin to the
+                real obstacles; the nearest grown obstacle at the end; and the paths.
+
+                The exact hull clearances are computed only for objects that the circle round the hull
+                cannot already clear by the soft margin on every candidate: the circle's clearance is a
+                lower bound of the hull's, so an object it clears adds only scores >= 0, which no choice
+                below depends on (they test scores for >= 0, or take the largest of negative ones)."""
+                cp, ch = path_samples(pos[i], h0[i], cand_h, cand_v, dt_s, n_turn, n_straight)   # (C, S, 2), (C, S)
+                cm = _segment_moves(cp, ch, rad)                                                  # (C, S-1)
+                inf = np.full(len(cand_h), np.inf)
+                score, score_soft, score_real, bound_min = inf.copy(), inf.copy(), inf.copy(), inf.copy()
+                parts = []      # (clearance (C, S, k), bound (C, S-1, k), growth (k,), is_circle)
+
+                def needs_exact(lower: np.ndarray, delta: np.ndarray, g: np.ndarray) -> np.ndarray:
+                    """(k,) objects whose lower-bound clearance does not keep the soft margin (grown by g)
+                    on every candidate; the bound of the others still counts in bound_min."""
+                    nonlocal bound_min
+                    worst = _segment_bound(lower, delta).min(axis=1)                             # (C, k)
+                    need = (worst - np.maximum(g, 0.0)[None, :] < soft).any(axis=0)
+                    if (~need).any():
+                        bound_min = np.minimum(bound_min, worst[:, ~need].min(axis=1))
+                    return need
+
                 if len(jo):
-                    end_obs = obs_path[-1][None, None, jo, :]
-                    lower = planar_norm(rp[:, :, None, :] - end_obs) - radii[None, None, jo] - rad
-                    delta = np.broadcast_to(step_c, lower[:, 1:].shape)
-                    need = needs_exact(lower, delta, growth[jo])
+                    # room to turn: the circle round the hull keeps the margin too (where it does now), so a
+                    # boat can always turn on the spot; without reverse, a bow pressed into a pocket is stuck
+                    cc = (planar_norm(cp[:, :, None, :] - obs_path[None, :, jo, :])
+                          - radii[None, None, jo] - rad)                                          # (C, S, m)
+                    dp = planar_norm(np.diff(cp, axis=1))
+                    parts.append((cc, _segment_bound(cc, dp[:, :, None] + obs_moves[None, :, jo]), growth[jo], True))
+                    delta = cm[:, :, None] + obs_moves[None, :, jo]
+                    need = needs_exact(cc, delta, growth[jo])
                     if need.any():
                         jn = jo[need]
-                        c = rect_circle_clearance(rp[:, :, None, :], rh[:, :, None], length_m, width_m,
-                                                  obs_path[-1][None, None, jn, :], radii[None, None, jn])  # (C, K, m')
+                        c = rect_circle_clearance(cp[:, :, None, :], ch[:, :, None], length_m, width_m,
+                                                  obs_path[None, :, jn, :], radii[None, None, jn])    # (C, S, m')
                         parts.append((c, _segment_bound(c, delta[:, :, need]), growth[jn], False))
                 if len(jb):
-                    # against the other boats' run-outs, any sample of theirs (not only the simultaneous one);
-                    # lower bound: the distance to their run-out segment, less both circumradii
-                    a, b = ro_pos[jb, 0], ro_pos[jb, -1]                                       # (k, 2)
-                    q = rp[:, :, None, :]
-                    lower = (planar_norm(q - closest_on_segments(q, a, b)) - 2 * rad
-                             - 0.5 * ro_gap[jb][None, None, :])                                # (C, K, k)
-                    delta = np.broadcast_to(step_c, lower[:, 1:].shape)
+                    other_pos = path_pos[None, jb].transpose(0, 2, 1, 3)                           # (1, S, k, 2)
+                    delta = cm[:, :, None] + moves[jb].T[None, :, :]
+                    lower = planar_norm(cp[:, :, None, :] - other_pos) - 2 * rad
                     need = needs_exact(lower, delta, np.zeros(len(jb)))
                     if need.any():
                         jn = jb[need]
-                        c = rect_rect_clearance(rp[:, :, None, None, :], rh[:, :, None, None], ro_pos[None, None, jn],
-                                                ro_head[None, None, jn], length_m, width_m)             # (C, K, k', K)
-                        c = c.min(axis=-1) - 0.5 * ro_gap[jn][None, None, :]
+                        c = rect_rect_clearance(cp[:, :, None, :], ch[:, :, None], other_pos[:, :, need],
+                                                path_head[None, jn].transpose(0, 2, 1), length_m, width_m)  # (C, S, k')
                         parts.append((c, _segment_bound(c, delta[:, :, need]), np.zeros(len(jn)), False))
-            for c, b, g, circle in parts:
-                worst = b.min(axis=1)                                                        # (C, k)
-                real = (worst - np.minimum(hard_margin_m, c[:, 0, :])).min(axis=1)
-                score_real = np.minimum(score_real, real)
-                cg, wg = c - g, worst - g                                                    # grown
-                hard = (wg - np.minimum(hard_margin_m, cg[:, 0, :])).min(axis=1)
-                score = np.minimum(score, hard)
-                score_soft = np.minimum(score_soft, hard if circle else
-                                        (wg - np.minimum(soft, cg[:, 0, :])).min(axis=1))
-                if not circle:
-                    bound_min = np.minimum(bound_min, worst.min(axis=1))
-            return score, score_soft, score_real, bound_min, cp, ch, cm
+                if brake_decel_mps2:
+                    rp, rh, gap = runout_samples(cp[:, -1], ch[:, -1], cand_v, brake_decel_mps2, k_ro)  # (C, K, 2)
+                    step_c = gap[:, None, None]
+                    if len(jo):
+                        end_obs = obs_path[-1][None, None, jo, :]
+                        lower = planar_norm(rp[:, :, None, :] - end_obs) - radii[None, None, jo] - rad
+                        delta = np.broadcast_to(step_c, lower[:, 1:].shape)
+                        need = needs_exact(lower, delta, growth[jo])
+                        if need.any():
+                            jn = jo[need]
+                            c = rect_circle_clearance(rp[:, :, None, :], rh[:, :, None], length_m, width_m,
+                                                      obs_path[-1][None, None, jn, :], radii[None, None, jn])  # (C, K, m')
+                            parts.append((c, _segment_bound(c, delta[:, :, need]), growth[jn], False))
+                    if len(jb):
+                        # against the other boats' run-outs, any sample of theirs (not only the simultaneous one);
+                        # lower bound: the distance to their run-out segment, less both circumradii
+                        a, b = ro_pos[jb, 0], ro_pos[jb, -1]                                       # (k, 2)
+                        q = rp[:, :, None, :]
+                        lower = (planar_norm(q - closest_on_segments(q, a, b)) - 2 * rad
+                                 - 0.5 * ro_gap[jb][None, None, :])                                # (C, K, k)
+                        delta = np.broadcast_to(step_c, lower[:, 1:].shape)
+                        need = needs_exact(lower, delta, np.zeros(len(jb)))
+                        if need.any():
+                            jn = jb[need]
+                            c = rect_rect_clearance(rp[:, :, None, None, :], rh[:, :, None, None], ro_pos[None, None, jn],
+                                                    ro_head[None, None, jn], length_m, width_m)             # (C, K, k', K)
+                            c = c.min(axis=-1) - 0.5 * ro_gap[jn][None, None, :]
+                            parts.append((c, _segment_bound(c, delta[:, :, need]), np.zeros(len(jn)), False))
+                for c, b, g, circle in parts:
+                    worst = b.min(axis=1)                                                        # (C, k)
+                    real = (worst - np.minimum(hard_margin_m, c[:, 0, :])).min(axis=1)
+                    score_real = np.minimum(score_real, real)
+                    cg, wg = c - g, worst - g                                                    # grown
+                    hard = (wg - np.minimum(hard_margin_m, cg[:, 0, :])).min(axis=1)
+                    score = np.minimum(score, hard)
+                    score_soft = np.minimum(score_soft, hard if circle else
+                                            (wg - np.minimum(soft, cg[:, 0, :])).min(axis=1))
+                    if not circle:
+                        bound_min = np.minimum(bound_min, worst.min(axis=1))
+                return score, score_soft, score_real, bound_min, cp, ch, cm
 
-        # 1. the proposal itself; else 2. the proposal, slower, then stop after the turn, then turn on
-        #    the spot the other way (a bow pressed against an obstacle may only be able to swing away
-        #    from it), then stop without turning: the first that keeps the soft margin while moving,
-        #    else the first that keeps the hard one (the soft margin slows a boat down; stopping in a
-        #    narrow gap can wedge it). Each candidate's scores depend on its own motion only, so all
-        #    are scored at once: one pass over small arrays costs about what one candidate does.
-        fr = np.array(SLOW_FRACTIONS)
-        way = np.sign(wrap_angle(h1[i] - h0[i])) or 1.0
-        back = wrap_angle(h0[i] - way * max_turn_rad)
-        cand_h = np.concatenate([np.full(len(fr) + 2, h1[i]), [back, h0[i]]])
-        cand_v = np.concatenate([[v[i]], v[i] * fr, [0.0, 0.0, 0.0]])
-        score, soft_score, real_score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
-        k = 0
-        if not soft_score[0] >= -1e-12:
-            ok_soft = np.nonzero((soft_score >= -1e-12) & (cand_v > 0))[0]
-            ok = np.nonzero(score >= -1e-12)[0]
-            if len(ok_soft):
-                k = int(ok_soft[0])
-            elif len(ok):
-                k = int(ok[0])
-            else:
-                # 3. a moving obstacle too near: turns on the spot and evasive turns at full and half
-                #    speed; of those that keep the hard margin to the real obstacles, the one that turns
-                #    the boat most away from the nearest obstacle; else the best score
-                turns = wrap_angle(h0[i] + max_turn_rad * np.array(EVASIVE_TURNS))
-                eh = np.concatenate([cand_h, np.repeat(turns, 3)])
-                ev = np.concatenate([cand_v, np.tile([vmax[i], 0.5 * vmax[i], 0.0], len(turns))])
-                score, soft_score, real_score, bmin, cp, ch, cm = evaluate(eh, ev)
-                ok_real = np.nonzero(real_score >= -1e-12)[0]
-                if len(ok_real) and len(jo):
-                    g = planar_norm(centres[jo] - pos[i]) - radii[jo] - growth[jo]
-                    threat = centres[jo[int(np.argmin(g))]]
-                    away = math.atan2(pos[i][1] - threat[1], pos[i][0] - threat[0])
-                    align = np.cos(wrap_angle(eh[ok_real] - away)) + 1e-3 * ev[ok_real]
-                    k = int(ok_real[int(np.argmax(align))])
-                elif len(ok_real):
-                    k = int(ok_real[0])
+            # 1. the proposal itself; else 2. the proposal, slower, then stop after the turn, then turn on
+            #    the spot the other way (a bow pressed against an obstacle may only be able to swing away
+            #    from it), then stop without turning: the first that keeps the soft margin while moving,
+            #    else the first that keeps the hard one (the soft margin slows a boat down; stopping in a
+            #    narrow gap can wedge it). Each candidate's scores depend on its own motion only, so all
+            #    are scored at once: one pass over small arrays costs about what one candidate does.
+            fr = np.array(SLOW_FRACTIONS)
+            way = np.sign(wrap_angle(h1[i] - h0[i])) or 1.0
+            back = wrap_angle(h0[i] - way * max_turn_rad)
+            cand_h = np.concatenate([np.full(len(fr) + 2, h1[i]), [back, h0[i]]])
+            cand_v = np.concatenate([[v[i]], v[i] * fr, [0.0, 0.0, 0.0]])
+            score, soft_score, real_score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
+            k = 0
+            if not soft_score[0] >= -1e-12:
+                ok_soft = np.nonzero((soft_score >= -1e-12) & (cand_v > 0))[0]
+                ok = np.nonzero(score >= -1e-12)[0]
+                if len(ok_soft):
+                    k = int(ok_soft[0])
+                elif len(ok):
+                    k = int(ok[0])
                 else:
-                    k = int(np.argmax(real_score))
-                unsafe[i] = len(ok_real) == 0
-                cand_h, cand_v = eh, ev
-            limited[i] = k != 0
-            h1[i], v[i] = cand_h[k], cand_v[k]
-        path_pos[i], path_head[i], moves[i] = cp[k], ch[k], cm[k]
-        sweeps[i] = sweep(*pos_l[i], float(h1[i]), abs(float(v[i])) * dt_s, float(v[i]))
-        min_bound[i] = bmin[k]
-        if brake_decel_mps2:
-            ro_pos[i], ro_head[i], ro_gap[i] = runout_samples(cp[k][-1], ch[k][-1], cand_v[k], brake_decel_mps2, k_ro)
-    return FilterResult(headings=h1, speeds=v, limited=limited, unsafe=unsafe, min_bound_m=min_bound)
+                    # 3. a moving obstacle too near: turns on the spot and evasive turns at full and half
+                    #    speed; of those that keep the hard margin to the real obstacles, the one that turns
+                    #    the boat most away from the nearest obstacle; else the best score
+                    turns = wrap_angle(h0[i] + max_turn_rad * np.array(EVASIVE_TURNS))
+                    eh = np.concatenate([cand_h, np.repeat(turns, 3)])
+                    ev = np.concatenate([cand_v, np.tile([vmax[i], 0.5 * vmax[i], 0.0], len(turns))])
+                    score, soft_score, real_score, bmin, cp, ch, cm = evaluate(eh, ev)
+                    ok_real = np.nonzero(real_score >= -1e-12)[0]
+                    if len(ok_real) and len(jo):
+                        g = planar_norm(centres[jo] - pos[i]) - radii[jo] - growth[jo]
+                        threat = centres[jo[int(np.argmin(g))]]
+                        away = math.atan2(pos[i][1] - threat[1], pos[i][0] - threat[0])
+                        align = np.cos(wrap_angle(eh[ok_real] - away)) + 1e-3 * ev[ok_real]
+                        k = int(ok_real[int(np.argmax(align))])
+                    elif len(ok_real):
+                        k = int(ok_real[0])
+                    else:
+                        k = int(np.argmax(real_score))
+                    unsafe[i] = len(ok_real) == 0
+                    cand_h, cand_v = eh, ev
+                limited[i] = k != 0
+                h1[i], v[i] = cand_h[k], cand_v[k]
+            path_pos[i], path_head[i], moves[i] = cp[k], ch[k], cm[k]
+            sweeps[i] = sweep(*pos_l[i], float(h1[i]), abs(float(v[i])) * dt_s, float(v[i]))
+            min_bound[i] = bmin[k]
+            if brake_decel_mps2:
+                ro_pos[i], ro_head[i], ro_gap[i] = runout_samples(cp[k][-1], ch[k][-1], cand_v[k], brake_decel_mps2, k_ro)
+        return FilterResult(headings=h1, speeds=v, limited=limited, unsafe=unsafe, min_bound_m=min_bound)
+
+    return decide

@@ -15,6 +15,7 @@ it is to where it will be after the prediction horizon.
 """
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 from dataclasses import dataclass
@@ -44,13 +45,29 @@ class Capsules:
     def __len__(self) -> int:
         return len(self.r)
 
+    # derived once per capsule set (the obstacles' capsules are shared between steps)
+    @functools.cached_property
+    def mid(self) -> np.ndarray:
+        """(M, 2) the segments' middles."""
+        return 0.5 * (self.a + self.b)
+
+    @functools.cached_property
+    def half(self) -> np.ndarray:
+        """(M,) half the segments' lengths: every point of a capsule's segment is within this of its middle."""
+        return 0.5 * planar_norm(self.b - self.a)
+
+    @functools.cached_property
+    def reach(self) -> float:
+        """The largest distance from a capsule's middle to its edge (-inf: no capsules)."""
+        return float((self.r + self.half).max(initial=-math.inf))
+
 
 def closest_on_segments(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Closest points to q (..., 2) on segments a -> b (..., 2), broadcast."""
     ab = b - a
     den = np.einsum("...i,...i->...", ab, ab)
-    t = np.divide(np.einsum("...i,...i->...", q - a, ab), den, out=np.zeros(np.broadcast_shapes(den.shape, q.shape[:-1])),
-                  where=den > 0)
+    num = np.einsum("...i,...i->...", q - a, ab)        # its shape is q's, a's and b's broadcast (den's within it)
+    t = np.divide(num, den, out=np.zeros(num.shape), where=den > 0)
     return a + np.clip(t, 0.0, 1.0)[..., None] * ab
 
 
@@ -77,12 +94,14 @@ def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m:
     targets = np.asarray(targets, float).reshape(-1, 2)
     if len(caps) == 0:
         return np.ones(len(targets), bool)
-    p = np.broadcast_to(np.asarray(p, float), targets.shape)
+    p = np.asarray(p, float)
+    if p.shape != targets.shape:
+        p = np.broadcast_to(p, targets.shape)
     need = caps.r + inflate_m
     # every point of a segment is within half its length of its middle: capsules farther than that
     # from a sight line cannot block it, and only the others need the exact segment distance
-    lower = (planar_norm(0.5 * (p + targets)[:, None, :] - 0.5 * (caps.a + caps.b)[None])
-             - 0.5 * planar_norm(targets - p)[:, None] - 0.5 * planar_norm(caps.b - caps.a)[None])
+    lower = (planar_norm(0.5 * (p + targets)[:, None, :] - caps.mid[None])
+             - 0.5 * planar_norm(targets - p)[:, None] - caps.half[None])
     clear = np.ones(lower.shape, bool)
     ki, mj = np.nonzero(lower <= need[None, :])
     if len(ki):
