@@ -18,9 +18,15 @@ import math
 
 import numpy as np
 
+try:        # numpy >= 2
+    from numpy._core.umath import clip
+except ImportError:     # pragma: no cover (numpy 1.x)
+    from numpy.core.umath import clip
+
 __all__ = [
     "planar_norm",
     "planar_stack",
+    "clip",
     "hull_circumradius",
     "hull_corners",
     "point_hull_signed_distance",
@@ -37,6 +43,9 @@ def planar_norm(v) -> np.ndarray:
     v = np.asarray(v, dtype=float)
     x, y = v[..., 0], v[..., 1]
     return np.sqrt(x * x + y * y)
+
+
+# ``clip``: np.clip's own ufunc (np.clip reaches it through three Python calls; the same values)
 
 
 def planar_stack(x, y) -> np.ndarray:
@@ -126,17 +135,19 @@ def rect_rect_clearance(pos_a, head_a, pos_b, head_b, length_m: float, width_m: 
     min_overlap = np.minimum(
         np.minimum(a + r_cross - np.abs(dx * uax + dy * uay), b + r_side - np.abs(dx * -uay + dy * uax)),
         np.minimum(r_cross + a - np.abs(dx * ubx + dy * uby), r_side + b - np.abs(dx * -uby + dy * ubx)))
-    # corner-to-hull distances, both ways (exact gap when separated)
-    gap = np.full(np.broadcast_shapes(dx.shape, uax.shape, ubx.shape), np.inf)
-    for sa, sb in ((1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0)):
-        # corner of b in a's frame, and corner of a in b's frame
-        qx = dx + sa * a * ubx - sb * b * uby
-        qy = dy + sa * a * uby + sb * b * ubx
-        gap = np.minimum(gap, _box_signed_distance(qx * uax + qy * uay, qx * -uay + qy * uax, a, b))
-        qx = -dx + sa * a * uax - sb * b * uay
-        qy = -dy + sa * a * uay + sb * b * uax
-        gap = np.minimum(gap, _box_signed_distance(qx * ubx + qy * uby, qx * -uby + qy * ubx, a, b))
-    return np.where(min_overlap < 0.0, np.maximum(gap, 0.0), -min_overlap)
+    # corner-to-hull distances, both ways (exact gap when separated): the four corners of b in a's frame,
+    # and of a in b's, along a last axis (one pass over all four instead of four passes over small arrays)
+    ca = np.array([a, a, -a, -a])              # corner offsets along the hull (sa * a) ...
+    cb = np.array([b, -b, -b, b])              # ... and across it (sb * b): bow-port, bow-starboard, ...
+    dx, dy = dx[..., None], dy[..., None]
+    uax, uay, ubx, uby = uax[..., None], uay[..., None], ubx[..., None], uby[..., None]
+    qx = dx + ca * ubx - cb * uby
+    qy = dy + ca * uby + cb * ubx
+    gap_b = _box_signed_distance(qx * uax + qy * uay, qx * -uay + qy * uax, a, b).min(axis=-1)
+    qx = -dx + ca * uax - cb * uay
+    qy = -dy + ca * uay + cb * uax
+    gap_a = _box_signed_distance(qx * ubx + qy * uby, qx * -uby + qy * ubx, a, b).min(axis=-1)
+    return np.where(min_overlap < 0.0, np.maximum(np.minimum(gap_b, gap_a), 0.0), -min_overlap)
 
 
 def hull_obstacle_clearance(positions, headings, length_m: float, width_m: float, centres, radii) -> np.ndarray:

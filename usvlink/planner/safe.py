@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from usvlink.hull import hull_circumradius, planar_norm, planar_stack, rect_circle_clearance, rect_rect_clearance
+from usvlink.hull import clip, hull_circumradius, planar_norm, planar_stack, rect_circle_clearance, rect_rect_clearance
 # Eq 4's law for pairs with a given rho (forces.py); the safe planner gives it the hull gap minus the margin
 from usvlink.planner.forces import _pair_forces, attraction, capped_attraction
 from usvlink.planner.formation import world_slots
@@ -40,6 +40,8 @@ FOLLOWER_WATCH_M = 1.0
 # The leader's track is kept as points this far apart, this far back beyond the farthest slot.
 TRAIL_STEP_M = 0.25
 TRAIL_EXTRA_M = 10.0
+# Points of the track looked at for sight at a time, nearest the wanted distance behind the leader first.
+TRAIL_BATCH = 12
 # Room to turn: per step a boat's circle may close at most this share of its clearance above the floor
 # on an obstacle, and on another boat (which may close as much itself in the same step).
 CAP_SHARE_OBSTACLE = 0.5
@@ -256,7 +258,7 @@ def _soft_rho(rho: np.ndarray, st: SafeSettings) -> np.ndarray:
     place. Below rho_min = margin / 10 rho decays exponentially instead (value and slope continuous),
     so the deeper intrusion always pushes harder."""
     r0 = max(0.1 * st.margin_m, 1e-3)
-    return np.where(rho >= r0, rho, r0 * np.exp(np.clip((rho - r0) / r0, -30.0, 0.0)))
+    return np.where(rho >= r0, rho, r0 * np.exp(clip((rho - r0) / r0, -30.0, 0.0)))
 
 
 def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, heads: np.ndarray,
@@ -347,7 +349,7 @@ def speed_factor(err: np.ndarray, st: SafeSettings) -> np.ndarray:
     circles it forever (turning radius ~0.77 m). With this factor each moving step shortens the
     distance to the attractor (the step is shorter than 2 d cos(err)), so it cannot orbit."""
     e = np.abs(err)
-    x = np.clip((e - st.full_speed_err) / (st.stop_err - st.full_speed_err), 0.0, 1.0)
+    x = clip((e - st.full_speed_err) / (st.stop_err - st.full_speed_err), 0.0, 1.0)
     return 0.5 * (1.0 + np.cos(math.pi * x))
 
 
@@ -613,10 +615,8 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                 pts = np.concatenate([trail, lead_new[None]])[::-1]                  # newest (leader) first
                 behind = np.concatenate([[0.0], np.cumsum(planar_norm(np.diff(pts, axis=0)))])
                 for k in np.nonzero(blocked)[0]:
-                    seen = line_of_sight(pf[k], pts, caps_f, inflate)
-                    if seen.any():
-                        want = float(np.hypot(*offsets[k]))
-                        j = np.nonzero(seen)[0][np.argmin(np.abs(behind[seen] - want))]
+                    j = _trail_point(pf[k], pts, behind, float(np.hypot(*offsets[k])), caps_f, inflate)
+                    if j is not None:
                         targets[k] = pts[j]
                         reference[rows[k]] = "trail"
         for k, i in enumerate(rows):
@@ -749,6 +749,21 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         new_mem = replace(new_mem, escape_steps=(0,) * n)
     return _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_att, f_rep, repelled,
                    reference, new_mem, reason, slots=slots)
+
+
+def _trail_point(p: np.ndarray, pts: np.ndarray, behind: np.ndarray, want: float, caps: Capsules,
+                 inflate: float, batch: int = TRAIL_BATCH) -> int | None:
+    """Index of the point of the leader's track (pts, ``behind`` metres behind the leader) in sight of p
+    whose distance behind is nearest ``want`` (the first such in track order on a tie); None if none is.
+    The points are looked at nearest first, a batch at a time: the nearest seen is nearly always in the
+    first batch, and sight is looked at for far fewer points than the whole track."""
+    by_fit = np.argsort(np.abs(behind - want), kind="stable")       # ties in track order, as argmin takes them
+    for lo in range(0, len(by_fit), batch):
+        near = by_fit[lo:lo + batch]
+        seen = line_of_sight(p, pts[near], caps, inflate)
+        if seen.any():
+            return int(near[int(np.argmax(seen))])
+    return None
 
 
 def _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_att, f_rep, repelled, reference,

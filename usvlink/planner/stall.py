@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from usvlink.hull import planar_norm
+from usvlink.hull import clip, planar_norm
 
 # The grid is at most this many cells a side; the cell grows for large areas.
 MAX_GRID_CELLS = 240
@@ -68,7 +68,7 @@ def closest_on_segments(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarr
     den = np.einsum("...i,...i->...", ab, ab)
     num = np.einsum("...i,...i->...", q - a, ab)        # its shape is q's, a's and b's broadcast (den's within it)
     t = np.divide(num, den, out=np.zeros(num.shape), where=den > 0)
-    return a + np.clip(t, 0.0, 1.0)[..., None] * ab
+    return a + clip(t, 0.0, 1.0)[..., None] * ab
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -109,10 +109,17 @@ def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m:
     return clear.all(axis=1)
 
 
-def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: int = 3) -> np.ndarray:
-    """Move points that lie within inflate_m of a capsule radially out of it (a slot inside an obstacle)."""
+def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: int = 3, quick: bool = True) -> np.ndarray:
+    """Move points that lie within inflate_m of a capsule radially out of it (a slot inside an obstacle).
+    ``quick`` (a shortcut that gives the same, tested so): points clearly outside every capsule are left
+    without the exact test."""
     pts = np.asarray(points, float).reshape(-1, 2).copy()
     if len(caps) == 0:
+        return pts
+    # every point of a capsule's segment is within half its length of its middle: points farther than that
+    # (with room for rounding) from every capsule are outside them all, as the exact test below would find
+    if quick and (planar_norm(pts[:, None, :] - caps.mid[None]) - caps.half[None]
+                  > caps.r[None, :] + inflate_m + 1e-6).all():
         return pts
     for _ in range(iterations):
         near = closest_on_segments(pts[:, None, :], caps.a[None], caps.b[None])   # (K, M, 2)

@@ -1,0 +1,155 @@
+"""The safe planner's shortcuts (for a step's small arrays) give exactly what the plain computations give:
+bit for bit, on random and degenerate inputs."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from usvlink.config import load_fleet
+from usvlink.hull import _box_signed_distance, clip, planar_stack, rect_rect_clearance
+from usvlink.planner import Obstacles, initial_state
+from usvlink.planner import safe
+from usvlink.planner.paper import wrap_angle, wrap_angle1
+from usvlink.planner.params import params_from_fleet
+from usvlink.planner.safety import filter_motions, motion_filter
+from usvlink.planner.stall import Capsules, line_of_sight, push_out
+
+RNG = np.random.default_rng(20261213)
+
+
+def _same(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
+
+
+def test_wrap_angle1_is_wrap_angle_bit_for_bit():
+    k = np.arange(-40, 41) * math.pi
+    xs = np.concatenate([RNG.uniform(-30, 30, 20000), RNG.normal(0, 1e-15, 200), k, np.nextafter(k, 1e9),
+                         np.nextafter(k, -1e9), [0.0, -0.0, 1e300, -1e300]])
+    got = np.array([wrap_angle1(x) for x in xs.tolist()])
+    want = wrap_angle(xs)
+    assert _same(got, want)
+    assert np.array_equal(np.signbit(got), np.signbit(want))
+    assert all(-math.pi < w <= math.pi for w in got)
+
+
+def test_planar_stack_and_clip_are_numpys():
+    x, y = RNG.normal(size=(4, 3)), RNG.normal(size=(4, 3))
+    assert _same(planar_stack(x, y), np.stack([x, y], axis=-1))
+    with pytest.raises(ValueError):              # shapes differ: as np.stack does
+        planar_stack(x[0], y)
+    t = np.concatenate([RNG.normal(size=50), [-0.0, 0.0, np.nan, np.inf, -np.inf]])
+    assert _same(clip(t, 0.0, 1.0), np.clip(t, 0.0, 1.0))
+    assert np.array_equal(np.signbit(clip(t, 0.0, 1.0)), np.signbit(np.clip(t, 0.0, 1.0)))
+
+
+def _rect_rect_by_corner(pa, ha, pb, hb, length_m, width_m):
+    """rect_rect_clearance as first written: one corner at a time (the reference)."""
+    a, b = 0.5 * length_m, 0.5 * width_m
+    uax, uay, ubx, uby = np.cos(ha), np.sin(ha), np.cos(hb), np.sin(hb)
+    dx, dy = pb[..., 0] - pa[..., 0], pb[..., 1] - pa[..., 1]
+    cab, sab = np.abs(uax * ubx + uay * uby), np.abs(uax * -uby + uay * ubx)
+    r_cross, r_side = a * cab + b * sab, a * sab + b * cab
+    min_overlap = np.minimum(
+        np.minimum(a + r_cross - np.abs(dx * uax + dy * uay), b + r_side - np.abs(dx * -uay + dy * uax)),
+        np.minimum(r_cross + a - np.abs(dx * ubx + dy * uby), r_side + b - np.abs(dx * -uby + dy * ubx)))
+    gap = np.full(np.broadcast_shapes(dx.shape, uax.shape, ubx.shape), np.inf)
+    for sa, sb in ((1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0)):
+        qx, qy = dx + sa * a * ubx - sb * b * uby, dy + sa * a * uby + sb * b * ubx
+        gap = np.minimum(gap, _box_signed_distance(qx * uax + qy * uay, qx * -uay + qy * uax, a, b))
+        qx, qy = -dx + sa * a * uax - sb * b * uay, -dy + sa * a * uay + sb * b * uax
+        gap = np.minimum(gap, _box_signed_distance(qx * ubx + qy * uby, qx * -uby + qy * ubx, a, b))
+    return np.where(min_overlap < 0.0, np.maximum(gap, 0.0), -min_overlap)
+
+
+@pytest.mark.parametrize("shape", [(1,), (7,), (3, 5), (2, 3, 4)])
+def test_rect_rect_clearance_all_corners_at_once_is_one_at_a_time(shape):
+    for scale in (0.3, 1.0, 4.0, 50.0):
+        pa, pb = RNG.normal(size=shape + (2,)) * scale, RNG.normal(size=shape + (2,)) * scale
+        ha, hb = RNG.uniform(-7, 7, shape), RNG.uniform(-7, 7, shape)
+        hb.flat[0] = ha.flat[0]                        # parallel hulls, touching side by side
+        pb.reshape(-1, 2)[0] = pa.reshape(-1, 2)[0] + [0.0, 0.8]
+        for args in ((pa, ha, pb, hb), (pa[..., None, :], ha[..., None], pb[..., None, :, :] if len(shape) > 1 else pb,
+                                        hb[..., None, :] if len(shape) > 1 else hb)):
+            assert _same(rect_rect_clearance(*args, 1.0, 0.8), _rect_rect_by_corner(*args, 1.0, 0.8))
+
+
+def _random_capsules(m: int, moving: bool) -> Capsules:
+    a = RNG.uniform(0, 12, (m, 2))
+    b = a + (RNG.normal(size=(m, 2)) * 2.0 if moving else 0.0)
+    return Capsules(a, b, RNG.uniform(0.2, 2.0, m))
+
+
+def test_push_out_shortcut_gives_what_the_exact_test_gives():
+    for trial in range(300):
+        caps = _random_capsules(int(RNG.integers(1, 6)), trial % 2 == 0)
+        pts = RNG.uniform(-2, 14, (int(RNG.integers(1, 7)), 2))
+        inflate = float(RNG.uniform(0.0, 1.5))
+        assert _same(push_out(pts, caps, inflate), push_out(pts, caps, inflate, quick=False))
+
+
+def test_trail_point_nearest_first_in_batches_is_the_argmin_over_all_seen():
+    found = 0
+    for trial in range(200):
+        caps = _random_capsules(int(RNG.integers(1, 5)), trial % 3 == 0)
+        pts = np.cumsum(RNG.normal(size=(int(RNG.integers(2, 60)), 2)) * 0.4, axis=0) + 6.0
+        behind = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+        if trial % 5 == 0:
+            behind = np.round(behind)                  # ties: the first in track order wins
+        p, want = RNG.uniform(0, 12, 2), float(RNG.uniform(0, behind[-1] + 1.0))
+        seen = line_of_sight(p, pts, caps, 0.5)
+        expected = int(np.nonzero(seen)[0][np.argmin(np.abs(behind[seen] - want))]) if seen.any() else None
+        for batch in (1, 3, 12, 1000):
+            assert safe._trail_point(p, pts, behind, want, caps, 0.5, batch) == expected
+        found += expected is not None
+    assert found > 50
+
+
+def _fleet():
+    cfg = load_fleet("configs/fleet.yaml")
+    params = params_from_fleet(cfg, 0.1)
+    obs = Obstacles(np.array([[o.x_m, o.y_m] for o in cfg.obstacles]).reshape(-1, 2),
+                    np.array([o.radius_m for o in cfg.obstacles]), np.zeros((len(cfg.obstacles), 2)))
+    return params, np.array([cfg.mission.goal.x_m, cfg.mission.goal.y_m]), obs
+
+
+def test_one_filter_setup_for_two_calls_decides_as_two_filters():
+    for trial in range(60):
+        n, m = int(RNG.integers(2, 7)), int(RNG.integers(0, 4))
+        pos = RNG.uniform(0, 8, (n, 2))
+        h0 = RNG.uniform(-math.pi, math.pi, n)
+        h1 = h0 + RNG.uniform(-0.1, 0.1, n)
+        v = RNG.uniform(0, 0.5, n)
+        kw = dict(dt_s=0.1, length_m=1.0, width_m=0.8, obstacle_centres=RNG.uniform(0, 8, (m, 2)),
+                  obstacle_radii=RNG.uniform(0.3, 1.5, m), obstacle_velocities=RNG.normal(size=(m, 2)) * (trial % 2),
+                  hard_margin_m=0.05, soft_margin_m=0.3, max_turn_rad=0.1, max_speeds=np.full(n, 0.5),
+                  brake_decel_mps2=0.5 if trial % 3 else None, current_speeds=RNG.uniform(0, 0.5, n))
+        shared = motion_filter(pos, h0, **kw)
+        lead = shared(h1, v, order=np.array([0]))
+        lead_alone = filter_motions(pos, h0, h1, v, order=np.array([0]), **kw)
+        h2, v2 = h1.copy(), v.copy()
+        h2[0], v2[0] = lead.headings[0], lead.speeds[0]
+        rest = shared(h2, v2, order=np.arange(1, n), committed=np.array([0]))
+        rest_alone = filter_motions(pos, h0, h2, v2, order=np.arange(1, n), committed=np.array([0]), **kw)
+        for r0, r1 in ((lead, lead_alone), (rest, rest_alone)):
+            for f in ("headings", "speeds", "limited", "unsafe", "min_bound_m"):
+                assert _same(getattr(r0, f), getattr(r1, f))
+
+
+def test_scene_memo_follows_the_obstacles_values_not_the_object():
+    params, goal, obs = _fleet()
+    state = initial_state(params, 0.0, 0.0, 0.0)
+    for _ in range(30):
+        state = safe.step(params, state, goal, obs).state
+    mutable = Obstacles(obs.centres.copy(), obs.radii.copy(), obs.velocities.copy())
+    r1 = safe.step(params, state, goal, mutable)
+    mutable.centres[:] = state.positions[0] + [3.0, 0.0]      # changed in place: a different scene
+    r2 = safe.step(params, state, goal, mutable)
+    safe._SCENE_CACHE.clear()
+    r2_fresh = safe.step(params, state, goal, mutable)
+    r1_fresh = safe.step(params, state, goal, Obstacles(obs.centres.copy(), obs.radii.copy(), obs.velocities.copy()))
+    assert _same(r2.state.headings, r2_fresh.state.headings) and _same(r2.state.positions, r2_fresh.state.positions)
+    assert _same(r1.state.headings, r1_fresh.state.headings) and _same(r1.state.positions, r1_fresh.state.positions)
+    assert not _same(r1.forces["repulsion"], r2.forces["repulsion"])
