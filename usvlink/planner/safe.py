@@ -381,10 +381,20 @@ class Room:
 
     def above_floor(self, pos: np.ndarray, floor_m: float) -> tuple[np.ndarray, np.ndarray]:
         """(n, k) clearance of each boat's circle above floor_m now, and the unit vectors from the circles."""
+        h, diff, d = self.gaps(pos, floor_m)
+        return h, _units(diff, d)
+
+    def gaps(self, pos: np.ndarray, floor_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """above_floor's clearance, with the offsets from the circles and their lengths (the unit vectors
+        are made from them only where they are needed)."""
         diff = pos[:, None, :] - self.now[None]
         d = planar_norm(diff)
-        u = np.divide(diff, d[..., None], out=np.zeros_like(diff), where=d[..., None] > 0)
-        return d - self.reach[None] - floor_m, u
+        return d - self.reach[None] - floor_m, diff, d
+
+
+def _units(diff: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """diff / d, zero where d is zero."""
+    return np.divide(diff, d[..., None], out=np.zeros_like(diff), where=d[..., None] > 0)
 
 
 @functools.lru_cache(maxsize=64)
@@ -402,7 +412,7 @@ def _room_consts(n: int, k_obs: int, k_boats: int, hull_r: float, others_self: b
 
 
 def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt: float, room: Room,
-                     floor_m: float, clear: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+                     floor_m: float, clear: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """DEPARTURE (room to turn): speeds capped so that the circle round each hull closes on an obstacle
     or another boat's circle by at most a share of what is left above ``floor_m`` per step (a discrete
     barrier: h' >= (1 - share) h; CAP_SHARE_OBSTACLE, CAP_SHARE_BOAT).
@@ -412,40 +422,48 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
     drives a boat pushed by a neighbour straight up to an obstacle, where its hull may end up with
     no room to turn either way and without reverse it is wedged for good (the campaign's follower
     stalls, and leaders pinned by a follower they drove up to). Circles already closer (a moving
-    obstacle came nearer by itself) are left to the filter. ``clear``: room.above_floor(pos, floor_m)
-    if the caller has it already. Returns the capped speeds (n,).
+    obstacle came nearer by itself) are left to the filter. ``clear``: room.gaps(pos, floor_m) if the
+    caller has it already. Returns the capped speeds (n,).
     """
     if len(pos) == 0 or len(room.reach) == 0:
         return speeds
     u = planar_stack(np.cos(heads), np.sin(heads))
-    h, _ = room.above_floor(pos, floor_m) if clear is None else clear
-    want = floor_m + np.where(h > 0, (1.0 - room.share[None]) * h, h) + room.reach[None]     # least centre distance
     w = pos[:, None, :] - room.end[None]
     b = np.einsum("nki,ni->nk", w, u)
+    # only where the boat heads closer (b < 0), would come within want and is not inside now (c >= 0: at the
+    # floor or below it, want is where it is, up to rounding); with none of those the speeds stand (the cap
+    # is +inf), and the rest is not worked out
+    limit = (b < 0) & room.mask
+    if not limit.any():
+        return np.minimum(speeds, math.inf)
+    h = (room.gaps(pos, floor_m) if clear is None else clear)[0]
+    want = floor_m + np.where(h > 0, (1.0 - room.share[None]) * h, h) + room.reach[None]     # least centre distance
     c = np.einsum("nki,nki->nk", w, w) - want ** 2
     disc = b * b - c
+    limit &= (disc > 0) & (c >= -1e-9 * np.maximum(want, 1.0) ** 2)
+    if not limit.any():
+        return np.minimum(speeds, math.inf)
     root = -b - np.sqrt(np.maximum(disc, 0.0))
-    # only where the boat is not inside now (c >= 0: at the floor or below it, want is where it is, up to
-    # rounding), heads closer (b < 0) and would come within want
-    limit = (c >= -1e-9 * np.maximum(want, 1.0) ** 2) & (b < 0) & (disc > 0) & room.mask
     s_cap = np.where(limit, np.maximum(root, 0.0), np.inf).min(axis=1)
     return np.minimum(speeds, s_cap / dt)
 
 
 def slide_along(pos: np.ndarray, force: np.ndarray, room: Room, floor_m: float, step_m: float,
-                clear: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+                clear: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """DEPARTURE (sliding): near the room-to-turn floor, the part of the total force that points into an
     obstacle or boat circle is taken out, so the boat turns along it instead of pressing on. Where a
     neighbour's push drives a boat onto an obstacle (or a leader onto a follower in its way) the APF
     heading points into it, the speed cap holds the boat, and both stay pinned for good; with the
     inward part removed the boat slides off sideways. A force with nothing left keeps its direction.
-    ``clear``: room.above_floor(pos, floor_m) if the caller has it already."""
+    ``clear``: room.gaps(pos, floor_m) if the caller has it already."""
     if len(pos) == 0 or len(room.reach) == 0:
         return force
-    h, u = room.above_floor(pos, floor_m) if clear is None else clear
+    h, diff, d = room.gaps(pos, floor_m) if clear is None else clear
     active = room.mask & (h < step_m / room.share[None])
     out = force.copy()
-    for i in np.nonzero(active.any(axis=1))[0]:
+    near = np.nonzero(active.any(axis=1))[0]
+    u = _units(diff, d) if len(near) else None
+    for i in near:
         f = force[i].copy()
         for j in np.nonzero(active[i])[0][np.argsort(h[i, active[i]])]:
             inward = float(f @ u[i, j])
@@ -465,11 +483,11 @@ def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_he
                                          n_real, lane_index)
     att = capped_attraction(attraction(pos, targets, k_att), rep - tang, params.cap_weight, "when-repelled")  # Eqs 8, 17
     total = att + rep                                                           # Eqs 9, 18
-    clear = room.above_floor(pos, room_floor) if len(pos) and len(room.reach) else None   # for both below
+    clear = room.gaps(pos, room_floor) if len(pos) and len(room.reach) else None   # for both below
     steer = slide_along(pos, total, room, room_floor, speed_cap * params.dt_s, clear)
     want = desired_heading(steer, heads, "atan2")                               # Eqs 10-11, 19-20
     turned = limit_turn(heads, want, params.max_turn_rad, "wrapped")            # Eqs 12-13, 21-22
-    if turn_sign is not None:
+    if turn_sign is not None and turn_sign.any():
         # DEPARTURE (turn hysteresis): a boat turning on the spot towards a heading more than 90 deg
         # away keeps turning the way it started. Near obstacles the force's direction depends on the
         # hull's own heading; without this it can flip each step and the boat dithers in place.

@@ -217,25 +217,28 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
     n_turn, n_straight = sample_counts(max_turn_rad, vmax_top * dt_s, length_m, width_m)
     n_samples = n_turn + n_straight + 1
 
-    # broad phase: what could come within the hard margin of whom during this step
+    # broad phase: what could come within the hard margin of whom during this step (with braking, within
+    # the run-outs too: a larger reach, whose test takes in the one without, as rounding is monotonic)
     reach = vmax * dt_s
     obs_speed = planar_norm(ovel) * dt_s
-    if len(radii):
-        gap_obs = planar_norm(pos[:, None, :] - centres[None, :, :]) - radii[None, :] - growth[None, :] - rad
-        near_obs = gap_obs <= reach[:, None] + obs_speed[None, :] + soft + 1e-9
-    else:
-        near_obs = np.zeros((n, 0), bool)
-    gap_boat = planar_norm(pos[:, None, :] - pos[None, :, :]) - 2 * rad
-    near_boat = gap_boat <= reach[:, None] + reach[None, :] + soft + 1e-9
-    np.fill_diagonal(near_boat, False)
-
     if brake_decel_mps2:
         v_now = np.zeros(n) if current_speeds is None else np.abs(np.asarray(current_speeds, float).reshape(-1))
         longest = float(max(vmax_top, float(np.maximum.reduce(v_now, initial=0.0)))) ** 2 / (2.0 * brake_decel_mps2)
         k_ro = max(2, int(math.ceil(longest / RUNOUT_SPACING_M)) + 1)
-        near_boat |= (gap_boat <= reach[:, None] + reach[None, :] + 2 * longest + soft + 1e-9) & ~np.eye(n, dtype=bool)
-        if len(radii):
-            near_obs |= gap_obs <= reach[:, None] + longest + obs_speed[None, :] + soft + 1e-9
+    if len(radii):
+        gap_obs = planar_norm(pos[:, None, :] - centres[None, :, :]) - radii[None, :] - growth[None, :] - rad
+        if brake_decel_mps2:
+            near_obs = gap_obs <= reach[:, None] + longest + obs_speed[None, :] + soft + 1e-9
+        else:
+            near_obs = gap_obs <= reach[:, None] + obs_speed[None, :] + soft + 1e-9
+    else:
+        near_obs = np.zeros((n, 0), bool)
+    gap_boat = planar_norm(pos[:, None, :] - pos[None, :, :]) - 2 * rad
+    if brake_decel_mps2:
+        near_boat = gap_boat <= reach[:, None] + reach[None, :] + 2 * longest + soft + 1e-9
+    else:
+        near_boat = gap_boat <= reach[:, None] + reach[None, :] + soft + 1e-9
+    near_boat.flat[::n + 1] = False          # the diagonal (np.fill_diagonal, without its Python)
 
     # Quick acceptance. A boat's centre sweeps one straight segment over the step and its run-out (it
     # turns on the spot, then goes straight, then brakes straight on); another boat's sweeps one too
