@@ -202,12 +202,14 @@ def _pairs(n: int, m: int, p: np.ndarray, q: np.ndarray, reach: float, grid_min_
     return pairs_within(p, q, reach)
 
 
-def _vortex(diff: np.ndarray, force: np.ndarray, to_target: np.ndarray, heading_u: np.ndarray) -> np.ndarray:
+def _vortex(diff: np.ndarray, force: np.ndarray, to_target: np.ndarray, heading_u: np.ndarray,
+            d: np.ndarray | None = None) -> np.ndarray:
     """DEPARTURE (boundary following): a tangential push round an obstacle that stands between a boat
     and its attractor, on the side the attractor (and, as a tie-break, the boat's heading) lies.
     The paper's field has a local minimum wherever attraction and repulsion cancel; for a single
-    circle this removes it, so boats slide round obstacles instead of stopping in front of them."""
-    d = planar_norm(diff)
+    circle this removes it, so boats slide round obstacles instead of stopping in front of them.
+    ``d``: planar_norm(diff), if the caller has it."""
+    d = planar_norm(diff) if d is None else d
     u = np.divide(diff, d[..., None], out=np.zeros_like(diff), where=d[..., None] > 0)
     behind = np.maximum(0.0, -np.einsum("...i,...i->...", u, to_target))     # attractor beyond the obstacle
     t = planar_stack(-u[..., 1], u[..., 0])                                   # CCW tangent
@@ -258,6 +260,8 @@ def _soft_rho(rho: np.ndarray, st: SafeSettings) -> np.ndarray:
     place. Below rho_min = margin / 10 rho decays exponentially instead (value and slope continuous),
     so the deeper intrusion always pushes harder."""
     r0 = max(0.1 * st.margin_m, 1e-3)
+    if (rho >= r0).all():       # nothing inside the band (nearly always): rho as it is
+        return rho
     return np.where(rho >= r0, rho, r0 * np.exp(clip((rho - r0) / r0, -30.0, 0.0)))
 
 
@@ -293,8 +297,10 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
         rho = _soft_rho(rho, st)
         d = planar_norm(diff)
         fx, fy = _pair_forces(diff[:, 0], diff[:, 1], d, rho, params.k_rep, influence)   # Eq 4
-        f = np.where(near[:, None], planar_stack(fx, fy), 0.0)
-        v = _vortex(diff, f, to_t[qi], hu[qi])
+        f = planar_stack(fx, fy)
+        if not near.all():      # (the callers pass pairs within the influence only: near is all true)
+            f = np.where(near[:, None], f, 0.0)
+        v = _vortex(diff, f, to_t[qi], hu[qi], d)
         for k in range(2):
             force[:, k] += np.bincount(qi, weights=f[:, k] + v[:, k], minlength=n)
             tang[:, k] += np.bincount(qi, weights=v[:, k], minlength=n)
@@ -311,7 +317,8 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
             ok = d_mid - half[cj] - caps.r[cj] - st.hull_radius_m - st.margin_m <= st.influence_m + 1e-9
             qi, cj = qi[ok], cj[ok]
         if len(qi):
-            c = closest_on_segments(pos[qi], caps.a[cj], caps.b[cj])
+            # (static capsules: the closest point is the centre, a + 0 (a - b) as closest_on_segments gives it)
+            c = caps.a[cj] + 0.0 if caps.static else closest_on_segments(pos[qi], caps.a[cj], caps.b[cj])
             gap = rect_circle_clearance(pos[qi], heads[qi], L, W, c, caps.r[cj])
             diff = pos[qi] - c
             if push_from_start is not None:

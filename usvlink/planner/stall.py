@@ -57,6 +57,11 @@ class Capsules:
         return 0.5 * planar_norm(self.b - self.a)
 
     @functools.cached_property
+    def static(self) -> bool:
+        """Every segment has length 0 (a == b; closest points on them are their ends)."""
+        return not (self.half > 0).any()
+
+    @functools.cached_property
     def reach(self) -> float:
         """The largest distance from a capsule's middle to its edge (-inf: no capsules)."""
         return float((self.r + self.half).max(initial=-math.inf))
