@@ -153,3 +153,36 @@ def test_scene_memo_follows_the_obstacles_values_not_the_object():
     assert _same(r2.state.headings, r2_fresh.state.headings) and _same(r2.state.positions, r2_fresh.state.positions)
     assert _same(r1.state.headings, r1_fresh.state.headings) and _same(r1.state.positions, r1_fresh.state.positions)
     assert not _same(r1.forces["repulsion"], r2.forces["repulsion"])
+
+
+def test_segment_distance_on_floats_is_the_vectorised_one_bit_for_bit():
+    from usvlink.planner.stall import segment_distance, segment_distance_1
+    k = 4000
+    p, q, a, b = (RNG.uniform(-5, 5, (k, 2)) for _ in range(4))
+    q[::7] = p[::7]                                    # degenerate sight lines (points)
+    b[::5] = a[::5]                                    # static capsules (points)
+    a[::11] = p[::11]                                  # touching ends
+    q[::13] = p[::13] + 2.0 * (b[::13] - a[::13])       # parallel
+    a[::17] = 0.5 * (p[::17] + q[::17])                # collinear, overlapping
+    b[::17] = p[::17] + 1.5 * (q[::17] - p[::17])
+    p[::19] = np.round(p[::19])                        # exact zeros and crossings at grid points
+    q[::19], a[::19], b[::19] = -p[::19], np.round(a[::19]), -np.round(a[::19])
+    want = segment_distance(p, q, a, b)
+    got = np.array([segment_distance_1(*pair) for pair in zip(p.tolist(), q.tolist(), a.tolist(), b.tolist())])
+    assert _same(got, want)
+    assert (want == 0).sum() > 100
+
+
+def test_line_of_sight_on_floats_for_few_pairs_is_the_vectorised_one():
+    from usvlink.planner import stall
+    for trial in range(300):
+        caps = _random_capsules(int(RNG.integers(1, 6)), trial % 2 == 0)
+        targets = RNG.uniform(-1, 13, (int(RNG.integers(1, 6)), 2))
+        p = RNG.uniform(-1, 13, 2) if trial % 3 else RNG.uniform(-1, 13, targets.shape)
+        inflate = float(RNG.uniform(0.0, 1.0))
+        quick = stall.line_of_sight(p, targets, caps, inflate)
+        old, stall.SCALAR_PAIRS = stall.SCALAR_PAIRS, 0
+        try:
+            assert _same(quick, stall.line_of_sight(p, targets, caps, inflate))
+        finally:
+            stall.SCALAR_PAIRS = old

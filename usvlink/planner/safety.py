@@ -42,7 +42,7 @@ import numpy as np
 
 from usvlink.hull import hull_circumradius, planar_norm, planar_stack, rect_circle_clearance, rect_rect_clearance
 from usvlink.planner.paper import wrap_angle, wrap_angle1
-from usvlink.planner.stall import closest_on_segments
+from usvlink.planner.stall import closest_on_segments, segment_distance_1
 
 # Sampling tolerance: path samples are at most this far apart (m of hull-point travel).
 SAMPLE_TOLERANCE_M = 0.05
@@ -130,28 +130,6 @@ def runout_samples(end_pos: np.ndarray, end_head: np.ndarray, v: np.ndarray, dec
     rp = end_pos[..., None, :] + (s[:, None] * runout[..., None, None]) * ahead[..., None, :]
     rh = np.repeat(np.asarray(end_head, float)[..., None], k_samples, axis=-1)
     return rp, rh, runout / (k_samples - 1)
-
-
-def _point_segment_distance(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
-    ux, uy = bx - ax, by - ay
-    den = ux * ux + uy * uy
-    t = 0.0 if den <= 0.0 else min(1.0, max(0.0, ((px - ax) * ux + (py - ay) * uy) / den))
-    return math.hypot(px - ax - t * ux, py - ay - t * uy)
-
-
-def _segment_distance(a: tuple, b: tuple, c: tuple, d: tuple) -> float:
-    """Distance between segments a-b and c-d in the plane; 0 where they cross. The scalar twin of
-    stall.segment_distance: the quick acceptance asks for a few pairs at a time, where plain floats
-    cost a tenth of a numpy call."""
-    (ax, ay), (bx, by), (cx, cy), (dx, dy) = a, b, c, d
-    d1 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-    d2 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
-    d3 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
-    d4 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
-    if d1 * d2 < 0 and d3 * d4 < 0:
-        return 0.0
-    return min(_point_segment_distance(ax, ay, cx, cy, dx, dy), _point_segment_distance(bx, by, cx, cy, dx, dy),
-               _point_segment_distance(cx, cy, ax, ay, bx, by), _point_segment_distance(dx, dy, ax, ay, bx, by))
 
 
 def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np.ndarray, speeds: np.ndarray,
@@ -318,9 +296,9 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
                 worst = math.inf
                 for j in jo.tolist():
                     r, g = obs_rg[j]
-                    worst = min(worst, _segment_distance(*mine, *obs_sweeps[j]) - r - g - rad)
+                    worst = min(worst, segment_distance_1(*mine, *obs_sweeps[j]) - r - g - rad)
                 for j in jb.tolist():
-                    worst = min(worst, _segment_distance(*mine, *sweeps[j]) - rad2)
+                    worst = min(worst, segment_distance_1(*mine, *sweeps[j]) - rad2)
                 if worst - slack >= soft:
                     sweeps[i] = mine
                     min_bound[i] = worst - slack

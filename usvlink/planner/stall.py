@@ -93,6 +93,35 @@ def segment_distance(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray)
     return np.where(crossing, 0.0, d)
 
 
+def _point_segment_distance_1(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+    """planar_norm(p - closest_on_segments(p, a, b)) for one point and segment, on plain floats: the
+    same operations in the same order (np.clip keeps -0.0, and so does this), so the same value."""
+    abx, aby = bx - ax, by - ay
+    den = abx * abx + aby * aby
+    t = ((px - ax) * abx + (py - ay) * aby) / den if den > 0 else 0.0
+    t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+    dx, dy = px - (ax + t * abx), py - (ay + t * aby)
+    return math.sqrt(dx * dx + dy * dy)
+
+
+def segment_distance_1(p, q, a, b) -> float:
+    """segment_distance for one pair of segments given as (x, y) pairs of floats, bit for bit (tested so):
+    for a few pairs plain floats cost a tenth of the numpy calls."""
+    (px, py), (qx, qy), (ax, ay), (bx, by) = p, q, a, b
+    d1 = (qx - px) * (ay - py) - (qy - py) * (ax - px)
+    d2 = (qx - px) * (by - py) - (qy - py) * (bx - px)
+    d3 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+    d4 = (bx - ax) * (qy - ay) - (by - ay) * (qx - ax)
+    if d1 * d2 < 0 and d3 * d4 < 0:
+        return 0.0
+    return min(min(_point_segment_distance_1(px, py, ax, ay, bx, by), _point_segment_distance_1(qx, qy, ax, ay, bx, by)),
+               min(_point_segment_distance_1(ax, ay, px, py, qx, qy), _point_segment_distance_1(bx, by, px, py, qx, qy)))
+
+
+# line_of_sight takes the exact distances of up to this many (sight line, capsule) pairs on plain floats
+SCALAR_PAIRS = 8
+
+
 def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
     """(K,) bool: the straight segment p -> targets[k] keeps inflate_m from every capsule.
     p is one point (2,) or one per target (K, 2)."""
@@ -109,7 +138,11 @@ def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m:
              - 0.5 * planar_norm(targets - p)[:, None] - caps.half[None])
     clear = np.ones(lower.shape, bool)
     ki, mj = np.nonzero(lower <= need[None, :])
-    if len(ki):
+    if 0 < len(ki) <= SCALAR_PAIRS:
+        clear[ki, mj] = [segment_distance_1(*pair) > r for *pair, r in
+                         zip(p[ki].tolist(), targets[ki].tolist(), caps.a[mj].tolist(), caps.b[mj].tolist(),
+                             need[mj].tolist())]
+    elif len(ki):
         clear[ki, mj] = segment_distance(p[ki], targets[ki], caps.a[mj], caps.b[mj]) > need[mj]
     return clear.all(axis=1)
 
