@@ -151,6 +151,21 @@ def test_command_ack_retry_and_timeout(boat_and_link):
     assert pc3.result == "rejected"
 
 
+def test_cancelled_commands_are_never_retried(boat_and_link):
+    """A vessel gone hands-off: what was in flight (a GUIDED request, queued telemetry rates) is dropped."""
+    boat, link = boat_and_link
+    link.cfg = MavlinkConfig(command_timeout_s=0.1, command_retries=3)
+    pc = link.set_mode(GUIDED)
+    link.request_telemetry(10.0)
+    assert len([m for m in boat.recv_all(0.05) if m.get_type() == "COMMAND_LONG"]) == 2
+    link.cancel_commands()
+    for _ in range(3):
+        time.sleep(0.11)
+        link.poll()
+    assert not [m for m in boat.recv_all(0.05) if m.get_type() == "COMMAND_LONG"]
+    assert pc.result == "cancelled" and not link.telemetry_request_pending()
+
+
 def test_guided_targets_and_message_intervals(boat_and_link):
     boat, link = boat_and_link
     link.request_telemetry(10.0)

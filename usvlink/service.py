@@ -107,7 +107,7 @@ class Vessel:
     next_arm_vt: float = -math.inf
     next_mode_vt: float = -math.inf
     intervals_requested: bool = False
-    stream_check: Optional[tuple[float, int, float]] = None  # (vessel s, position reports, monotonic) of the last check
+    stream_check_vt: Optional[float] = None  # vessel seconds of the last look at its telemetry rate
     was_row: bool = False
     was_fresh: bool = False
     last_xy: Optional[tuple[float, float]] = None
@@ -355,6 +355,7 @@ class FleetService:
         v.phase = "hands-off"
         v.hands_off_reason = reason
         v.commanded = False  # never command it again, not even HOLD at shutdown
+        v.link.cancel_commands()  # nor retry what was in flight (a GUIDED request over the operator's mode)
         self.event(now, f"hands-off: {reason}; never commanded again, now an obstacle", v.id)
         if self.bus is not None:
             self.bus.release_vessel(v.id)
@@ -414,24 +415,23 @@ class FleetService:
                 v.next_mode_vt = vt + MODE_RETRY_S
 
     def _watch_stream(self, v: Vessel, now: float) -> None:
-        """Ask again for the control-rate telemetry of a vessel whose positions come slower than half of
-        it: the request (and its retries) was lost, or the autopilot rebooted, which forgets message
+        """Ask again for the control-rate telemetry of a vessel that streams its positions slower than
+        half of it (judged by its own time_boot_ms spacing, so a late or paused reader is no evidence):
+        the request was lost with its retries, or the autopilot rebooted, which forgets message
         intervals; the planner would otherwise steer on second-old positions for good."""
         link = v.link
         vt = link.vehicle_time_s(now)
-        n = link.counters.position_reports
-        if v.stream_check is None or vt < v.stream_check[0]:  # the first look, or its clock started again
-            v.stream_check = (vt, n, now)
+        if v.stream_check_vt is None or vt < v.stream_check_vt:  # the first look, or its clock started again
+            v.stream_check_vt = vt
+            link.shortest_position_gap_s = math.inf
             return
-        vt0, n0, t0 = v.stream_check
-        if vt - vt0 < STREAM_CHECK_S:
+        if vt - v.stream_check_vt < STREAM_CHECK_S:
             return
-        v.stream_check = (vt, n, now)
-        rate_hz = (n - n0) / (vt - vt0)
-        heard = link.heartbeat_rx is not None and link.heartbeat_rx >= t0  # a silent link is the freshness rules' matter
-        if heard and rate_hz < 0.5 * self.cfg.control_rate_hz and not link.telemetry_request_pending():
+        v.stream_check_vt = vt
+        gap_s, link.shortest_position_gap_s = link.shortest_position_gap_s, math.inf
+        if math.isfinite(gap_s) and gap_s > 2.0 / self.cfg.control_rate_hz and not link.telemetry_request_pending():
             link.request_telemetry(self.cfg.control_rate_hz, now)
-            self.event(now, f"positions at {rate_hz:.1f} Hz, not {self.cfg.control_rate_hz:g}: "
+            self.event(now, f"positions every {gap_s:.1f} s, not {1.0 / self.cfg.control_rate_hz:g} s: "
                             f"telemetry rates asked for again", v.id)
 
     def _missing(self, v: Vessel) -> str:
@@ -903,7 +903,7 @@ class FleetService:
                 if now >= v.next_poll:  # heartbeat, retries: only when due (cheap loop turns)
                     v.link.poll(now)
                     v.next_poll = min(v.link.next_deadline(now), now + 0.05)
-                    if v.intervals_requested:
+                    if v.intervals_requested and v.phase != "hands-off":  # never commanded again, not even this
                         self._watch_stream(v, now)
                 if not ready or v.phase in ("waiting", "arming", "to-guided"):
                     self._startup_step(v, now)

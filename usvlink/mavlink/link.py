@@ -122,7 +122,7 @@ class PendingCommand:
     deadline: float
     retries_left: int
     attempts: int = 1
-    result: str = "pending"  # "accepted", "rejected", "timeout"
+    result: str = "pending"  # "accepted", "rejected", "timeout", "superseded", "cancelled"
     mav_result: Optional[int] = None
 
     @property
@@ -187,6 +187,9 @@ class VesselLink:
         self._next_heartbeat_vt: Optional[float] = None
         self.pending: list[PendingCommand] = []
         self._interval_requests: list[tuple[int, float]] = []  # (message id, interval us) not sent yet
+        # the vessel's own spacing of its position reports (time_boot_ms), the shortest since the caller
+        # last reset it: how fast it streams, whatever the network or our own pauses did to arrivals
+        self.shortest_position_gap_s = math.inf
         self.listeners: list[Callable[[object, float], None]] = []  # called with every accepted message
         if signing_key is not None:
             self.setup_signing(signing_key)
@@ -288,6 +291,10 @@ class VesselLink:
                 x, y = self.frame.to_local(m.lat, m.lon)
             ve, vn = ned_to_enu(m.vx / 100.0, m.vy / 100.0)
             course = None if m.hdg == 65535 else hdg_cdeg_to_enu_rad(m.hdg)
+            prev = self.telemetry
+            if prev is not None and m.time_boot_ms > prev.time_boot_ms:
+                gap_s = (m.time_boot_ms - prev.time_boot_ms) / 1000.0
+                self.shortest_position_gap_s = min(self.shortest_position_gap_s, gap_s)
             self.telemetry = Telemetry(m.time_boot_ms, m.lat, m.lon, x, y, ve, vn, course, now)
             self.counters.position_reports += 1
         elif t == "ATTITUDE":
@@ -457,6 +464,13 @@ class VesselLink:
         if self._interval_requests and not self._interval_in_flight():
             msg_id, interval_us = self._interval_requests.pop(0)
             self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us, now=now)
+
+    def cancel_commands(self) -> None:
+        """Drop every command waiting for its acknowledgement or its turn: no retry is ever sent."""
+        for p in self.pending:
+            p.result = "cancelled"
+        self.pending = []
+        self._interval_requests = []
 
     def telemetry_request_pending(self) -> bool:
         """Is a telemetry-rate request still queued or waiting for its acknowledgement?"""
