@@ -915,6 +915,9 @@ class FleetService:
                     self._warm_up(now, snap)
                     self._freeze_heap()
                     self._open_log()
+                    # the first tick waits for telemetry newer than all that (tens of ms): steering on
+                    # positions that sat unread meanwhile would start the run late and stale
+                    self.last_tick = time.monotonic()
                 elif now - started_wall > self.cfg.startup.wait_timeout_s:
                     self.event(now, f"start-up timed out after {self.cfg.startup.wait_timeout_s:g} s: "
                                     f"{self.startup_report()}")
