@@ -1,6 +1,7 @@
-"""Shared test helpers: free loopback ports, repository paths."""
+"""Shared test helpers: free loopback ports, repository paths, stopping a fleet run."""
 from __future__ import annotations
 
+import signal
 import socket
 from pathlib import Path
 
@@ -41,3 +42,12 @@ def free_port_block(n: int, kind: int = socket.SOCK_DGRAM) -> int:
 @pytest.fixture
 def repo() -> Path:
     return REPO
+
+
+def stop_fleet_then_emulator(svc, emu, svc_stderr: Path) -> None:
+    """SIGINT to a `usvlink fleet` process, which must exit 0 (every commanded boat sent to HOLD), then
+    to the `usvlink emulate` process serving its boats."""
+    svc.send_signal(signal.SIGINT)
+    assert svc.wait(20) == 0, Path(svc_stderr).read_text()[-3000:]
+    emu.send_signal(signal.SIGINT)
+    emu.wait(20)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import yaml
 
-from conftest import free_port
+from conftest import free_port, stop_fleet_then_emulator
 from usvlink.config import embedded_config_path, load_fleet
 from usvlink.demo import demo_config
 from usvlink.geo import LocalFrame
@@ -319,10 +319,7 @@ def test_gcs_failsafe_recovers_to_guided_and_a_takeover_is_never_undone(tmp_path
             st["vessels"][v]["phase"] == "active" for v in ("usv0", "usv1", "usv2", "usv3", "usv5")),
             "back in GUIDED after the pause")
         time.sleep(1.0)  # 10 vessel seconds at the slots
-        svc.send_signal(signal.SIGINT)
-        assert svc.wait(20) == 0, (tmp_path / "svc.err").read_text()[-3000:]
-        emu.send_signal(signal.SIGINT)
-        emu.wait(20)
+        stop_fleet_then_emulator(svc, emu, tmp_path / "svc.err")
     finally:
         for p in (svc, emu):
             if p.poll() is None:

@@ -13,7 +13,7 @@ import time
 import pytest
 import yaml
 
-from conftest import REPO, free_port_block
+from conftest import REPO, free_port_block, stop_fleet_then_emulator
 from mavboat import ScriptedBoat
 from usvlink.mavlink.wire import new_mav
 
@@ -173,6 +173,23 @@ def test_operator_rules_against_scripted_boats(tmp_path):
     assert all("usv2" not in s["commands"] for s in steps if s["status"]["usv2"] == "stale")
 
 
+def steer_until(cfg, out, boats: list, until, what: str, timeout: float = 30) -> None:
+    """`usvlink fleet` on cfg against the scripted boats (started here) until ``until()``; then SIGTERM,
+    which must end it with status 0; the boats are stopped, keeping what they received."""
+    svc = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(cfg), "--out", str(out),
+                            "--quiet"], stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL, cwd=REPO)
+    for b in boats:
+        b.start()
+    try:
+        wait_for(until, timeout, what)
+        svc.send_signal(signal.SIGTERM)
+        assert svc.wait(10) == 0
+    finally:
+        svc.kill()
+        for b in boats:
+            b.stop()
+
+
 def run_to_goal(cfg, out, base: int, follower_xy) -> list:
     """`usvlink fleet --exit-at-goal` against a scripted leader at (0, 0) and follower at ``follower_xy``;
     asserts exit 0 and returns the (stopped) boats with what they received."""
@@ -288,18 +305,9 @@ def test_a_boat_held_still_is_told_a_heading_turned_from_its_measured_one(tmp_pa
     cfg = tmp_path / "turn.yaml"
     cfg.write_text(yaml.safe_dump(data))
     out = tmp_path / "run"
-    svc = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(cfg), "--out", str(out),
-                            "--quiet"], stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL, cwd=REPO)
     # the follower 6 m ahead of its slot (4 m left of the leader), both heading east
-    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0).start(), ScriptedBoat(base + 1, 2, 6, 4, refuse_arms=0).start()]
-    try:
-        wait_for(lambda: len(boats[1].received(TARGET)) >= 15, 30, "15 targets to the follower")
-        svc.send_signal(signal.SIGTERM)
-        assert svc.wait(10) == 0
-    finally:
-        svc.kill()
-        for b in boats:
-            b.stop()
+    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0), ScriptedBoat(base + 1, 2, 6, 4, refuse_arms=0)]
+    steer_until(cfg, out, boats, lambda: len(boats[1].received(TARGET)) >= 15, "15 targets to the follower")
     headings = [m for m in boats[1].received(TARGET) if m.type_mask == 2559]
     assert len(headings) >= 5
     east = math.pi / 2  # compass
@@ -373,10 +381,7 @@ def test_a_radio_failsafe_is_hands_off_naming_it_and_never_asked_for_guided_agai
         t_clear = time.time()  # both rc-loss faults are over (sim 18 and 20 s) once usv2 is hands-off
         time.sleep(1.0)  # 10 vessel seconds after the clearance
         assert svc.poll() is None and st()["vessels"]["usv0"]["phase"] == "active"
-        svc.send_signal(signal.SIGINT)
-        assert svc.wait(20) == 0, (tmp_path / "svc.err").read_text()[-3000:]
-        emu.send_signal(signal.SIGINT)
-        emu.wait(20)
+        stop_fleet_then_emulator(svc, emu, tmp_path / "svc.err")
     finally:
         for p in (svc, emu):
             if p.poll() is None:
@@ -432,20 +437,11 @@ def test_telemetry_rates_are_asked_for_again_when_positions_come_slowly(tmp_path
     cfg = tmp_path / "slow.yaml"
     cfg.write_text(yaml.safe_dump(data))
     out = tmp_path / "run"
-    svc = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(cfg), "--out", str(out),
-                            "--quiet"], stderr=subprocess.DEVNULL, stdout=subprocess.DEVNULL, cwd=REPO)
     slow = ScriptedBoat(base + 1, 2, 0, 4, refuse_arms=0)
     slow.telemetry_period_s = 1.0
     slow.lose_interval_requests = 8  # GLOBAL_POSITION_INT and ATTITUDE, each sent 1 + 3 retries
-    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0).start(), slow.start()]
-    try:
-        wait_for(lambda: slow.telemetry_period_s == 0.1, 20, "the follower's stream at 10 Hz")
-        svc.send_signal(signal.SIGTERM)
-        assert svc.wait(10) == 0
-    finally:
-        svc.kill()
-        for b in boats:
-            b.stop()
+    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0), slow]
+    steer_until(cfg, out, boats, lambda: slow.telemetry_period_s == 0.1, "the follower's stream at 10 Hz")
     asked = [m for m in slow.received("COMMAND_LONG") if m.command == 511 and int(m.param1) == 33]
     assert len(asked) >= 5 and all(m.param2 == 100_000 for m in asked)
     lead = [m for m in boats[0].received("COMMAND_LONG") if m.command == 511]
