@@ -186,3 +186,40 @@ def test_line_of_sight_on_floats_for_few_pairs_is_the_vectorised_one():
             assert _same(quick, stall.line_of_sight(p, targets, caps, inflate))
         finally:
             stall.SCALAR_PAIRS = old
+
+
+def _line_of_sight_broadcast(p, targets, caps, inflate_m):
+    """line_of_sight as it was before the one-start shortcut: the start broadcast to every target up front."""
+    from usvlink.hull import planar_norm
+    from usvlink.planner.stall import segment_distance
+    targets = np.asarray(targets, float).reshape(-1, 2)
+    p = np.broadcast_to(np.asarray(p, float), targets.shape)
+    need = caps.r + inflate_m
+    lower = (planar_norm(0.5 * (p + targets)[:, None, :] - caps.mid[None])
+             - 0.5 * planar_norm(targets - p)[:, None] - caps.half[None])
+    clear = np.ones(lower.shape, bool)
+    ki, mj = np.nonzero(lower <= need[None, :])
+    if len(ki):
+        clear[ki, mj] = segment_distance(p[ki], targets[ki], caps.a[mj], caps.b[mj]) > need[mj]
+    return clear.all(axis=1)
+
+
+def test_line_of_sight_one_start_and_nothing_near_is_the_broadcast_one():
+    from usvlink.planner import stall
+    n_clear = n_blocked = 0
+    for trial in range(600):
+        caps = _random_capsules(int(RNG.integers(1, 6)), trial % 2 == 0)
+        k = int(RNG.integers(0, 14))
+        spread = 40.0 if trial % 4 == 0 else 13.0          # far targets: often nothing near a sight line
+        targets = RNG.uniform(-spread, spread, (k, 2))
+        p = (RNG.uniform(-1, 13, 2), RNG.uniform(-1, 13, (k, 2)), RNG.uniform(-1, 13, (1, 2)))[trial % 3]
+        inflate = float(RNG.uniform(0.0, 1.0))
+        want = _line_of_sight_broadcast(p, targets, caps, inflate)
+        for pairs in (stall.SCALAR_PAIRS, 0, 1000):        # the float path, the vectorised path, floats for all
+            old, stall.SCALAR_PAIRS = stall.SCALAR_PAIRS, pairs
+            try:
+                assert _same(stall.line_of_sight(p, targets, caps, inflate), want)
+            finally:
+                stall.SCALAR_PAIRS = old
+        n_clear += int(want.sum()); n_blocked += int((~want).sum())
+    assert n_clear > 200 and n_blocked > 200

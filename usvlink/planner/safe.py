@@ -289,7 +289,7 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
     def accumulate(qi, diff, rho, obstacle: np.ndarray | None, influence: float):
         if not units:
             to_t = targets - pos
-            dt_norm = np.linalg.norm(to_t, axis=1, keepdims=True)
+            dt_norm = planar_norm(to_t)[:, None]          # (np.linalg.norm's values, without its wrappers)
             units.extend((np.divide(to_t, dt_norm, out=np.zeros_like(to_t), where=dt_norm > 0),
                           planar_stack(np.cos(heads), np.sin(heads))))
         to_t, hu = units
@@ -317,10 +317,11 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
             ok = d_mid - half[cj] - caps.r[cj] - st.hull_radius_m - st.margin_m <= st.influence_m + 1e-9
             qi, cj = qi[ok], cj[ok]
         if len(qi):
+            pq = pos[qi]
             # (static capsules: the closest point is the centre, a + 0 (a - b) as closest_on_segments gives it)
-            c = caps.a[cj] + 0.0 if caps.static else closest_on_segments(pos[qi], caps.a[cj], caps.b[cj])
-            gap = rect_circle_clearance(pos[qi], heads[qi], L, W, c, caps.r[cj])
-            diff = pos[qi] - c
+            c = caps.a[cj] + 0.0 if caps.static else closest_on_segments(pq, caps.a[cj], caps.b[cj])
+            gap = rect_circle_clearance(pq, heads[qi], L, W, c, caps.r[cj])
+            diff = pq - c
             if push_from_start is not None:
                 # the leader's lane pushes away from the leader, not only out sideways: a follower in it
                 # with no room to the side (an obstacle there) gives way by going on ahead
@@ -341,10 +342,11 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
             ok = d_centres - 2 * st.hull_radius_m - st.margin_m <= st.boat_influence_m + 1e-9
             qi, cj = qi[ok], cj[ok]
         if len(qi):
-            gap = rect_rect_clearance(pos[qi], heads[qi], others_pos[cj], others_head[cj], L, W)
+            pq, oq = pos[qi], others_pos[cj]
+            gap = rect_rect_clearance(pq, heads[qi], oq, others_head[cj], L, W)
             keep = gap - st.margin_m <= st.boat_influence_m
             if keep.any():
-                accumulate(qi[keep], pos[qi][keep] - others_pos[cj][keep], gap[keep] - st.margin_m, None,
+                accumulate(qi[keep], pq[keep] - oq[keep], gap[keep] - st.margin_m, None,
                            st.boat_influence_m)
     return force, repelled, tang
 
@@ -638,7 +640,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             blocked = ~line_of_sight(pf, slots[rows], caps_f, inflate)
             if blocked.any():
                 pts = np.concatenate([trail, lead_new[None]])[::-1]                  # newest (leader) first
-                behind = np.concatenate([[0.0], np.cumsum(planar_norm(np.diff(pts, axis=0)))])
+                behind = np.concatenate([[0.0], np.cumsum(planar_norm(pts[1:] - pts[:-1]))])
                 for k in np.nonzero(blocked)[0]:
                     j = _trail_point(pf[k], pts, behind, float(np.hypot(*offsets[k])), caps_f, inflate)
                     if j is not None:

@@ -111,8 +111,9 @@ def path_samples(p0: np.ndarray, h0: np.ndarray, h1: np.ndarray, v: np.ndarray, 
 
 def _segment_moves(pos: np.ndarray, heads: np.ndarray, radius: float) -> np.ndarray:
     """Largest travel of any hull point on each path segment: (..., S-1)."""
-    dp = planar_norm(np.diff(pos, axis=-2))
-    return dp + radius * np.abs(np.diff(heads, axis=-1))
+    # (np.diff's own subtraction, without its wrappers)
+    dp = planar_norm(pos[..., 1:, :] - pos[..., :-1, :])
+    return dp + radius * np.abs(heads[..., 1:] - heads[..., :-1])
 
 
 def _segment_bound(c: np.ndarray, delta: np.ndarray) -> np.ndarray:
@@ -339,7 +340,7 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
                     # boat can always turn on the spot; without reverse, a bow pressed into a pocket is stuck
                     cc = (planar_norm(cp[:, :, None, :] - obs_path[None, :, jo, :])
                           - radii[None, None, jo] - rad)                                          # (C, S, m)
-                    dp = planar_norm(np.diff(cp, axis=1))
+                    dp = planar_norm(cp[:, 1:] - cp[:, :-1])
                     parts.append((cc, _segment_bound(cc, dp[:, :, None] + obs_moves[None, :, jo]), growth[jo], True))
                     delta = cm[:, :, None] + obs_moves[None, :, jo]
                     need = needs_exact(cc, delta, growth[jo])

@@ -119,7 +119,8 @@ def segment_distance_1(p, q, a, b) -> float:
 
 
 # line_of_sight takes the exact distances of up to this many (sight line, capsule) pairs on plain floats
-SCALAR_PAIRS = 8
+# (up to ~24 pairs the floats cost less than the vectorised call)
+SCALAR_PAIRS = 24
 
 
 def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
@@ -129,21 +130,27 @@ def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m:
     if len(caps) == 0:
         return np.ones(len(targets), bool)
     p = np.asarray(p, float)
-    if p.shape != targets.shape:
+    if p.ndim != 1 and p.shape != targets.shape:
         p = np.broadcast_to(p, targets.shape)
+    one = p.ndim == 1                    # one start for every target: broadcast where it is used (same values)
     need = caps.r + inflate_m
     # every point of a segment is within half its length of its middle: capsules farther than that
     # from a sight line cannot block it, and only the others need the exact segment distance
     lower = (planar_norm(0.5 * (p + targets)[:, None, :] - caps.mid[None])
              - 0.5 * planar_norm(targets - p)[:, None] - caps.half[None])
+    near = lower <= need[None, :]
+    if not near.any():                   # no capsule near any sight line (the common case): all clear
+        return np.ones(len(targets), bool)
     clear = np.ones(lower.shape, bool)
-    ki, mj = np.nonzero(lower <= need[None, :])
-    if 0 < len(ki) <= SCALAR_PAIRS:
+    ki, mj = np.nonzero(near)
+    if len(ki) <= SCALAR_PAIRS:
+        starts = [p.tolist()] * len(ki) if one else p[ki].tolist()
         clear[ki, mj] = [segment_distance_1(*pair) > r for *pair, r in
-                         zip(p[ki].tolist(), targets[ki].tolist(), caps.a[mj].tolist(), caps.b[mj].tolist(),
+                         zip(starts, targets[ki].tolist(), caps.a[mj].tolist(), caps.b[mj].tolist(),
                              need[mj].tolist())]
-    elif len(ki):
-        clear[ki, mj] = segment_distance(p[ki], targets[ki], caps.a[mj], caps.b[mj]) > need[mj]
+    else:
+        pk = np.broadcast_to(p, (len(ki), 2)) if one else p[ki]
+        clear[ki, mj] = segment_distance(pk, targets[ki], caps.a[mj], caps.b[mj]) > need[mj]
     return clear.all(axis=1)
 
 
@@ -325,7 +332,7 @@ def lookahead_point(p: np.ndarray, path: np.ndarray, caps: Capsules, inflate_m: 
 
 def path_to_go(p: np.ndarray, path: np.ndarray, k: int, target: np.ndarray) -> float:
     """How far p still has to go along the path through its point k, then on to target."""
-    rest = float(planar_norm(np.diff(path[k:], axis=0)).sum()) if k < len(path) - 1 else 0.0
+    rest = float(planar_norm(path[k + 1:] - path[k:-1]).sum()) if k < len(path) - 1 else 0.0
     return float(np.hypot(*(path[k] - p))) + rest + float(np.hypot(*(target - path[-1])))
 
 
