@@ -223,3 +223,26 @@ def test_line_of_sight_one_start_and_nothing_near_is_the_broadcast_one():
                 stall.SCALAR_PAIRS = old
         n_clear += int(want.sum()); n_blocked += int((~want).sum())
     assert n_clear > 200 and n_blocked > 200
+
+
+def test_numpy_calls_without_their_wrappers_are_the_same_values():
+    """np.minimum.reduce for ndarray.min (the filter's scores), slices for np.diff (_segment_moves, the
+    trail's lengths), planar_norm for np.linalg.norm (the vortex's unit vectors): bit for bit, signed zeros too."""
+    from usvlink.hull import planar_norm
+    from usvlink.planner.safety import _segment_moves
+    x = RNG.normal(size=(7, 9, 4))
+    x.flat[::13] = -0.0
+    x.flat[::17] = 0.0
+    x.flat[::29] = np.inf
+    x.flat[5] = np.nan
+    for axis in (0, 1, 2, -1):
+        got, want = np.minimum.reduce(x, axis=axis), x.min(axis=axis)
+        assert _same(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+    pos, heads = RNG.normal(size=(3, 5, 6, 2)), RNG.normal(size=(3, 5, 6))
+    want = planar_norm(np.diff(pos, axis=-2)) + 0.7 * np.abs(np.diff(heads, axis=-1))
+    assert _same(_segment_moves(pos, heads, 0.7), want)
+    pts = RNG.normal(size=(12, 2))
+    assert _same(pts[1:] - pts[:-1], np.diff(pts, axis=0))
+    assert _same(pts[4:] - pts[3:-1], np.diff(pts[3:], axis=0))
+    v = np.concatenate([RNG.normal(size=(50, 2)) * 10.0 ** RNG.integers(-8, 8, (50, 1)), [[0.0, 0.0], [-0.0, 3.0]]])
+    assert _same(planar_norm(v)[:, None], np.linalg.norm(v, axis=1, keepdims=True))

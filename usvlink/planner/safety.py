@@ -329,10 +329,10 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
                     """(k,) objects whose lower-bound clearance does not keep the soft margin (grown by g)
                     on every candidate; the bound of the others still counts in bound_min."""
                     nonlocal bound_min
-                    worst = _segment_bound(lower, delta).min(axis=1)                             # (C, k)
+                    worst = np.minimum.reduce(_segment_bound(lower, delta), axis=1)              # (C, k)
                     need = (worst - np.maximum(g, 0.0)[None, :] < soft).any(axis=0)
                     if (~need).any():
-                        bound_min = np.minimum(bound_min, worst[:, ~need].min(axis=1))
+                        bound_min = np.minimum(bound_min, np.minimum.reduce(worst[:, ~need], axis=1))
                     return need
 
                 if len(jo):
@@ -385,19 +385,20 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
                             jn = jb[need]
                             c = rect_rect_clearance(rp[:, :, None, None, :], rh[:, :, None, None], ro_pos[None, None, jn],
                                                     ro_head[None, None, jn], length_m, width_m)             # (C, K, k', K)
-                            c = c.min(axis=-1) - 0.5 * ro_gap[jn][None, None, :]
+                            c = np.minimum.reduce(c, axis=-1) - 0.5 * ro_gap[jn][None, None, :]
                             parts.append((c, _segment_bound(c, delta[:, :, need]), np.zeros(len(jn)), False))
+                # (np.minimum.reduce: what ndarray.min calls, without its Python wrappers)
                 for c, b, g, circle in parts:
-                    worst = b.min(axis=1)                                                        # (C, k)
-                    real = (worst - np.minimum(hard_margin_m, c[:, 0, :])).min(axis=1)
+                    worst = np.minimum.reduce(b, axis=1)                                         # (C, k)
+                    real = np.minimum.reduce(worst - np.minimum(hard_margin_m, c[:, 0, :]), axis=1)
                     score_real = np.minimum(score_real, real)
                     cg, wg = c - g, worst - g                                                    # grown
-                    hard = (wg - np.minimum(hard_margin_m, cg[:, 0, :])).min(axis=1)
+                    hard = np.minimum.reduce(wg - np.minimum(hard_margin_m, cg[:, 0, :]), axis=1)
                     score = np.minimum(score, hard)
                     score_soft = np.minimum(score_soft, hard if circle else
-                                            (wg - np.minimum(soft, cg[:, 0, :])).min(axis=1))
+                                            np.minimum.reduce(wg - np.minimum(soft, cg[:, 0, :]), axis=1))
                     if not circle:
-                        bound_min = np.minimum(bound_min, worst.min(axis=1))
+                        bound_min = np.minimum(bound_min, np.minimum.reduce(worst, axis=1))
                 return score, score_soft, score_real, bound_min, cp, ch, cm
 
             # 1. the proposal itself; else 2. the proposal, slower, then stop after the turn, then turn on
