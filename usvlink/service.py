@@ -423,12 +423,12 @@ class FleetService:
         vt = link.vehicle_time_s(now)
         if v.stream_check_vt is None or vt < v.stream_check_vt:  # the first look, or its clock started again
             v.stream_check_vt = vt
-            link.shortest_position_gap_s = math.inf
+            link.take_shortest_position_gap_s()
             return
         if vt - v.stream_check_vt < STREAM_CHECK_S:
             return
         v.stream_check_vt = vt
-        gap_s, link.shortest_position_gap_s = link.shortest_position_gap_s, math.inf
+        gap_s = link.take_shortest_position_gap_s()
         if math.isfinite(gap_s) and gap_s > 2.0 / self.cfg.control_rate_hz and not link.telemetry_request_pending():
             link.request_telemetry(self.cfg.control_rate_hz, now)
             self.event(now, f"positions every {gap_s:.1f} s, not {1.0 / self.cfg.control_rate_hz:g} s: "

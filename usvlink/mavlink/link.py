@@ -187,9 +187,9 @@ class VesselLink:
         self._next_heartbeat_vt: Optional[float] = None
         self.pending: list[PendingCommand] = []
         self._interval_requests: list[tuple[int, float]] = []  # (message id, interval us) not sent yet
-        # the vessel's own spacing of its position reports (time_boot_ms), the shortest since the caller
-        # last reset it: how fast it streams, whatever the network or our own pauses did to arrivals
-        self.shortest_position_gap_s = math.inf
+        # the vessel's own spacing of its position reports (time_boot_ms), the shortest since
+        # take_shortest_position_gap_s: how fast it streams, whatever the network or our pauses did to arrivals
+        self._shortest_position_gap_s = math.inf
         self.listeners: list[Callable[[object, float], None]] = []  # called with every accepted message
         if signing_key is not None:
             self.setup_signing(signing_key)
@@ -294,7 +294,7 @@ class VesselLink:
             prev = self.telemetry
             if prev is not None and m.time_boot_ms > prev.time_boot_ms:
                 gap_s = (m.time_boot_ms - prev.time_boot_ms) / 1000.0
-                self.shortest_position_gap_s = min(self.shortest_position_gap_s, gap_s)
+                self._shortest_position_gap_s = min(self._shortest_position_gap_s, gap_s)
             self.telemetry = Telemetry(m.time_boot_ms, m.lat, m.lon, x, y, ve, vn, course, now)
             self.counters.position_reports += 1
         elif t == "ATTITUDE":
@@ -464,6 +464,11 @@ class VesselLink:
         if self._interval_requests and not self._interval_in_flight():
             msg_id, interval_us = self._interval_requests.pop(0)
             self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us, now=now)
+
+    def take_shortest_position_gap_s(self) -> float:
+        """The shortest time_boot_ms gap between two position reports since the last call (inf: none)."""
+        gap_s, self._shortest_position_gap_s = self._shortest_position_gap_s, math.inf
+        return gap_s
 
     def cancel_commands(self) -> None:
         """Drop every command waiting for its acknowledgement or its turn: no retry is ever sent."""
