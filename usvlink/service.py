@@ -68,6 +68,7 @@ STATION_RESEND_S = 1.0    # vessel seconds between station-keeping position targ
 # a position target is driven to in a straight line (no avoidance): only this close to the station;
 # farther away the planner keeps steering the vessel there (LOIT_RADIUS 2 m plus a metre)
 STATION_NEAR_M = 3.0
+STATION_SETTLED_MPS = 0.5  # at the goal a vessel this slow inside the arrival radius has settled at its station
 STREAM_CHECK_S = 5.0      # vessel seconds between checks that positions come at the rate asked for
 MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: it is told a heading instead
 STOP_DEADLINE_S = 1.2     # wall seconds to wait for HOLD acknowledgements at shutdown
@@ -711,7 +712,8 @@ class FleetService:
         for v in self.own:
             if v.phase != "active" or v.station_xy is None or v.last_xy is None:
                 continue
-            if math.dist(v.last_xy, v.station_xy) > self.cfg.mission.arrival_radius_m:
+            if math.dist(v.last_xy, v.station_xy) > self.cfg.mission.arrival_radius_m \
+                    or abs(v.last_speed) > STATION_SETTLED_MPS:  # passing through its station is not there yet
                 return False
         return waited > 3.0
 
