@@ -48,6 +48,18 @@ MAX_SIM_STEP_S = 0.09  # how late (sim s) an iteration may wake before the clock
 #                        so a 10 Hz stream is never skipped (faster streams may be, at high speed-ups)
 NEAR_M = 2.0        # pairs whose centre-distance bound is below this get exact clearances every check
 FULL_CHECK_S = 1.0  # and every pair once per sim second, for the minimum clearances
+MAX_REPLY_BYTES = 65507  # one UDP datagram on 127.0.0.1
+
+
+def _reply_datagram(reply: dict) -> bytes:
+    """A control reply as one datagram: compact JSON; a status of many boats that still does not fit
+    drops the per-boat link counters (and says so) rather than not answering at all."""
+    data = json.dumps(reply, separators=(",", ":")).encode()
+    if len(data) > MAX_REPLY_BYTES and isinstance(reply.get("boats"), list):
+        slim = dict(reply, boats=[{k: v for k, v in b.items() if k != "link"} for b in reply["boats"]],
+                    link_counters_dropped=True)
+        data = json.dumps(slim, separators=(",", ":")).encode()
+    return data
 
 
 @dataclass(frozen=True)
@@ -394,7 +406,7 @@ class Emulator:
                 self.control_errors += 1
                 reply = {"ok": False, "error": str(e)}
             try:
-                self.control.sendto(json.dumps(reply).encode(), addr)
+                self.control.sendto(_reply_datagram(reply), addr)
             except OSError:
                 pass
 
