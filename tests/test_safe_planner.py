@@ -226,3 +226,21 @@ def test_memory_is_carried_and_fresh_when_missing():
     assert isinstance(r.state.memory, SafeMemory)
     assert r.reference[0] == "goal" and list(r.reference[1:]) == ["slot", "slot"]
     assert np.allclose(r.velocities, (r.state.positions - s0.positions) / params.dt_s)
+
+
+@pytest.mark.parametrize("planner", ["paper", "safe"])
+def test_wanted_headings_are_where_a_boat_turns_to_and_its_heading_where_it_holds(planner):
+    """A follower 12 m north of its slot, facing north, turns by one step towards the heading of its
+    force (south, to its slot) and says it wants that heading; one in its slot wants its own."""
+    cfg = ScenarioConfig(goal=PointConfig(x_m=0.0, y_m=0.0), limits=PAPER_LIMITS, planner=planner,
+                         formation=FormationConfig(slots=(SlotConfig(bearing_deg=270.0, distance_m=3.0),
+                                                          SlotConfig(bearing_deg=90.0, distance_m=3.0))))
+    params = params_from_scenario(cfg)
+    north = math.pi / 2
+    state = FleetState(np.array([[0.0, 0.0], [-3.0, 12.0], [3.0, 0.0]]), np.array([0.0, north, 0.4]),
+                       np.zeros(3), 0.0)
+    r = step(planner, params, state, np.zeros(2), Obstacles.empty())
+    assert r.wanted_headings.shape == (3,)
+    assert r.wanted_headings[1] == pytest.approx(-north)                      # south, to its slot at (-3, 0)
+    assert abs(r.state.headings[1] - north) == pytest.approx(params.max_turn_rad)  # one step of the way
+    assert r.wanted_headings[2] == r.state.headings[2] == 0.4                  # in its slot: holds its heading

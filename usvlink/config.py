@@ -461,6 +461,16 @@ class MavlinkConfig:
 
 
 @dataclass(frozen=True)
+class SteeringConfig:
+    """How the boats' autopilots steer to a heading: the service leads their heading controller so that
+    a boat turning on the spot turns as fast as the planner plans (usvlink/steering.py)."""
+
+    atc_str_ang_p: Optional[float] = checked(
+        2.5, check=positive, doc="the boats' ATC_STR_ANG_P (turn rate per heading error, 1/s; ArduRover's "
+                                 "default 2.5); null: targets are the planned headings, not led")
+
+
+@dataclass(frozen=True)
 class StartupConfig:
     arm: bool = checked(True, doc="arm each vessel (normal arm, retried until the EKF is ready)")
     force_arm: bool = checked(False, doc="force the arm (21196) — only when the operator says so")
@@ -591,6 +601,7 @@ class FleetConfig:
     obstacles: tuple[GeoObstacleConfig, ...] = checked(())
     mavlink: MavlinkConfig = checked(default_factory=MavlinkConfig)
     startup: StartupConfig = checked(default_factory=StartupConfig)
+    steering: SteeringConfig = checked(default_factory=SteeringConfig)
     zenoh: ZenohConfig = checked(default_factory=ZenohConfig)
     emulator: EmulatorConfig = checked(default_factory=EmulatorConfig)
     safety: SafetyConfig = checked(default_factory=SafetyConfig, doc="planner: safe only")

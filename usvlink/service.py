@@ -61,6 +61,7 @@ from usvlink.planner.formation import world_slots
 from usvlink.planner.model import FleetState, Obstacles
 from usvlink.planner.params import params_from_fleet
 from usvlink.record import LOG_NAME, RunLogWriter, make_header, make_step, obstacles_rows
+from usvlink.steering import led_heading
 
 ARM_RETRY_S = 2.0         # vessel seconds between normal arm attempts while the EKF is not ready
 MODE_RETRY_S = 1.0        # vessel seconds between GUIDED requests until the heartbeat confirms
@@ -661,13 +662,16 @@ class FleetService:
 
     def _steer(self, v: Vessel, result, k: int, now: float, commands: dict) -> None:
         """Send row k's planned motion: a velocity target, or, where the planner holds the boat still
-        (turning on the spot or stopped), a heading-only target; a zero velocity would turn it north."""
+        (turning on the spot or stopped), a heading-only target, led so that the autopilot's heading
+        controller turns the boat as far as planned (usvlink/steering.py); a zero velocity would turn
+        it north."""
         vx, vy = (float(a) for a in result.velocities[k])
         if math.hypot(vx, vy) >= MIN_VELOCITY_MPS:
             v.link.send_velocity(vx, vy, now)
             commands[v.id] = ["velocity", round(vx, 4), round(vy, 4)]
         else:
-            heading = float(result.state.headings[k])
+            heading = led_heading(v.last_heading, float(result.state.headings[k]),
+                                  float(result.wanted_headings[k]), self.cfg.steering.atc_str_ang_p, self.params.dt_s)
             v.link.send_heading(heading, now)
             commands[v.id] = ["heading", round(heading, 4)]
         v.commanded = True

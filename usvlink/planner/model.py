@@ -137,16 +137,20 @@ class StepResult:
     forces: dict             # "attraction", "repulsion", "total": (N, 2) arrays
     stalled: bool
     stall_reason: str | None
+    # (N,) where each boat is turning to: the heading of its total force (Eqs 10-11, 19-20), which the
+    # turn limit lets it reach over this and later steps; its planned heading where it holds still or
+    # where the safety filter chose another motion. A vessel's autopilot may be led towards it.
+    wanted_headings: np.ndarray
 
     @classmethod
     def of_step(cls, before: FleetState, after: FleetState, dt_s: float, *, slots: np.ndarray,
                 in_slot: np.ndarray, repelled: np.ndarray, reference: np.ndarray, attraction: np.ndarray,
-                repulsion: np.ndarray, stall_reason: str | None) -> "StepResult":
+                repulsion: np.ndarray, stall_reason: str | None, wanted_headings: np.ndarray) -> "StepResult":
         """The result of one step from ``before`` to ``after``, with what follows from them derived once."""
         return cls(state=after, slots=slots, velocities=(after.positions - before.positions) / dt_s,
                    leader_at_goal=bool(in_slot[0]), in_slot=in_slot, repelled=repelled, reference=reference,
                    forces={"attraction": attraction, "repulsion": repulsion, "total": attraction + repulsion},
-                   stalled=stall_reason is not None, stall_reason=stall_reason)
+                   stalled=stall_reason is not None, stall_reason=stall_reason, wanted_headings=wanted_headings)
 
 
 def in_slot_flags(params: PlannerParams, slots: np.ndarray, positions: np.ndarray, leader_at_goal: bool) -> np.ndarray:

@@ -149,6 +149,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     repelled = np.zeros(n, bool)
     new_pos = pos.copy()
     new_head = state.headings.copy()
+    wanted = state.headings.copy()
     speeds = np.zeros(n)
 
     # obstacle repulsion on every boat where it stands (Eqs 7, 16, first sums)
@@ -172,6 +173,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         step_m = params.leader_speed_mps * dt
         new_pos[0] = (p0[0] + step_m * math.cos(theta), p0[1] + step_m * math.sin(theta))  # Eq 14
         new_head[0] = theta
+        wanted[0] = want
     p0 = new_pos[0]
     dist_goal = math.hypot(goal[0] - p0[0], goal[1] - p0[1])
     leader_at_goal = dist_goal <= tol
@@ -215,6 +217,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                 turned = np.where(settled, head, turned)
             new_pos[r] = advance(pf, turned, v, dt)                      # Eq 26 (ERRATA 6)
             new_head[r] = turned
+            wanted[r] = np.where(settled, head, want)
             speeds[r] = v
             f_att[r], f_rep[r] = att, rep
             repelled[r] = rep_flag
@@ -225,4 +228,4 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     mem, reason = _stall(params, mem, dist_goal, leader_at_goal, bool(in_slot[1:].all()))
     return StepResult.of_step(state, FleetState(new_pos, new_head, speeds, theta, mem), dt, slots=slots,
                               in_slot=in_slot, repelled=repelled, reference=reference,
-                              attraction=f_att, repulsion=f_rep, stall_reason=reason)
+                              attraction=f_att, repulsion=f_rep, stall_reason=reason, wanted_headings=wanted)

@@ -487,7 +487,7 @@ def slide_along(pos: np.ndarray, force: np.ndarray, room: Room, floor_m: float, 
 
 def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_head, self_index, speed_cap,
              dist_for_speed, room: Room, room_floor: float, n_real=None, turn_sign=None, lane_index=None):
-    """Headings and speeds the APF asks for (before the filter), and the forces."""
+    """Headings and speeds the APF asks for (before the filter), the forces, and the headings turned to."""
     rep, repelled, tang = hull_repulsion(params, st, pos, heads, targets, caps, others_pos, others_head, self_index,
                                          n_real, lane_index)
     att = capped_attraction(attraction(pos, targets, k_att), rep - tang, params.cap_weight, "when-repelled")  # Eqs 8, 17
@@ -506,7 +506,7 @@ def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_he
     err = wrap_angle(want - turned)
     v = follower_speed(dist_for_speed, speed_cap, params.dt_s, "per-dt") * speed_factor(err, st)  # Eq 25 + slow-down
     v = room_to_turn_cap(pos, turned, v, params.dt_s, room, room_floor, clear)
-    return turned, v, att, rep, repelled
+    return turned, v, att, rep, repelled, want
 
 
 def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: Obstacles,
@@ -542,6 +542,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     repelled = np.zeros(n, bool)
     reference = np.array(["goal"] + ["slot"] * (n - 1), dtype=object)
     new_head = heads0.copy()
+    wanted = heads0.copy()
     speeds = np.zeros(n)
 
     if mem.stall_reason is not None:
@@ -576,13 +577,13 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         # DEPARTURE (Eq 7): the leader is not repelled by its followers. They keep out of its way
         # (the leader's lane below) and the filter keeps the hulls apart; a leader pushed about by
         # followers packed round it in a pocket can be held in an equilibrium it never leaves.
-        h, v, a, r, rep0 = _propose(params, st, pos[:1], np.array([theta]), target[None], params.k_goal, caps_apf,
+        h, v, a, r, rep0, want0 = _propose(params, st, pos[:1], np.array([theta]), target[None], params.k_goal, caps_apf,
                                     np.zeros((0, 2)), np.zeros(0), None, params.leader_speed_mps,
                                     np.array([d_goal0]),
                                     Room.of_parts(1, obstacles.centres, scene.room_end, scene.room_reach,
                                                   st.hull_radius_m, pos[1:], None),
                                     room_floor, n_real=len(caps), turn_sign=turn_sign[:1])
-        new_head[0], speeds[0] = h[0], v[0]
+        new_head[0], speeds[0], wanted[0] = h[0], v[0], want0[0]
         f_att[0], f_rep[0], repelled[0] = a[0], r[0], rep0[0]
     if st.filter_on:
         # the filter's setup (broad phase, boats standing still) is shared by the leader's and the followers' calls
@@ -596,6 +597,8 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         prop_v = np.zeros(n)
         prop_h[0], prop_v[0] = new_head[0], speeds[0]
         fr = motion(prop_h, prop_v, order=np.array([0]))
+        if fr.headings[0] != new_head[0]:  # the filter chose another motion: that is where it turns
+            wanted[0] = fr.headings[0]
         new_head[0], speeds[0] = fr.headings[0], fr.speeds[0]
     theta = float(new_head[0]) if d_goal0 > tol else theta
     lead_new = advance(pos[:1], new_head[:1], speeds[:1], dt)[0]                # Eq 14
@@ -657,17 +660,19 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         others = np.concatenate([lead_new[None], pos[1:]])                      # ERRATA 12
         others_h = np.concatenate([new_head[:1], heads0[1:]])
         d_ref = planar_norm(targets - pf)
-        h, v, a, r, rep_f = _propose(params, st, pf, heads0[rows], targets, params.k_slot, caps_f, others, others_h,
+        h, v, a, r, rep_f, want_f = _propose(params, st, pf, heads0[rows], targets, params.k_slot, caps_f, others, others_h,
                                      rows, params.follower_max_speed_mps, d_ref,
                                      Room.of_parts(n - 1, obstacles.centres, scene.room_end, scene.room_reach, st.hull_radius_m,
                                                    others, rows), room_floor,
                                      n_real=len(caps), turn_sign=turn_sign[rows], lane_index=lane_index)
         settled = d_slot <= params.slot_tolerance_m                             # Algorithm 1 line 9
         new_head[rows] = np.where(settled, heads0[rows], h)
+        wanted[rows] = np.where(settled, heads0[rows], want_f)
         speeds[rows] = np.where(settled, 0.0, v)
         f_att[rows], f_rep[rows], repelled[rows] = a, r, rep_f
         if st.filter_on:
             fr = motion(new_head, speeds, order=rows, committed=np.array([0]))
+            wanted[rows] = np.where(fr.headings[rows] != new_head[rows], fr.headings[rows], wanted[rows])
             new_head[rows], speeds[rows] = fr.headings[rows], fr.speeds[rows]
 
     new_pos = advance(pos, new_head, speeds, dt)                                # Eqs 14, 26
@@ -775,7 +780,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     if reason is not None:
         new_mem = replace(new_mem, escape_steps=(0,) * n)
     return _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_att, f_rep, repelled,
-                   reference, new_mem, reason, slots=slots)
+                   reference, new_mem, reason, slots=slots, wanted=wanted)
 
 
 def _trail_point(p: np.ndarray, pts: np.ndarray, behind: np.ndarray, want: float, caps: Capsules,
@@ -794,7 +799,7 @@ def _trail_point(p: np.ndarray, pts: np.ndarray, behind: np.ndarray, want: float
 
 
 def _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_att, f_rep, repelled, reference,
-            mem, reason, slots=None) -> StepResult:
+            mem, reason, slots=None, wanted=None) -> StepResult:
     n = len(new_pos)
     if slots is None:
         slots = np.empty((n, 2))
@@ -805,4 +810,5 @@ def _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_at
     in_slot = in_slot_flags(params, slots, new_pos, bool(leader_at_goal))
     return StepResult.of_step(state, FleetState(new_pos, new_head, speeds, theta, mem), params.dt_s, slots=slots,
                               in_slot=in_slot, repelled=repelled, reference=reference,
-                              attraction=f_att, repulsion=f_rep, stall_reason=reason)
+                              attraction=f_att, repulsion=f_rep, stall_reason=reason,
+                              wanted_headings=new_head.copy() if wanted is None else wanted)
