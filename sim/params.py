@@ -45,6 +45,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("SYSID_THISMAV", 1, INT16, aliases=("MAV_SYSID",), lo=1, hi=255),
     ParamSpec("SYSID_MYGCS", 255, INT16, aliases=("MAV_GCS_SYSID",), lo=1, hi=255),
     ParamSpec("ARMING_CHECK", 1, INT32),
+    # AP_Scheduler's LOOP_RATE: the main loop, on whose ticks telemetry goes out (sim/streams.py);
+    # Rover's default 50 Hz, the documented 50..400; read at boot, as ArduPilot needs a reboot for it
+    ParamSpec("SCHED_LOOP_RATE", 50, INT16, lo=50, hi=400),
 )
 
 

@@ -17,6 +17,7 @@ Runtime control (tests use the Python API, scripts the control port):
 """
 from __future__ import annotations
 
+import heapq
 import json
 import math
 import random
@@ -145,6 +146,13 @@ class Emulator:
         self.control_errors = 0
         self.internal_errors = 0
         self.loop_iterations = 0
+        # which boats an iteration runs: those due (a loop tick with telemetry, a delayed packet), those
+        # that got datagrams, and all of them at contact checks; so one boat's tick wakes no other
+        self._index = {id(link): i for i, link in enumerate(self.links)}
+        self._wake_at: list[float | None] = [None] * n  # each boat's queued wake-up (None: none queued)
+        self._wakeups: list[tuple[float, int]] = []     # heap of (sim time, boat); stale entries skipped
+        self._touched: set[int] = set()
+        self._due_all = True
 
     # ------------------------------------------------------------ clock and control
 
@@ -176,6 +184,7 @@ class Emulator:
         """Add a fault now (or at its at_s). Raises ConfigError for a bad mapping."""
         with self.lock:
             f = self.schedule.inject(fault, self.sim_time())
+            self._due_all = True
         self._wake()
         return {"kind": f.cfg.kind, "start_s": f.start_s, "end_s": None if math.isinf(f.end_s) else f.end_s,
                 "vessels": sorted(f.vessels)}
@@ -250,12 +259,12 @@ class Emulator:
         """(wall seconds to sleep, sim time to wake at): the next time a boat has something to send, a
         contact check or a delayed packet is due. Sleeps under a millisecond are not taken (the
         selector rounds them up to one), so high speed-ups do not lose time to rounding."""
-        wake = self._next_contact
-        for b, link in zip(self.boats, self.links):
-            wake = min(wake, b.next_wakeup())
-            d = link.next_delayed()
-            if d is not None:
-                wake = min(wake, d)
+        wake = self._sim if (self._due_all or self._touched) else self._next_contact
+        h = self._wakeups
+        while h and h[0][0] != self._wake_at[h[0][1]]:
+            heapq.heappop(h)
+        if h and h[0][0] < wake:
+            wake = h[0][0]
         wake = min(wake, self._sim + MAX_WAIT_WALL_S * self.speedup)
         now = self._sim + (time.monotonic() - self._last_wall) * self.speedup  # work since the clock moved
         wait = (wake - now) / self.speedup
@@ -281,6 +290,7 @@ class Emulator:
                 self.sel.register(s, selectors.EVENT_READ, link)
         except Exception:
             self._internal_error(link.boat)
+        self._touched.add(self._index[id(link)])
 
     def _internal_error(self, boat: Boat) -> None:
         """A bug must not take the other boats down: count it, print the first traceback."""
@@ -288,9 +298,36 @@ class Emulator:
         if self.internal_errors <= 3:
             print(f"usvlink emulate: internal error in {boat.vessel_id}:\n{traceback.format_exc()}", file=sys.stderr)
 
+    def _due_boats(self, now: float) -> list[int]:
+        full = now >= self._next_contact or self._due_all  # contact checks need every boat's position
+        self._due_all = False
+        if full:
+            self._touched.clear()
+            return list(range(len(self.boats)))
+        due, self._touched = self._touched, set()
+        h = self._wakeups
+        while h and h[0][0] <= now + 1e-9:
+            t, i = heapq.heappop(h)
+            if t == self._wake_at[i]:
+                self._wake_at[i] = None
+                due.add(i)
+        return sorted(due)
+
+    def _reschedule(self, i: int) -> None:
+        w = self.boats[i].next_wakeup()
+        d = self.links[i].next_delayed()
+        if d is not None and d < w:
+            w = d
+        if w != self._wake_at[i]:
+            self._wake_at[i] = w
+            heapq.heappush(self._wakeups, (w, i))
+
     def _tick(self, now: float) -> None:
         wall = time.monotonic()
-        for b, link in zip(self.boats, self.links):
+        streams_changed = False
+        for i in self._due_boats(now):
+            b, link = self.boats[i], self.links[i]
+            streams_changed |= link.serve.kind != "udp"  # only TCP links open and close sockets
             try:
                 b.faults = self.schedule.active(b.vessel_id, now)
                 for mode in self.schedule.due_takeovers(b.vessel_id, now):
@@ -303,7 +340,9 @@ class Emulator:
                     self.sel.register(s, selectors.EVENT_READ, link)
             except Exception:
                 self._internal_error(b)
-        self._prune_selector()
+            self._reschedule(i)
+        if streams_changed:
+            self._prune_selector()
         if now >= self._next_contact:
             self._check_contacts(now)
             self._next_contact = now + 1.0 / self.emu.contact_check_hz

@@ -25,6 +25,7 @@ from usvlink.mavlink.wire import mavlink
 from sim.faults import NO_FAULTS, ActiveFaults
 from sim.motion import STOP, Demand, HullState, drift_velocity, ground_velocity, loiter_demand, step, steer_to_point
 from sim.params import ParamTable
+from sim.streams import LoopStreams, interval_ms_from_us
 
 # ---------------------------------------------------------------- ArduRover facts
 
@@ -75,8 +76,8 @@ STREAM_GROUPS = {
     M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
     M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_SYSTEM_TIME,),
 }
-DEFAULT_INTERVAL_S = {m: 1.0 for m in STREAMABLE}  # SITL: every stream group at 1 Hz until asked
-DEFAULT_INTERVAL_S[M.MAVLINK_MSG_ID_HOME_POSITION] = 0.0  # sent when set and on request
+DEFAULT_INTERVAL_MS = {m: 1000 for m in STREAMABLE}  # SITL: every stream group at 1 Hz until asked
+DEFAULT_INTERVAL_MS[M.MAVLINK_MSG_ID_HOME_POSITION] = 0  # sent when set and on request
 
 FIRMWARE_VERSION = (4, 6, 0)
 AUTOPILOT_CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
@@ -111,6 +112,13 @@ class Boat:
         self.params = ParamTable(emu.params)
         self.params.set("SYSID_THISMAV", setup.sysid)
         self.rng = random.Random(seed)
+        # the boat's own main loop (sim/streams.py): its phase and boot from a stream of its own, so
+        # the noise drawn from self.rng stays what it was
+        loop_rng = random.Random(f"main-loop-{seed}")
+        self.streams = LoopStreams(self.params["SCHED_LOOP_RATE"], loop_rng.randrange(1 << 30))
+        spread = min(emu.boot_spread_s, emu.boot_delay_s) * loop_rng.random()
+        boot_us = self.streams.tick_at_or_before(int(round((emu.boot_delay_s - spread) * 1e6)))
+        self.boot_s = max(0, boot_us) / 1e6  # on a tick, never later than boot_delay_s
         self.drift_en = drift_velocity(emu.drift)
         self.hull = HullState(setup.x_m, setup.y_m, setup.heading_rad)
         self.t = 0.0
@@ -147,8 +155,6 @@ class Boat:
         self.demand: Demand = STOP
 
         self._text_id = 0
-        self.intervals = dict(DEFAULT_INTERVAL_S)
-        self.next_due: dict[int, float] = {}
         self.distance_m = 0.0
         self.counters = {"position_targets": 0, "targets_ignored": 0, "commands": 0, "unsupported": 0,
                          "telemetry_skipped": 0, "malformed": 0}
@@ -156,7 +162,22 @@ class Boat:
     # ------------------------------------------------------------ time
 
     def advance(self, now: float) -> None:
-        """Run the boat up to sim time ``now``: start-up events, control, motion, timers, telemetry."""
+        """Run the boat up to sim time ``now``: start-up events, control, motion, timers, and the
+        telemetry of every loop tick on the way, each with the boat as it was on that tick."""
+        now_us = int(round(now * 1e6))
+        while True:
+            if not self.booted and self.boot_s <= now:
+                self._run_to(self.boot_s)  # boots
+            tick_us = self.streams.next_send_us() if self.booted and not self.faults.dead else None
+            if tick_us is None or tick_us > now_us:
+                break
+            if tick_us < self._now_us():  # ticks it did not run (it was dead): one, late, not the backlog
+                tick_us = max(tick_us, self.streams.tick_at_or_before(self._now_us()))
+            self._run_to(tick_us / 1e6)
+            self._stream(tick_us)
+        self._run_to(now)
+
+    def _run_to(self, now: float) -> None:
         while self.t < now - 1e-9:
             h = min(0.05, now - self.t)
             self._events(self.t)
@@ -167,25 +188,31 @@ class Boat:
             self.t += h
         self.t = max(self.t, now)
         self._events(self.t)
-        if self.booted and not self.faults.dead:
-            self._stream(self.t)
 
     def next_wakeup(self) -> float:
-        """The next sim time at which this boat has something to send."""
+        """The next sim time at which this boat has something to send: its boot, or the next loop
+        tick on which a stream is due."""
         if not self.booted:
-            return self.emu.boot_delay_s
-        return min(self.next_due.values(), default=self.t + 0.1)
+            return self.boot_s
+        tick_us = self.streams.next_send_us()
+        if tick_us is None or self.faults.dead:
+            return self.t + 0.1
+        return tick_us / 1e6
+
+    def _now_us(self) -> int:
+        return int(round(self.t * 1e6))
 
     def _events(self, t: float) -> None:
         e = self.emu
-        if not self.booted and t >= e.boot_delay_s:
+        if not self.booted and t >= self.boot_s:
             self.booted = True
-            for m, iv in self.intervals.items():
-                self.next_due[m] = t
-        if not self.gps_fix and t >= e.boot_delay_s + e.gps_fix_delay_s:
+            for m, iv in DEFAULT_INTERVAL_MS.items():  # the first of each goes out on the boot tick
+                if iv > 0:
+                    self.streams.set_interval(m, iv, self._now_us(), send_first=True)
+        if not self.gps_fix and t >= self.boot_s + e.gps_fix_delay_s:
             self.gps_fix = True
             self.text(M.MAV_SEVERITY_INFO, "GPS 1: detected u-blox")
-        if self.gps_fix and self.ekf_origin_xy is None and t >= e.boot_delay_s + e.gps_fix_delay_s + e.ekf_origin_delay_s:
+        if self.gps_fix and self.ekf_origin_xy is None and t >= self.boot_s + e.gps_fix_delay_s + e.ekf_origin_delay_s:
             self.ekf_origin_xy = self.nav_xy()
             self.home_xy = self.ekf_origin_xy
             self.text(M.MAV_SEVERITY_INFO, "EKF3 IMU0 origin set")
@@ -389,7 +416,8 @@ class Boat:
             self.rtl_arrived = False
             self.loiter_xy = None
         for m in (M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT, M.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT):
-            self.next_due[m] = min(self.next_due.get(m, self.t), self.t)
+            if self.streams.interval_ms(m) > 0:  # what the new mode steers to, on the next tick
+                self.streams.push(m, self._now_us())
         return True
 
     def arm(self, force: bool) -> bool:
@@ -496,20 +524,20 @@ class Boat:
         if msgid not in STREAMABLE:
             return M.MAV_RESULT_FAILED
         if us < 0:
-            self.intervals[msgid] = 0.0
+            interval_ms = 0
         elif us == 0:
-            self.intervals[msgid] = DEFAULT_INTERVAL_S[msgid]
+            interval_ms = DEFAULT_INTERVAL_MS[msgid]
         else:
-            self.intervals[msgid] = us * 1e-6
-        self.next_due[msgid] = self.t
+            interval_ms = interval_ms_from_us(us)
+        self.streams.set_interval(msgid, interval_ms, self._now_us())
         return M.MAV_RESULT_ACCEPTED
 
     def _cmd_get_message_interval(self, p, frame, x, y, z):
         msgid = int(p[0])
         if msgid not in STREAMABLE:
             return M.MAV_RESULT_FAILED
-        iv = self.intervals[msgid]
-        self.outbox.append(M.MAVLink_message_interval_message(msgid, int(round(iv * 1e6)) if iv > 0 else -1))
+        iv = self.streams.interval_ms(msgid)
+        self.outbox.append(M.MAVLink_message_interval_message(msgid, iv * 1000 if iv > 0 else -1))
         return M.MAV_RESULT_ACCEPTED
 
     def _cmd_request_message(self, p, frame, x, y, z):
@@ -701,8 +729,8 @@ class Boat:
         groups = list(STREAM_GROUPS) if msg.req_stream_id == M.MAV_DATA_STREAM_ALL else [msg.req_stream_id]
         for g in groups:
             for m in STREAM_GROUPS.get(g, ()):
-                self.intervals[m] = 1.0 / msg.req_message_rate if (msg.start_stop and msg.req_message_rate > 0) else 0.0
-                self.next_due[m] = self.t
+                on = msg.start_stop and msg.req_message_rate > 0
+                self.streams.set_interval(m, int(1000 // msg.req_message_rate) if on else 0, self._now_us())
 
     def _on_mission_request_list(self, msg, now):
         self.outbox.append(M.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0,
@@ -722,25 +750,13 @@ class Boat:
         for seq, i in enumerate(range(0, len(raw), 50)):
             self.outbox.append(M.MAVLink_statustext_message(severity, raw[i:i + 50], self._text_id, seq))
 
-    def _stream(self, t: float) -> None:
-        for msgid, iv in self.intervals.items():
-            if iv <= 0:
-                continue
-            due = self.next_due.get(msgid, t)
-            if t + 1e-9 < due:
-                continue
+    def _stream(self, tick_us: int) -> None:
+        """The streamed messages of the loop tick at tick_us (the boat is at that time)."""
+        for msgid in self.streams.send_at(tick_us):
             m = self._msg(msgid)
             if m is not None:
                 self.outbox.append(m)
-            due += iv
-            if due <= t:  # the loop fell more than an interval behind: a message was skipped
-                self.counters["telemetry_skipped"] += int((t - due) / iv) + 1
-                due = t + iv
-            self.next_due[msgid] = due
-        # a stream switched off must not hold the wake-up time
-        for msgid in list(self.next_due):
-            if self.intervals.get(msgid, 0) <= 0:
-                del self.next_due[msgid]
+        self.counters["telemetry_skipped"] = self.streams.skipped
 
     def reported_xy(self) -> tuple[float, float]:
         x, y = self.nav_xy()
@@ -751,7 +767,7 @@ class Boat:
         return x, y
 
     def time_boot_ms(self) -> int:
-        return int(self.t * 1000) & 0xFFFFFFFF
+        return (self._now_us() // 1000) & 0xFFFFFFFF
 
     def base_mode(self) -> int:
         b = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED

@@ -207,3 +207,32 @@ def stop_emulator(proc: subprocess.Popen, sig=signal.SIGTERM) -> str:
         raise
     assert proc.returncode == 0, err
     return err
+
+
+def timed_collect(clients: list[GcsClient], seconds: float) -> list[tuple[float, int, object]]:
+    """(arrival time.monotonic(), client index, message) of everything the clients' UDP sockets
+    receive for `seconds`, stamped as each datagram arrives (for telemetry timing, not content)."""
+    import selectors
+
+    sel = selectors.DefaultSelector()
+    for i, c in enumerate(clients):
+        c.sock.setblocking(False)
+        sel.register(c.sock, selectors.EVENT_READ, i)
+    out = []
+    end = time.monotonic() + seconds
+    try:
+        while (left := end - time.monotonic()) > 0:
+            for key, _ in sel.select(left):
+                c, i = clients[key.data], key.data
+                while True:
+                    try:
+                        data = c.sock.recv(65536)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    t = time.monotonic()
+                    out += [(t, i, m) for m in c.parser.parse_datagram(data)]
+    finally:
+        sel.close()
+        for c in clients:
+            c.sock.settimeout(0.05)
+    return out

@@ -107,7 +107,9 @@ def test_current_drifts_a_stopped_hull():
 
 def test_startup_silence_then_no_fix_then_origin():
     b = Boat(BoatSetup("b", 1, 10.0, 0.0), FRAME, FAST)
-    b.advance(0.4)
+    # it boots on a tick of its main loop, up to boot_spread_s before boot_delay_s, never after
+    assert FAST.boot_delay_s - FAST.boot_spread_s - 0.02 < b.boot_s <= FAST.boot_delay_s
+    b.advance(b.boot_s - 0.001)
     assert not b.booted and b.outbox == []
     b.advance(0.6)
     hb = [m for m in b.outbox if m.get_type() == "HEARTBEAT"]

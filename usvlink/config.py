@@ -546,6 +546,7 @@ class EmulatorConfig:
 
     speedup: float = checked(1.0, check=positive, doc="sim seconds per wall second")
     boot_delay_s: float = checked(0.5, check=non_negative, doc="first HEARTBEAT after this long")
+    boot_spread_s: float = checked(0.25, check=non_negative, doc="each boat boots up to this much before boot_delay_s (its own seeded share, on a tick of its main loop), as boats powered up together do not start in step")
     gps_fix_delay_s: float = checked(2.0, check=non_negative, doc="no GPS fix (lat = lon = 0) for this long after boot")
     ekf_origin_delay_s: float = checked(1.0, check=non_negative, doc="EKF origin (and home) set this long after the fix; a normal arm waits for it")
     motion: MotionConfig = checked(default_factory=MotionConfig)
