@@ -369,3 +369,18 @@ def test_pymavlink_uses_the_fast_crc():
     assert mavlink.x25crc.__name__ == "_x25crc_fast"
     frame = new_mav(1, 1).heartbeat_encode(10, 8, 0, 0, 0).pack(new_mav(1, 1))
     assert [m.get_type() for m in FrameParser(new_mav(255, 191)).parse_datagram(frame)] == ["HEARTBEAT"]
+
+
+def test_pose_is_carried_forward_from_its_reports_with_their_velocity_and_yaw_rate(boat_and_link):
+    boat, link = boat_and_link
+    boat.position(1000, north=10.0, east=0.0, vn=1.0, ve=2.0)
+    boat.send(boat.mav.attitude_encode(1000, 0, 0, math.pi / 2, 0, 0, 0.5))  # compass east, turning right
+    pump(link)
+    _, at = link._clock_ref  # when the vessel's clock read 1.000 s
+    x, y, heading = link.pose_now(at)
+    assert (x, y) == pytest.approx((0.0, 10.0), abs=0.02) and heading == pytest.approx(0.0, abs=1e-6)
+    x, y, heading = link.pose_now(at + 0.2)
+    assert (x, y) == pytest.approx((0.4, 10.2), abs=0.02)
+    assert heading == pytest.approx(-0.1, abs=1e-6)  # right turn: clockwise, negative in ENU
+    x, y, _ = link.pose_now(at + 30.0)  # never further than the telemetry timeout (1.5 s)
+    assert (x, y) == pytest.approx((3.0, 11.5), abs=0.02)

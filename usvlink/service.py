@@ -474,12 +474,14 @@ class FleetService:
                 fresh = link.is_fresh(now)
                 t = link.telemetry
                 if t is not None and t.x_m is not None:
-                    v.last_xy = (t.x_m, t.y_m)
+                    if fresh:  # as it is now; a stale vessel stays an obstacle where it last was
+                        x, y, heading = link.pose_now(now)
+                    else:
+                        x, y, heading = t.x_m, t.y_m, link.yaw_rad if link.yaw_rad is not None else t.course_rad
+                    v.last_xy = (x, y)
                     v.last_speed = t.speed_mps
-                    if link.yaw_rad is not None:
-                        v.last_heading = link.yaw_rad
-                    elif t.course_rad is not None:
-                        v.last_heading = t.course_rad
+                    if heading is not None:
+                        v.last_heading = heading
                 if v.phase in ("active", "station") and fresh != v.was_fresh:
                     self.event(now, "telemetry fresh again: rejoins" if fresh else
                                f"telemetry stale ({link.telemetry_age_s(now):.1f} s): not commanded, an obstacle", v.id)

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from usvlink.config import MavlinkConfig, VesselConfig
-from usvlink.geo import LocalFrame, compass_to_enu_rad, enu_to_compass_rad, hdg_cdeg_to_enu_rad, ned_to_enu
+from usvlink.geo import LocalFrame, compass_to_enu_rad, enu_to_compass_rad, hdg_cdeg_to_enu_rad, ned_to_enu, wrap_pi
 from usvlink.mavlink.transport import Transport, open_transport
 from usvlink.mavlink.wire import FrameParser, mavlink, new_mav, signing_timestamp
 
@@ -173,6 +173,8 @@ class VesselLink:
         self.gps_fix_type: Optional[int] = None
         self.telemetry: Optional[Telemetry] = None
         self.yaw_rad: Optional[float] = None  # ENU, from ATTITUDE
+        self.yaw_rate_rps = 0.0               # ENU (counter-clockwise), from ATTITUDE
+        self.yaw_time_boot_ms = 0
         self.statustexts: list[str] = []
         # the vessel's failsafes as it reports them: its STATUSTEXTs, and HEARTBEAT.system_status
         # (ArduRover says MAV_STATE_CRITICAL while the radio/GCS failsafe has acted, or the EKF's)
@@ -222,6 +224,21 @@ class VesselLink:
         if self.telemetry is None:
             return math.inf
         return self.vehicle_time_s(now) - self.telemetry.time_boot_ms / 1000.0
+
+    def pose_now(self, now: float) -> tuple[float, float, Optional[float]]:
+        """Position (local x, y) and heading (ENU rad; None if unknown) carried forward from their reports to
+        ``now`` with the reported velocity and yaw rate: boats report at phases of their own, so at a tick
+        the first reports of a set are up to a period old (0.2 m at 2 m/s, 6 deg at 60 deg/s at 10 Hz).
+        Needs a position; never carried further than the telemetry timeout."""
+        t = self.telemetry
+        cap = self.cfg.telemetry_timeout_s
+        age = min(max(self.telemetry_age_s(now), 0.0), cap)
+        x, y = t.x_m + t.vx_mps * age, t.y_m + t.vy_mps * age
+        heading = t.course_rad
+        if self.yaw_rad is not None:
+            yaw_age = min(max(self.vehicle_time_s(now) - self.yaw_time_boot_ms / 1000.0, 0.0), cap)
+            heading = wrap_pi(self.yaw_rad + self.yaw_rate_rps * yaw_age)
+        return x, y, heading
 
     def is_fresh(self, now: float) -> bool:
         t = self.telemetry
@@ -300,6 +317,8 @@ class VesselLink:
         elif t == "ATTITUDE":
             self._set_clock(m.time_boot_ms, now)
             self.yaw_rad = compass_to_enu_rad(m.yaw)
+            self.yaw_rate_rps = -m.yawspeed  # body z is down: positive yawspeed turns clockwise
+            self.yaw_time_boot_ms = m.time_boot_ms
         elif t == "HEARTBEAT":
             self.heartbeat = m
             self.heartbeat_rx = now
