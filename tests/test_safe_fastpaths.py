@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from usvlink.config import load_fleet
-from usvlink.hull import _box_signed_distance, clip, planar_stack, rect_rect_clearance
+from usvlink.hull import _box_signed_distance, clip, hull_obstacle_clearance, planar_stack, rect_rect_clearance
 from usvlink.planner import Obstacles, initial_state
 from usvlink.planner import safe
 from usvlink.planner.paper import wrap_angle, wrap_angle1
@@ -246,3 +246,41 @@ def test_numpy_calls_without_their_wrappers_are_the_same_values():
     assert _same(pts[4:] - pts[3:-1], np.diff(pts[3:], axis=0))
     v = np.concatenate([RNG.normal(size=(50, 2)) * 10.0 ** RNG.integers(-8, 8, (50, 1)), [[0.0, 0.0], [-0.0, 3.0]]])
     assert _same(planar_norm(v)[:, None], np.linalg.norm(v, axis=1, keepdims=True))
+
+
+def test_hull_repulsion_pairs_on_floats_are_the_vectorised_ones():
+    """accumulate's plain-float path (_pair_pushes_1, up to FLOAT_PAIRS pairs) gives the vectorised sums bit for
+    bit: boats packed among obstacles, gap fillers and each other, some inside the soft-rho band (the float path
+    hands those back), targets on the boat (zero unit vectors), boats on an obstacle's centre (zero offsets)."""
+    params, _, _ = _fleet()
+    st = safe.settings(params)
+    cases = {"floats": 0, "band": 0}
+    for trial in range(400):
+        n, m = int(RNG.integers(1, 7)), int(RNG.integers(0, 5))
+        pos = RNG.uniform(0, 6, (n, 2))
+        heads = RNG.uniform(-math.pi, math.pi, n)
+        targets = pos + RNG.normal(size=(n, 2)) * 3.0
+        targets[::3] = pos[::3]                          # at the target: no direction to it
+        caps = _random_capsules(m, trial % 2 == 0)
+        if m and trial % 5 == 0:
+            pos[0] = caps.a[0]                            # on a capsule's end (its closest point)
+        lane = m - 1 if m and trial % 4 == 0 else None
+        others, others_h = pos.copy(), heads.copy()
+        args = (params, st, pos, heads, targets, caps, others, others_h, np.arange(n), m if trial % 3 else None, lane)
+        want = None
+        for pairs in (0, safe.FLOAT_PAIRS, 10000):
+            old, safe.FLOAT_PAIRS = safe.FLOAT_PAIRS, pairs
+            try:
+                got = safe.hull_repulsion(*args)
+            finally:
+                safe.FLOAT_PAIRS = old
+            if want is None:
+                want = got
+            for g, w in zip(got, want):
+                assert _same(g, w) and np.array_equal(np.signbit(g), np.signbit(w))
+        f = want[0]
+        cases["floats"] += bool(f.any())
+        gaps = hull_obstacle_clearance(pos, heads, params.boat_length_m, params.boat_width_m, caps.a, caps.r) \
+            if m else np.zeros((n, 0))
+        cases["band"] += bool((gaps - st.margin_m < safe._soft_rho_floor(st)).any())
+    assert cases["floats"] > 200 and cases["band"] > 20, cases

@@ -219,6 +219,44 @@ def _vortex(diff: np.ndarray, force: np.ndarray, to_target: np.ndarray, heading_
     return t * (sign * mag)[..., None]
 
 
+# hull_repulsion's accumulate takes up to this many pairs on plain floats (_pair_pushes_1): a few pairs
+# cost less so than its ~25 numpy calls on tiny arrays
+FLOAT_PAIRS = 24
+
+
+def _pair_pushes_1(qi: np.ndarray, diff: np.ndarray, rho: np.ndarray, to_t: np.ndarray, hu: np.ndarray,
+                   k_rep: float, influence_m: float, soft_below_m: float, n: int):
+    """hull_repulsion's sums over pairs (boat qi[k], diff[k] from the object, rho[k]) of Eq 4's force plus the
+    vortex and of the vortex alone, as (n, 2) arrays: what its vectorised accumulate adds, bit for bit (tested
+    so), on plain floats, in its operations' order (np.bincount sums each boat's pairs from 0.0 in pair order;
+    np.einsum's two-term dot products are 0.0 + x0 y0 + x1 y1). None where the vectorised path takes a branch
+    this leaves out (a pair beyond the influence or inside the soft-rho band, soft_below_m): it is taken then.
+    ``to_t``, ``hu``: the boats' unit vectors to their targets and along their headings."""
+    f_sum = [0.0] * (2 * n)
+    t_sum = [0.0] * (2 * n)
+    tt, hh = to_t.tolist(), hu.tolist()
+    for q, (dx, dy), r in zip(qi.tolist(), diff.tolist(), rho.tolist()):
+        if not (soft_below_m <= r <= influence_m):      # (the soft rho, or a pair the force leaves out)
+            return None
+        d = math.sqrt(dx * dx + dy * dy)
+        # Eq 4 (_pair_forces; rho >= soft_below_m >= RHO_MIN_M, so its clamp keeps rho as it is)
+        mag = k_rep * (1.0 / r - 1.0 / influence_m) / (r * r)
+        scale = mag / d if d > 0 else 0.0
+        fx, fy = dx * scale, dy * scale
+        # _vortex
+        ux, uy = (dx / d, dy / d) if d > 0 else (0.0, 0.0)
+        (tx, ty), (hx, hy) = tt[q], hh[q]
+        behind = max(0.0, -(0.0 + ux * tx + uy * ty))
+        side = 0.0 + -uy * (tx + SIDE_HEADING_WEIGHT * hx) + ux * (ty + SIDE_HEADING_WEIGHT * hy)
+        sm = (1.0 if side >= 0 else -1.0) * (math.sqrt(fx * fx + fy * fy) * behind * VORTEX_GAIN)
+        vx, vy = -uy * sm, ux * sm
+        f_sum[2 * q] += fx + vx
+        f_sum[2 * q + 1] += fy + vy
+        t_sum[2 * q] += vx
+        t_sum[2 * q + 1] += vy
+    return np.array(f_sum).reshape(n, 2), np.array(t_sum).reshape(n, 2)
+
+
 def _with_gap_fillers(caps: Capsules, min_gap_m: float, grid_min_pairs: int) -> Capsules:
     """DEPARTURE (narrow gaps): a gap between two obstacles narrower than ``min_gap_m`` (two hull
     circumradii plus margins) is filled, for the potential field only, with a circle spanning it.
@@ -254,12 +292,17 @@ def _with_boats(caps: Capsules, positions: np.ndarray, skip: int, radius_m: floa
                     np.concatenate([caps.r, np.full(len(others), radius_m)]))
 
 
+def _soft_rho_floor(st: SafeSettings) -> float:
+    """rho_min of _soft_rho: below it rho decays exponentially."""
+    return max(0.1 * st.margin_m, 1e-3)
+
+
 def _soft_rho(rho: np.ndarray, st: SafeSettings) -> np.ndarray:
     """rho for Eq 4 inside the margin band: the paper clamps rho at a tiny value there, so every
     obstacle closer than the margin pushes equally hard and a boat between two of them is held in
     place. Below rho_min = margin / 10 rho decays exponentially instead (value and slope continuous),
     so the deeper intrusion always pushes harder."""
-    r0 = max(0.1 * st.margin_m, 1e-3)
+    r0 = _soft_rho_floor(st)
     if (rho >= r0).all():       # nothing inside the band (nearly always): rho as it is
         return rho
     return np.where(rho >= r0, rho, r0 * np.exp(clip((rho - r0) / r0, -30.0, 0.0)))
@@ -293,6 +336,15 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
             units.extend((np.divide(to_t, dt_norm, out=np.zeros_like(to_t), where=dt_norm > 0),
                           planar_stack(np.cos(heads), np.sin(heads))))
         to_t, hu = units
+        if len(qi) <= FLOAT_PAIRS:
+            sums = _pair_pushes_1(qi, diff, rho, to_t, hu, params.k_rep, influence, _soft_rho_floor(st), n)
+            if sums is not None:
+                f_sum, t_sum = sums
+                force[:] += f_sum
+                tang[:] += t_sum
+                if obstacle is not None:
+                    repelled[qi[obstacle]] = True
+                return
         near = rho <= influence
         rho = _soft_rho(rho, st)
         d = planar_norm(diff)
