@@ -238,6 +238,9 @@ class Emulator:
         try:
             while not self._stop.is_set():
                 timeout, wake = self._wait_s()
+                if 0.0 < timeout < 0.001:  # epoll rounds up to a whole ms: sleep the rest, then look
+                    time.sleep(timeout)
+                    timeout = 0.0
                 events = self.sel.select(timeout)
                 with self.lock:
                     now = self.now = self._advance_clock(wake - self._sim)
@@ -257,8 +260,9 @@ class Emulator:
 
     def _wait_s(self) -> tuple[float, float]:
         """(wall seconds to sleep, sim time to wake at): the next time a boat has something to send, a
-        contact check or a delayed packet is due. Sleeps under a millisecond are not taken (the
-        selector rounds them up to one), so high speed-ups do not lose time to rounding."""
+        contact check or a delayed packet is due. The run loop sleeps one under a millisecond
+        without the selector (which rounds it up to one), so high speed-ups do not lose time to
+        rounding, nor does it spin to the next boat's tick."""
         wake = self._sim if (self._due_all or self._touched) else self._next_contact
         h = self._wakeups
         while h and h[0][0] != self._wake_at[h[0][1]]:
@@ -268,7 +272,7 @@ class Emulator:
         wake = min(wake, self._sim + MAX_WAIT_WALL_S * self.speedup)
         now = self._sim + (time.monotonic() - self._last_wall) * self.speedup  # work since the clock moved
         wait = (wake - now) / self.speedup
-        return (wait if wait >= 0.001 else 0.0), wake
+        return max(wait, 0.0), wake
 
     def _dispatch(self, key, now: float) -> None:
         data = key.data
