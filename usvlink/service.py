@@ -55,7 +55,7 @@ from usvlink.config import ConfigError, FleetConfig, GeoPointConfig, load_fleet
 from usvlink.geo import LocalFrame, compass_to_enu_rad, enu_to_compass_rad
 from usvlink.hull import hull_circumradius
 from usvlink.mavlink.link import (FAILSAFE_MODES, GUIDED, HEARTBEAT_GAP_FOR_GCS_FAILSAFE_S, HOLD, LOITER,
-                                  MODE_NAMES, VesselLink)
+                                  MODE_NAMES, VesselLink, carried_forward)
 from usvlink.mavlink.wire import read_signing_key
 from usvlink.planner.formation import world_slots
 from usvlink.planner.model import FleetState, Obstacles
@@ -498,11 +498,15 @@ class FleetService:
                     continue
                 s = p.state
                 x, y = self.frame.to_local(s.lat_deg * 1e7, s.lon_deg * 1e7)
+                age = p.age_s(now) * self.speedup
+                recent = age <= self.cfg.mavlink.telemetry_timeout_s
+                steered = p.alive and recent and s.commanded and s.fresh
+                if steered:  # carried forward to now, as our own vessels are (the peer ticks at its own phase)
+                    x, y = carried_forward(x, y, s.ve_mps, s.vn_mps, age, self.cfg.mavlink.telemetry_timeout_s)
                 v.last_xy = (x, y)
                 v.last_heading = compass_to_enu_rad(math.radians(s.heading_deg))
                 v.last_speed = s.speed_mps
-                recent = p.age_s(now) * self.speedup <= self.cfg.mavlink.telemetry_timeout_s
-                if p.alive and recent and s.commanded and s.fresh:
+                if steered:
                     rows.append(v)
                 else:
                     lost.append((v, "peer-" + ("gone" if not p.alive else "stale" if not recent else "not-steered")))

@@ -113,6 +113,13 @@ class Telemetry:
         return math.hypot(self.vx_mps, self.vy_mps)
 
 
+def carried_forward(x_m: float, y_m: float, vx_mps: float, vy_mps: float, age_s: float,
+                    cap_s: float) -> tuple[float, float]:
+    """A reported position moved on by its reported velocity for its age (0 to ``cap_s`` seconds)."""
+    age = min(max(age_s, 0.0), cap_s)
+    return x_m + vx_mps * age, y_m + vy_mps * age
+
+
 @dataclass
 class PendingCommand:
     """A COMMAND_LONG waiting for its COMMAND_ACK; retried on timeout."""
@@ -232,8 +239,7 @@ class VesselLink:
         Needs a position; never carried further than the telemetry timeout."""
         t = self.telemetry
         cap = self.cfg.telemetry_timeout_s
-        age = min(max(self.telemetry_age_s(now), 0.0), cap)
-        x, y = t.x_m + t.vx_mps * age, t.y_m + t.vy_mps * age
+        x, y = carried_forward(t.x_m, t.y_m, t.vx_mps, t.vy_mps, self.telemetry_age_s(now), cap)
         heading = t.course_rad
         if self.yaw_rad is not None:
             yaw_age = min(max(self.vehicle_time_s(now) - self.yaw_time_boot_ms / 1000.0, 0.0), cap)
