@@ -206,3 +206,21 @@ def test_the_emulator_never_imports_the_planner():
     loaded = set(eval(r.stdout))
     assert loaded <= {"usvlink", "usvlink.config", "usvlink.geo", "usvlink.hull", "usvlink.mavlink",
                       "usvlink.mavlink.wire"}, loaded
+
+
+def test_status_of_many_boats_is_answered_in_one_datagram():
+    n = 120
+    base, cport = free_port_block(n), free_port()
+    proc = start("--boats", str(n), "--base-port", str(base), "--quiet", "--control-port", str(cport))
+    try:
+        wait_for_boat(base + n - 1)
+        s = __import__("socket").socket(2, 2)
+        s.settimeout(3)
+        s.sendto(b'{"cmd": "status"}', ("127.0.0.1", cport))
+        status = json.loads(s.recv(65536))
+        s.close()
+        assert [b["id"] for b in status["boats"]] == [f"boat{i + 1}" for i in range(n)]
+        assert status.get("link_counters_dropped") is True  # what made it fit, said so
+    finally:
+        err = stop(proc)
+    assert "Traceback" not in err

@@ -523,3 +523,74 @@ def test_motion_limits_hold_for_any_state_and_demand(heading, target, speed, dem
     assert abs(s.speed_mps) <= 3.0 + 1e-12
     assert abs(s.speed_mps - v0) <= 1.5 * dt + 1e-9
     assert math.hypot(s.x_m, s.y_m) <= 3.0 * dt + 1e-9
+
+
+# ---------------------------------------------------------------- streams on the main loop (sim/streams.py)
+
+from sim.streams import N_BUCKETS, LoopStreams, interval_ms_from_us  # noqa: E402
+
+GPI_ID, ATT_ID, HB_ID = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_HEARTBEAT
+
+
+def _run(s: LoopStreams, until_us: int) -> list[tuple[int, int]]:
+    """(tick us, msgid) of everything sent up to until_us."""
+    out = []
+    while (t := s.next_send_us()) is not None and t <= until_us:
+        out += [(t, m) for m in s.send_at(t)]
+    return out
+
+
+def test_streams_share_a_bucket_per_interval_and_start_their_clock_at_the_request():
+    s = LoopStreams(50, 7_300)  # ticks at 7.3 ms + k x 20 ms
+    s.set_interval(GPI_ID, 100, 1_000_000)
+    s.set_interval(ATT_ID, 100, 1_004_000)  # joins GPI's bucket: its clock, not its own
+    sent = _run(s, 2_000_000)
+    assert {t for t, _ in sent if _ == GPI_ID} == {t for t, _ in sent if _ == ATT_ID}
+    first = min(t for t, _ in sent)
+    assert first == 1_107_300  # the first tick at least 100 ms after the bucket started
+    assert all((t - 7_300) % 20_000 == 0 for t, _ in sent)
+    s.set_interval(ATT_ID, 200, 2_000_000)  # moved to a bucket of its own
+    sent = _run(s, 3_000_000)
+    assert len([1 for _, m in sent if m == GPI_ID]) == 10
+    assert [t for t, m in sent if m == ATT_ID] == [2_207_300, 2_407_300, 2_607_300, 2_807_300]
+    s.set_interval(ATT_ID, 0, 3_000_000)
+    assert s.interval_ms(ATT_ID) == 0 and len(s.buckets) == 1
+
+
+def test_streams_intervals_as_ardupilot_keeps_them():
+    assert [interval_ms_from_us(us) for us in (100_000, 33_333, 999, 7e7)] == [100, 33, 1, 60_000]
+    s = LoopStreams(50, 0)
+    assert s.set_interval(GPI_ID, 10, 0) == 25  # no faster than 0.8 x the loop rate
+    assert LoopStreams(400, 0).set_interval(GPI_ID, 1, 0) == 3
+    for i in range(N_BUCKETS):  # all buckets taken: an eleventh interval joins the closest
+        s.set_interval(1000 + i, 100 + 10 * i, 0)
+    s.set_interval(2000, 104, 0)
+    assert s.interval_ms(2000) == 100 and len(s.buckets) == N_BUCKETS
+    s.set_interval(HB_ID, 1000, 0)  # HEARTBEAT keeps its own clock, outside the buckets
+    assert s.interval_ms(HB_ID) == 1000 and len(s.buckets) == N_BUCKETS
+
+
+def test_streams_hold_the_long_run_rate_and_do_not_catch_up_a_backlog():
+    s = LoopStreams(50, 3_000)
+    s.set_interval(ATT_ID, 33, 0)
+    sent = [t for t, _ in _run(s, 10_003_000)]
+    assert len(sent) == 10_000 // 33  # 30.3 Hz, ArduPilot's rate for a 30 Hz request, no drift
+    assert {b - a for a, b in zip(sent, sent[1:])} == {20_000, 40_000}
+    late = s.next_send_us() + 1_000_000  # the loop did not run for a second
+    assert s.send_at(late) == [ATT_ID]  # one, not thirty
+    assert s.skipped >= 29
+    assert s.next_send_us() == late + 40_000  # and the clock restarts from that tick
+    s.push(GPI_ID, late + 1)
+    assert s.next_send_us() == late + 20_000 and s.send_at(late + 20_000) == [GPI_ID]
+
+
+def test_boats_of_different_seeds_have_their_own_loop_phase_and_boot():
+    boats = [Boat(BoatSetup(f"b{i}", i + 1), FRAME, FAST, seed=1000 + i) for i in range(4)]
+    assert len({b.streams.phase_us for b in boats}) == 4
+    assert len({b.boot_s for b in boats}) > 1
+    again = Boat(BoatSetup("b0", 1), FRAME, FAST, seed=1000)
+    assert (again.streams.phase_us, again.boot_s) == (boats[0].streams.phase_us, boats[0].boot_s)
+    b = boats[0]
+    assert (round(b.boot_s * 1e6) - b.streams.phase_us) % b.streams.period_us == 0  # boots on a tick
+    b.advance(b.boot_s)
+    assert [m.get_type() for m in b.outbox][:1] == ["HEARTBEAT"]  # heard at once
