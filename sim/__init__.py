@@ -3,6 +3,7 @@
 vehicle.py   one boat: modes, arming, GUIDED targets, failsafe, parameters, telemetry (pure, sim time)
 motion.py    the hull: surge and yaw-rate dynamics, drift, steering to a point, loiter (pure)
 params.py    the parameters it honours, old and new names
+streams.py   when a boat sends its streamed telemetry: ArduPilot's buckets on the boat's own loop ticks (pure)
 faults.py    scheduled and injected faults
 mavlink_io.py one boat's endpoint: UDP/TCP sockets, per-datagram parsing, signing, link faults
 runner.py    all boats in one event loop on one sim clock; contacts; control port; summary

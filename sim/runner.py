@@ -5,7 +5,10 @@ at most MAX_SIM_STEP_S per iteration: like SITL's --speedup, the factor is a
 ceiling, and a loop that wakes late (a busy host) slows the sim clock instead
 of skipping telemetry or stretching timeouts. The slip is counted. Every
 boat's timeouts, telemetry rates and time_boot_ms run on this clock; the
-speed-up can change at runtime. The config's obstacles
+speed-up can change at runtime. Each boat sends its telemetry on the ticks of
+its own main loop (sim/streams.py), out of phase with the others: an iteration
+wakes for the next boat due and runs only the boats due (or sent datagrams),
+and every boat at a contact check. The config's obstacles
 are ground truth: hull contacts with obstacles and between boats are checked
 at ``contact_check_hz`` sim, logged as they start, and summarised at exit.
 
