@@ -284,3 +284,32 @@ def test_hull_repulsion_pairs_on_floats_are_the_vectorised_ones():
             if m else np.zeros((n, 0))
         cases["band"] += bool((gaps - st.margin_m < safe._soft_rho_floor(st)).any())
     assert cases["floats"] > 200 and cases["band"] > 20, cases
+
+
+def test_push_out_on_floats_for_few_points_is_the_vectorised_loop():
+    """push_out's plain-float loop (_push_out_1, up to SCALAR_PAIRS point-capsule pairs) moves the points the
+    vectorised loop moves, to the same place, bit for bit: points deep inside overlapping capsules (pushed out
+    of one into the next, so later iterations count), on a segment (no direction out), at its ends."""
+    from usvlink.planner import stall
+    moved = several = 0
+    for trial in range(600):
+        caps = _random_capsules(int(RNG.integers(1, 6)), trial % 2 == 0)
+        pts = RNG.uniform(-2, 14, (int(RNG.integers(1, 7)), 2))
+        k = int(RNG.integers(0, len(caps)))
+        pts[0] = caps.a[k] + (caps.b[k] - caps.a[k]) * float(RNG.choice([0.0, 0.5, 1.0, RNG.uniform()]))
+        if trial % 3 == 0:                       # a chain of overlapping circles
+            caps = Capsules(np.vstack([caps.a, caps.a[:1] + [0.9, 0.0]]), np.vstack([caps.b, caps.a[:1] + [0.9, 0.0]]),
+                            np.concatenate([caps.r, [1.0]]))
+        inflate = float(RNG.uniform(0.0, 1.5))
+        want = push_out(pts, caps, inflate, quick=False)
+        for pairs, iterations in ((stall.SCALAR_PAIRS, 3), (1000, 3), (1000, 1), (0, 3)):
+            old, stall.SCALAR_PAIRS = stall.SCALAR_PAIRS, pairs
+            try:
+                got = push_out(pts, caps, inflate, iterations=iterations)
+            finally:
+                stall.SCALAR_PAIRS = old
+            ref = want if iterations == 3 else push_out(pts, caps, inflate, iterations=iterations, quick=False)
+            assert _same(got, ref) and np.array_equal(np.signbit(got), np.signbit(ref))
+        moved += int((want != pts).any(axis=1).sum())
+        several += int(not _same(push_out(pts, caps, inflate, iterations=1, quick=False), want))
+    assert moved > 300 and several > 10, (moved, several)

@@ -118,8 +118,9 @@ def segment_distance_1(p, q, a, b) -> float:
                min(_point_segment_distance_1(ax, ay, px, py, qx, qy), _point_segment_distance_1(bx, by, px, py, qx, qy)))
 
 
-# line_of_sight takes the exact distances of up to this many (sight line, capsule) pairs on plain floats
-# (up to ~24 pairs the floats cost less than the vectorised call)
+# line_of_sight takes the exact distances of up to this many (sight line, capsule) pairs on plain floats, and
+# push_out its exact loop for up to this many (point, capsule) pairs (up to ~24 pairs the floats cost less
+# than the vectorised calls)
 SCALAR_PAIRS = 24
 
 
@@ -163,9 +164,17 @@ def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: i
         return pts
     # every point of a capsule's segment is within half its length of its middle: points farther than that
     # (with room for rounding) from every capsule are outside them all, as the exact test below would find
-    if quick and (planar_norm(pts[:, None, :] - caps.mid[None]) - caps.half[None]
-                  > caps.r[None, :] + inflate_m + 1e-6).all():
-        return pts
+    if quick:
+        far = (planar_norm(pts[:, None, :] - caps.mid[None]) - caps.half[None] > caps.r[None, :] + inflate_m + 1e-6)
+        if far.all():
+            return pts
+        # a point pushed out of one capsule moves on its own: the others keep their places, the exact loop
+        # below leaves them alone; for a few points it runs on plain floats
+        rows = np.nonzero(~far.all(axis=1))[0]
+        if len(rows) * len(caps) <= SCALAR_PAIRS:
+            pts[rows] = _push_out_1(pts[rows].tolist(), caps.a.tolist(), caps.b.tolist(),
+                                    (caps.r + inflate_m).tolist(), iterations)
+            return pts
     for _ in range(iterations):
         near = closest_on_segments(pts[:, None, :], caps.a[None], caps.b[None])   # (K, M, 2)
         diff = pts[:, None, :] - near
@@ -184,6 +193,36 @@ def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: i
             u = diff[row, m] / dd if dd > 1e-9 else np.array([1.0, 0.0])
             pts[row] = near[row, m] + u * (need[0, m] + 1e-3)
     return pts
+
+
+def _push_out_1(pts: list, a: list, b: list, need: list, iterations: int) -> list:
+    """push_out's exact loop for a few points (x, y) against capsules a -> b with need = r + inflate, on plain
+    floats, point by point: bit for bit what the vectorised loop gives (tested so). closest_on_segments'
+    operations in its order (np.einsum's two-term sums are 0.0 + x0 y0 + x1 y1; np.clip keeps -0.0, and so
+    does this); np.argmax takes the first deepest. A point the loop finds inside nothing it leaves where it is
+    from then on, as the vectorised loop does (which stops when no point is inside)."""
+    out = []
+    for px, py in pts:
+        for _ in range(iterations):
+            best = -math.inf
+            hit = None
+            for (ax, ay), (bx, by), nd in zip(a, b, need):
+                abx, aby = bx - ax, by - ay
+                den = 0.0 + abx * abx + aby * aby
+                t = (0.0 + (px - ax) * abx + (py - ay) * aby) / den if den > 0 else 0.0
+                t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+                nx, ny = ax + t * abx, ay + t * aby
+                dx, dy = px - nx, py - ny
+                d = math.sqrt(dx * dx + dy * dy)
+                if d < nd and nd - d > best:
+                    best, hit = nd - d, (nx, ny, dx, dy, d, nd)
+            if hit is None:
+                break
+            nx, ny, dx, dy, d, nd = hit
+            ux, uy = (dx / d, dy / d) if d > 1e-9 else (1.0, 0.0)
+            px, py = nx + ux * (nd + 1e-3), ny + uy * (nd + 1e-3)
+        out.append((px, py))
+    return out
 
 
 def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: float, cell_m: float,
