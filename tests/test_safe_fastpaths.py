@@ -313,3 +313,28 @@ def test_push_out_on_floats_for_few_points_is_the_vectorised_loop():
         moved += int((want != pts).any(axis=1).sum())
         several += int(not _same(push_out(pts, caps, inflate, iterations=1, quick=False), want))
     assert moved > 300 and several > 10, (moved, several)
+
+
+def _candidates_vectorised(h0, h1, v, max_turn_rad):
+    """The filter's candidates as first written (numpy on one boat's scalars): the reference."""
+    from usvlink.planner.safety import SLOW_FRACTIONS
+    h0, h1, v = np.float64(h0), np.float64(h1), np.float64(v)
+    fr = np.array(SLOW_FRACTIONS)
+    way = np.sign(wrap_angle(h1 - h0)) or 1.0
+    back = wrap_angle(h0 - way * max_turn_rad)
+    return np.concatenate([np.full(len(fr) + 2, h1), [back, h0]]), np.concatenate([[v], v * fr, [0.0, 0.0, 0.0]])
+
+
+def test_filter_candidates_on_floats_are_the_vectorised_ones():
+    from usvlink.planner.safety import _candidates
+    h0 = np.concatenate([RNG.uniform(-7, 7, 3000), [0.0, -0.0, math.pi, -math.pi, 1.0, 2.0]])
+    h1 = h0 + np.concatenate([RNG.uniform(-0.2, 0.2, 3000), [0.0, 0.0, 0.0, 2 * math.pi, -0.0, 1e-17]])
+    h1[::7] = h0[::7]                                   # no turn: turn back the positive way
+    v = np.abs(RNG.normal(size=len(h0)))
+    v[::5] = 0.0
+    for a, b, s, turn in zip(h0.tolist(), h1.tolist(), v.tolist(), RNG.uniform(0.01, 0.5, len(h0)).tolist()):
+        for got, want in zip(_candidates(a, b, s, turn), _candidates_vectorised(a, b, s, turn)):
+            assert _same(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+    got_h, _ = _candidates(0.3, math.nan, 0.1, 0.1)
+    want_h, _ = _candidates_vectorised(0.3, math.nan, 0.1, 0.1)
+    assert _same(got_h, want_h)

@@ -82,10 +82,24 @@ def _path_grid(n_turn: int, n_straight: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @functools.lru_cache(maxsize=16)
-def _runout_grid(k_samples: int) -> np.ndarray:
+def _unit_grid(k_samples: int) -> np.ndarray:
+    """np.linspace(0, 1, k_samples), read-only (cached: the step's tau grid and the run-outs' fractions)."""
     s = np.linspace(0.0, 1.0, k_samples)
     s.flags.writeable = False
     return s
+
+
+def _candidates(h0: float, h1: float, v: float, max_turn_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """The filter's candidate motions for a proposal (turn from h0 to h1, then speed v), in order: the proposal,
+    slower (SLOW_FRACTIONS), stopped after the turn, turned on the spot the other way, stopped without turning.
+    Headings (C,) and speeds (C,): on plain floats, the values that np.sign(wrap_angle(h1 - h0)) or 1.0,
+    wrap_angle and np.concatenate of np.full and v * np.array(SLOW_FRACTIONS) give (tested so), in 2 numpy
+    calls instead of 12."""
+    w = wrap_angle1(h1 - h0)
+    way = 1.0 if w > 0 else (-1.0 if w < 0 else (w if w != w else 1.0))      # np.sign(w) or 1.0
+    back = wrap_angle1(h0 - way * max_turn_rad)
+    return (np.array([h1] * (len(SLOW_FRACTIONS) + 2) + [back, h0]),
+            np.array([v] + [v * f for f in SLOW_FRACTIONS] + [0.0, 0.0, 0.0]))
 
 
 def path_samples(p0: np.ndarray, h0: np.ndarray, h1: np.ndarray, v: np.ndarray, dt_s: float,
@@ -126,7 +140,7 @@ def runout_samples(end_pos: np.ndarray, end_head: np.ndarray, v: np.ndarray, dec
     """Poses along straight braking run-outs v^2/2a from (end_pos, end_head): positions (..., K, 2),
     headings (..., K), and the spacing of the samples (...)."""
     runout = np.asarray(v, float) ** 2 / (2.0 * decel)
-    s = _runout_grid(k_samples)
+    s = _unit_grid(k_samples)
     ahead = planar_stack(np.cos(end_head), np.sin(end_head))
     rp = end_pos[..., None, :] + (s[:, None] * runout[..., None, None]) * ahead[..., None, :]
     rh = np.repeat(np.asarray(end_head, float)[..., None], k_samples, axis=-1)
@@ -256,7 +270,7 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
 
         def sample_setup() -> None:
             nonlocal path_pos, path_head, moves, obs_path, obs_moves, ro_pos, ro_head, ro_gap
-            tau = np.linspace(0.0, 1.0, n_samples)
+            tau = _unit_grid(n_samples)
             # committed paths: boats not yet filtered stand still at their current pose
             path_pos = np.repeat(pos[:, None, :], n_samples, axis=1)
             path_head = np.repeat(h0[:, None], n_samples, axis=1)
@@ -289,8 +303,8 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
         for i in order:
             if not near_any[i]:
                 continue
-            jo = np.nonzero(near_obs[i])[0]
-            jb = np.nonzero(near_boat[i])[0]
+            jo = near_obs[i].nonzero()[0]        # (what np.nonzero calls)
+            jb = near_boat[i].nonzero()[0]
             vi, h1i = float(v[i]), float(h1[i])
             if quick_accept and 0.0 <= vi <= vmax[i] and abs(wrap_angle1(h1i - h0_l[i])) <= max_turn_rad + 1e-12:
                 mine = sweep(*pos_l[i], h1i, abs(vi) * dt_s, vi)
@@ -407,11 +421,7 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
             #    else the first that keeps the hard one (the soft margin slows a boat down; stopping in a
             #    narrow gap can wedge it). Each candidate's scores depend on its own motion only, so all
             #    are scored at once: one pass over small arrays costs about what one candidate does.
-            fr = np.array(SLOW_FRACTIONS)
-            way = np.sign(wrap_angle(h1[i] - h0[i])) or 1.0
-            back = wrap_angle(h0[i] - way * max_turn_rad)
-            cand_h = np.concatenate([np.full(len(fr) + 2, h1[i]), [back, h0[i]]])
-            cand_v = np.concatenate([[v[i]], v[i] * fr, [0.0, 0.0, 0.0]])
+            cand_h, cand_v = _candidates(h0_l[i], h1i, vi, max_turn_rad)
             score, soft_score, real_score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
             k = 0
             if not soft_score[0] >= -1e-12:
