@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from usvlink.config import load_fleet
-from usvlink.hull import _box_signed_distance, clip, hull_obstacle_clearance, planar_stack, rect_rect_clearance
+from usvlink.hull import (_box_signed_distance, clip, hull_obstacle_clearance, planar_stack, rect_rect_clearance,
+                          rect_rect_clearance_few)
 from usvlink.planner import Obstacles, initial_state
 from usvlink.planner import safe
 from usvlink.planner.paper import wrap_angle, wrap_angle1
@@ -338,3 +339,79 @@ def test_filter_candidates_on_floats_are_the_vectorised_ones():
     got_h, _ = _candidates(0.3, math.nan, 0.1, 0.1)
     want_h, _ = _candidates_vectorised(0.3, math.nan, 0.1, 0.1)
     assert _same(got_h, want_h)
+
+
+def test_rect_rect_clearance_few_on_floats_is_the_vectorised_one():
+    """Apart, touching (side by side, bow to bow, corner to side) and overlapping hulls, and no pairs at all."""
+    n_overlap = n_apart = 0
+    for trial in range(800):
+        k = int(RNG.integers(0, 8))
+        scale = (0.3, 1.0, 4.0, 50.0)[trial % 4]
+        pa, pb = RNG.normal(size=(k, 2)) * scale, RNG.normal(size=(k, 2)) * scale
+        ha, hb = RNG.uniform(-7, 7, k), RNG.uniform(-7, 7, k)
+        if k and trial % 3 == 0:
+            hb[0] = ha[0]
+            pb[0] = pa[0] + (0.8 * np.array([-math.sin(ha[0]), math.cos(ha[0])]) if trial % 2 else [0.0, 0.8])
+        if k > 1 and trial % 5 == 0:
+            hb[1], pb[1] = ha[1] + math.pi / 2, pa[1] + [1.0, 0.0]
+            pa[1], ha[1] = np.round(pa[1]), 0.0
+        want = rect_rect_clearance(pa, ha, pb, hb, 1.0, 0.8)
+        got = rect_rect_clearance_few(pa, ha, pb, hb, 1.0, 0.8)
+        assert _same(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+        n_overlap += int((want < 0).sum())
+        n_apart += int((want > 0).sum())
+    assert n_overlap > 100 and n_apart > 500
+
+
+def test_hull_repulsion_with_hull_gaps_on_floats_is_the_vectorised_one():
+    params, _, _ = _fleet()
+    st = safe.settings(params)
+    pushed = 0
+    for trial in range(300):
+        n = int(RNG.integers(2, 8))
+        pos = RNG.uniform(0, 2.0 + 0.8 * n, (n, 2))
+        heads = RNG.uniform(-math.pi, math.pi, n)
+        targets = pos + RNG.normal(size=(n, 2)) * 3.0
+        args = (params, st, pos, heads, targets, Capsules(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)),
+                pos.copy(), heads.copy(), np.arange(n))
+        got = safe.hull_repulsion(*args)
+        old, safe.FEW_HULL_PAIRS = safe.FEW_HULL_PAIRS, -1
+        try:
+            want = safe.hull_repulsion(*args)
+        finally:
+            safe.FEW_HULL_PAIRS = old
+        for g, w in zip(got, want):
+            assert _same(g, w)
+        pushed += bool(got[0].any())
+    assert pushed > 100
+
+
+def _path_samples_broadcast_first(p0, h0, h1, v, dt_s, n_turn, n_straight):
+    """path_samples as first written: its operands broadcast to one shape up front (the reference)."""
+    from usvlink.planner.safety import _path_grid
+    p0, h0, v = np.asarray(p0, float), np.asarray(h0, float), np.asarray(v, float)
+    dh = wrap_angle(np.asarray(h1, float) - h0)
+    shape = np.broadcast_shapes(p0.shape[:-1], h0.shape, dh.shape, v.shape)
+    p0 = np.broadcast_to(p0, shape + (2,))
+    h0, dh, v = (np.broadcast_to(x, shape) for x in (h0, dh, v))
+    turn, go = _path_grid(n_turn, n_straight)
+    heads = h0[..., None] + dh[..., None] * turn
+    h_end = h0 + dh
+    step = (v * dt_s)[..., None] * planar_stack(np.cos(h_end), np.sin(h_end))
+    return p0[..., None, :] + go[:, None] * step[..., None, :], heads
+
+
+def test_path_samples_broadcasting_in_the_arithmetic_is_broadcasting_first():
+    from usvlink.planner.safety import path_samples
+    shapes = [((2,), (), (6,), (6,)), ((5, 2), (5,), (5,), (5,)), ((2,), (), (), ()), ((3, 2), (), (), ()),
+              ((2,), (), (), (4,)), ((4, 1, 2), (3,), (3,), ()), ((2,), (4,), (), (2, 1)), ((1, 2), (1,), (7,), (7,))]
+    for trial in range(200):
+        sp, sh0, sh1, sv = shapes[trial % len(shapes)]
+        p0 = RNG.normal(size=sp) * 5.0
+        h0 = RNG.uniform(-7, 7, sh0)
+        h1 = h0 + RNG.uniform(-0.2, 0.2, sh1) if trial % 2 else RNG.uniform(-7, 7, sh1)
+        v = RNG.uniform(0, 1, sv) * (trial % 3 != 0)
+        args = (p0, h0, h1, v, 0.1, int(RNG.integers(1, 5)), int(RNG.integers(1, 5)))
+        for got, want in zip(path_samples(*args), _path_samples_broadcast_first(*args)):
+            assert _same(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+            assert got.flags.writeable

@@ -32,6 +32,7 @@ __all__ = [
     "point_hull_signed_distance",
     "rect_circle_clearance",
     "rect_rect_clearance",
+    "rect_rect_clearance_few",
     "hull_obstacle_clearance",
     "hull_hull_clearance",
 ]
@@ -148,6 +149,44 @@ def rect_rect_clearance(pos_a, head_a, pos_b, head_b, length_m: float, width_m: 
     qy = -dy + ca * uay + cb * uax
     gap_a = _box_signed_distance(qx * ubx + qy * uby, qx * -uby + qy * ubx, a, b).min(axis=-1)
     return np.where(min_overlap < 0.0, np.maximum(np.minimum(gap_b, gap_a), 0.0), -min_overlap)
+
+
+def rect_rect_clearance_few(pos_a: np.ndarray, head_a: np.ndarray, pos_b: np.ndarray, head_b: np.ndarray,
+                            length_m: float, width_m: float) -> np.ndarray:
+    """rect_rect_clearance of k pairs of hulls, (k, 2), (k,), (k, 2), (k,) (finite), bit for bit (tested so):
+    its operations in its order on plain floats, with numpy's cos, sin and hypot (one call each for all pairs).
+    For a few pairs it costs a fraction of the ~60 numpy calls of the vectorised one."""
+    a, b = 0.5 * length_m, 0.5 * width_m
+    ha, hb = np.asarray(head_a, dtype=float), np.asarray(head_b, dtype=float)
+    corners = ((a, b), (a, -b), (-a, -b), (-a, b))
+    overlaps, boxes, outs = [], [], []       # per pair: its min_overlap; per corner: its inside part, (x, y) outside
+    for (pax, pay), (pbx, pby), uax, uay, ubx, uby in zip(np.asarray(pos_a, dtype=float).tolist(),
+                                                         np.asarray(pos_b, dtype=float).tolist(), np.cos(ha).tolist(),
+                                                         np.sin(ha).tolist(), np.cos(hb).tolist(), np.sin(hb).tolist()):
+        dx, dy = pbx - pax, pby - pay
+        cab = abs(uax * ubx + uay * uby)
+        sab = abs(uax * -uby + uay * ubx)
+        r_cross = a * cab + b * sab
+        r_side = a * sab + b * cab
+        overlaps.append(min(min(a + r_cross - abs(dx * uax + dy * uay), b + r_side - abs(dx * -uay + dy * uax)),
+                            min(r_cross + a - abs(dx * ubx + dy * uby), r_side + b - abs(dx * -uby + dy * ubx))))
+        for ox, oy, vx, vy, wx, wy in ((dx, dy, ubx, uby, uax, uay), (-dx, -dy, uax, uay, ubx, uby)):
+            for ca, cb in corners:                 # a corner of one hull in the other's frame (_box_signed_distance)
+                qx = ox + ca * vx - cb * vy
+                qy = oy + ca * vy + cb * vx
+                ddx = abs(qx * wx + qy * wy) - a
+                ddy = abs(qx * -wy + qy * wx) - b
+                boxes.append(min(max(ddx, ddy), 0.0))
+                outs.append((max(ddx, 0.0), max(ddy, 0.0)))
+    if not overlaps:
+        return np.zeros(0)
+    ox, oy = zip(*outs)
+    box = [o + i for o, i in zip(np.hypot(ox, oy).tolist(), boxes)]
+    gaps = []
+    for k, overlap in enumerate(overlaps):
+        g = box[8 * k:8 * k + 8]
+        gaps.append(max(min(min(g[:4]), min(g[4:])), 0.0) if overlap < 0.0 else -overlap)
+    return np.array(gaps)
 
 
 def hull_obstacle_clearance(positions, headings, length_m: float, width_m: float, centres, radii) -> np.ndarray:

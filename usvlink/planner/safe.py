@@ -19,7 +19,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from usvlink.hull import clip, hull_circumradius, planar_norm, planar_stack, rect_circle_clearance, rect_rect_clearance
+from usvlink.hull import (clip, hull_circumradius, planar_norm, planar_stack, rect_circle_clearance, rect_rect_clearance,
+                          rect_rect_clearance_few)
 # Eq 4's law for pairs with a given rho (forces.py); the safe planner gives it the hull gap minus the margin
 from usvlink.planner.forces import _pair_forces, attraction, capped_attraction
 from usvlink.planner.formation import world_slots
@@ -224,6 +225,11 @@ def _vortex(diff: np.ndarray, force: np.ndarray, to_target: np.ndarray, heading_
 FLOAT_PAIRS = 24
 
 
+# hull_repulsion takes the hull gaps of up to this many boat pairs on plain floats (rect_rect_clearance_few: below
+# about six pairs it costs less than the vectorised rect_rect_clearance)
+FEW_HULL_PAIRS = 4
+
+
 def _pair_pushes_1(qi: np.ndarray, diff: np.ndarray, rho: np.ndarray, to_t: np.ndarray, hu: np.ndarray,
                    k_rep: float, influence_m: float, soft_below_m: float, n: int):
     """hull_repulsion's sums over pairs (boat qi[k], diff[k] from the object, rho[k]) of Eq 4's force plus the
@@ -395,7 +401,8 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
             qi, cj = qi[ok], cj[ok]
         if len(qi):
             pq, oq = pos[qi], others_pos[cj]
-            gap = rect_rect_clearance(pq, heads[qi], oq, others_head[cj], L, W)
+            gap = (rect_rect_clearance_few if len(qi) <= FEW_HULL_PAIRS else rect_rect_clearance)(
+                pq, heads[qi], oq, others_head[cj], L, W)
             keep = gap - st.margin_m <= st.boat_influence_m
             if keep.any():
                 accumulate(qi[keep], pq[keep] - oq[keep], gap[keep] - st.margin_m, None,
