@@ -529,7 +529,7 @@ class FaultConfig:
     """`usvlink emulate`: one scheduled fault (times in sim seconds after start)."""
 
     kind: Literal["link-drop", "packet-loss", "latency", "gps-jump", "dead-autopilot", "takeover", "rc-loss",
-                  "battery-low"] = checked()
+                  "battery-low", "ekf-fail"] = checked()
     at_s: float = checked(0.0, check=non_negative, doc="when it starts")
     duration_s: Optional[float] = checked(None, check=positive, doc="how long; null: until the end")
     vessels: tuple[str, ...] = checked((), doc="vessel ids it hits; empty: every boat")
@@ -539,6 +539,7 @@ class FaultConfig:
     east_m: float = checked(0.0, doc="gps-jump: reported position offset east")
     mode: Literal["MANUAL", "HOLD"] = checked("HOLD", doc="takeover: the mode the operator switches to")
     voltage_v: float = checked(10.0, check=non_negative, doc="battery-low: what the battery monitor reads meanwhile")
+    variance: float = checked(1.0, check=non_negative, doc="ekf-fail: the EKF's compass, velocity and position variances meanwhile (bad at or over FS_EKF_THRESH, 0.8 by default)")
 
 
 @dataclass(frozen=True)
