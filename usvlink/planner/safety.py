@@ -111,15 +111,15 @@ def path_samples(p0: np.ndarray, h0: np.ndarray, h1: np.ndarray, v: np.ndarray, 
     h0 = np.asarray(h0, float)
     dh = wrap_angle(np.asarray(h1, float) - h0)
     v = np.asarray(v, float)
-    shape = np.broadcast_shapes(p0.shape[:-1], h0.shape, dh.shape, v.shape)
-    if p0.shape[:-1] != shape:
-        p0 = np.broadcast_to(p0, shape + (2,))
-    h0, dh, v = (x if x.shape == shape else np.broadcast_to(x, shape) for x in (h0, dh, v))
     turn, go = _path_grid(n_turn, n_straight)
+    # (the arithmetic broadcasts p0, h0, h1 and v itself: the same values as with them broadcast up front,
+    # without np.broadcast_shapes' and np.broadcast_to's Python; only the headings may need it after)
     heads = h0[..., None] + dh[..., None] * turn
     h_end = h0 + dh
     step = (v * dt_s)[..., None] * planar_stack(np.cos(h_end), np.sin(h_end))          # (..., 2)
     pos = p0[..., None, :] + go[:, None] * step[..., None, :]
+    if heads.shape[:-1] != pos.shape[:-2]:          # p0 or v broadcast further than h0 and h1
+        heads = np.broadcast_to(heads, pos.shape[:-1]).copy()
     return pos, heads
 
 
