@@ -8,8 +8,9 @@ way), dead-autopilot (silent, motors off), takeover (the operator switches
 the boat to MANUAL or HOLD once, at at_s), rc-loss (the safety pilot's RC
 link is lost: Rover's radio failsafe, FS_THR_ENABLE), battery-low (the
 battery monitor reads voltage_v: Rover's battery failsafe once it is below
-BATT_LOW_VOLT for BATT_LOW_TIMER). What the boat does about the last two is
-in sim/vehicle.py.
+BATT_LOW_VOLT for BATT_LOW_TIMER), ekf-fail (the EKF's variances read
+variance: over FS_EKF_THRESH, Rover's EKF failsafe about 1 s later). What the
+boat does about the last three is in sim/vehicle.py.
 """
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ class ActiveFaults:
     dead: bool = False
     rc_lost: bool = False
     battery_v: float | None = None  # None: the healthy pack
+    ekf_variance: float = 0.0  # the EKF's compass, velocity and position variances (0: a perfect estimate)
 
 
 NO_FAULTS = ActiveFaults()
@@ -79,6 +81,7 @@ class FaultSchedule:
         north = east = 0.0
         link_down = dead = rc_lost = False
         battery_v = None
+        ekf_variance = 0.0
         for f in hit:
             k = f.cfg.kind
             if k == "link-drop":
@@ -96,7 +99,9 @@ class FaultSchedule:
                 rc_lost = True
             elif k == "battery-low":
                 battery_v = f.cfg.voltage_v if battery_v is None else min(battery_v, f.cfg.voltage_v)
-        return ActiveFaults(link_down, loss, latency, (north, east), dead, rc_lost, battery_v)
+            elif k == "ekf-fail":
+                ekf_variance = max(ekf_variance, f.cfg.variance)
+        return ActiveFaults(link_down, loss, latency, (north, east), dead, rc_lost, battery_v, ekf_variance)
 
     def due_takeovers(self, vessel_id: str, now: float) -> list[str]:
         """Modes the operator switches this boat to now (each takeover fires once per boat)."""

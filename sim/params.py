@@ -42,6 +42,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("BATT_LOW_VOLT", 0.0, REAL32, lo=0.0, hi=1000.0),  # 0: no voltage failsafe (Rover's default)
     ParamSpec("BATT_LOW_TIMER", 10, INT8, lo=0, hi=120),  # seconds below BATT_LOW_VOLT before it acts
     ParamSpec("BATT_FS_LOW_ACT", 0, INT8, lo=0, hi=5),  # 0 none, 1 RTL, 2 HOLD, 3/4 SmartRTL, 5 disarm
+    ParamSpec("FS_EKF_ACTION", 1, INT8, lo=0, hi=2),  # 0 nothing, 1 HOLD (Rover's default), 2 report only
+    ParamSpec("FS_EKF_THRESH", 0.8, REAL32, lo=0.0, hi=100.0),  # variances at or over it are bad; 0: no EKF check
     ParamSpec("SYSID_THISMAV", 1, INT16, aliases=("MAV_SYSID",), lo=1, hi=255),
     ParamSpec("SYSID_MYGCS", 255, INT16, aliases=("MAV_GCS_SYSID",), lo=1, hi=255),
     ParamSpec("ARMING_CHECK", 1, INT32),

@@ -5,7 +5,7 @@ decoded MAVLink messages (``receive(msg, now)``) and leaves the messages it
 sends in ``outbox`` (pymavlink message objects; the endpoint encodes, signs
 and sends them). Behaviour follows DESIGN.md ("Commanding an ArduRover boat",
 "What a real ArduRover SITL boat was seen to do") and Rover's own sources
-(GCS_MAVLink_Rover.cpp, mode_guided.cpp, failsafe.cpp, radio.cpp, AP_BattMonitor.cpp)
+(GCS_MAVLink_Rover.cpp, mode_guided.cpp, failsafe.cpp, radio.cpp, AP_BattMonitor.cpp, ekf_check.cpp)
 where DESIGN is silent.
 
 Positions are kept in the fleet's local ENU frame; the EKF origin of a boat is
@@ -57,6 +57,12 @@ BATT_FS_DISARM = 5  # BATT_FS_LOW_ACT "Terminate": disarm (Rover without the adv
 FAILSAFE_EVENT_THROTTLE, FAILSAFE_EVENT_GCS = 1 << 0, 1 << 1
 BATTERY_HEALTHY_V = 12.6
 BATTERY_CURRENT_A = 1.2  # what SYS_STATUS reports; "used ... mAh" integrates it
+# Rover's ekf_check.cpp: run at 10 Hz; 10 bad checks in a row (1 s) are the EKF failsafe; "EKF variance"
+# at most every 30 s of AP_HAL::millis() (its last time starts at 0: never in the first 30 s after boot)
+EKF_CHECK_PERIOD_US = 100_000
+EKF_CHECK_ITERATIONS_MAX = 10
+EKF_CHECK_WARNING_MS = 30_000
+FS_EKF_DISABLE, FS_EKF_REPORT_ONLY = 0, 2  # FS_EKF_ACTION (defines.h fs_ekf_action); anything else: HOLD
 
 # message ids the boat can stream, and the REQUEST_DATA_STREAM groups they belong to (ArduPilot's)
 M = mavlink
@@ -131,7 +137,16 @@ class Boat:
         self.home_xy: tuple[float, float] | None = None
         self.mode = MANUAL
         self.armed = False
+        # Rover's failsafe.ekf, set and cleared by the EKF check (_ekf_check) only
         self.ekf_failsafe = False
+        self.ekf_fail_count = 0
+        self.ekf_bad_variance = False
+        self.ekf_has_passed = False  # the check acts only once it has passed at least once
+        self.ekf_last_warn_ms = 0
+        self.ekf_check_us = 0  # the next 10 Hz check, on the boat's own clock (from its boot)
+        # observed on SITL (DESIGN.md): forced to arm before its EKF origin, the boat says "EKF failsafe"
+        # and never trusts its position (position targets ignored) until disarmed; not Rover's ekf_check
+        self.ekf_unusable = False
         # Rover::failsafe: the events on now (bits), those that acted (triggered), since when any is on
         self.fs_bits = 0
         self.fs_triggered = 0
@@ -206,6 +221,7 @@ class Boat:
         e = self.emu
         if not self.booted and t >= self.boot_s:
             self.booted = True
+            self.ekf_check_us = self._now_us()
             for m, iv in DEFAULT_INTERVAL_MS.items():  # the first of each goes out on the boot tick
                 if iv > 0:
                     self.streams.set_interval(m, iv, self._now_us(), send_first=True)
@@ -230,6 +246,11 @@ class Boat:
         self._radio_failsafe_check(t)
         self._gcs_failsafe_check(t)
         self._battery_failsafe_check(t)
+        if self._now_us() >= self.ekf_check_us:
+            self._ekf_check()
+            self.ekf_check_us += EKF_CHECK_PERIOD_US
+            if self.ekf_check_us <= self._now_us():  # checks it did not run: the next one on the period from now
+                self.ekf_check_us = self._now_us() + EKF_CHECK_PERIOD_US
 
     @property
     def gcs_failsafe(self) -> bool:
@@ -307,6 +328,61 @@ class Boat:
             self.disarm()
         else:
             self._failsafe_action(action)
+
+    def _ekf_check(self) -> None:
+        """Rover::ekf_check (10 Hz): only with an EKF origin; disarmed or FS_EKF_THRESH <= 0, the count
+        and the failsafe are cleared; else each bad check (the ekf-fail fault's variance at or over
+        FS_EKF_THRESH) counts up and each good one down; at 10, "EKF variance" and the failsafe event;
+        back at 0, the failsafe clears (the mode stays)."""
+        if self.ekf_origin_xy is None:
+            return
+        thresh = self.params["FS_EKF_THRESH"]
+        if not self.armed or thresh <= 0:
+            self.ekf_fail_count = 0
+            self.ekf_bad_variance = False
+            self._ekf_failsafe_off()
+            return
+        over = self.faults.ekf_variance >= thresh  # compass, velocity and position variances alike
+        self.ekf_has_passed |= not over
+        if not self.ekf_has_passed:
+            return
+        if over:
+            if not self.ekf_bad_variance:
+                self.ekf_fail_count += 1
+                if self.ekf_fail_count >= EKF_CHECK_ITERATIONS_MAX:
+                    self.ekf_fail_count = EKF_CHECK_ITERATIONS_MAX
+                    self.ekf_bad_variance = True
+                    ms = self.time_boot_ms()
+                    if ms - self.ekf_last_warn_ms > EKF_CHECK_WARNING_MS:
+                        self.text(M.MAV_SEVERITY_CRITICAL, "EKF variance")
+                        self.ekf_last_warn_ms = ms
+                    self._ekf_failsafe_on()
+        elif self.ekf_fail_count > 0:
+            self.ekf_fail_count -= 1
+            if self.ekf_bad_variance and self.ekf_fail_count == 0:
+                self.ekf_bad_variance = False
+                self._ekf_failsafe_off()
+
+    def _ekf_failsafe_on(self) -> None:
+        """Rover::failsafe_ekf_event: in a mode needing a position, FS_EKF_ACTION: 0 nothing, 2 report
+        only, else HOLD; then "EKF failsafe" (not said with action 0 or in a mode needing none)."""
+        if self.ekf_failsafe:
+            return
+        self.ekf_failsafe = True
+        if self.mode not in POSITION_MODES:
+            return
+        action = int(self.params["FS_EKF_ACTION"])
+        if action == FS_EKF_DISABLE:
+            return
+        if action != FS_EKF_REPORT_ONLY:
+            self.set_mode(HOLD)
+        self.text(M.MAV_SEVERITY_CRITICAL, "EKF failsafe")
+
+    def _ekf_failsafe_off(self) -> None:
+        if not self.ekf_failsafe:
+            return
+        self.ekf_failsafe = False
+        self.text(M.MAV_SEVERITY_CRITICAL, "EKF failsafe cleared")
 
     # ------------------------------------------------------------ navigation
 
@@ -405,6 +481,10 @@ class Boat:
             return False
         if mode == self.mode:
             return True
+        if mode in POSITION_MODES and self.armed and self.ekf_failsafe:
+            # Mode::enter refuses a mode needing a position while failsafe.ekf; Rover::set_mode says so
+            self.text(M.MAV_SEVERITY_WARNING, "Flight mode change failed")
+            return False
         self.mode = mode
         self.guided_speed = None
         if mode == GUIDED:
@@ -430,11 +510,14 @@ class Boat:
             if self.ekf_origin_xy is None:
                 self.text(M.MAV_SEVERITY_CRITICAL, "Arm: AHRS: waiting for home")
                 return False
+            if self.ekf_failsafe:  # AP_Arming_Rover::gps_checks (until the next EKF check clears it)
+                self.text(M.MAV_SEVERITY_CRITICAL, "Arm: EKF failsafe")
+                return False
         self.armed = True
         self.text(M.MAV_SEVERITY_INFO, "Throttle armed")
         if self.ekf_origin_xy is None:
             # observed on SITL: armed before the EKF origin, the boat never trusts its position
-            self.ekf_failsafe = True
+            self.ekf_unusable = True
             self.text(M.MAV_SEVERITY_CRITICAL, "EKF failsafe")
         return True
 
@@ -442,7 +525,7 @@ class Boat:
         if self.armed:
             self.armed = False
             self.text(M.MAV_SEVERITY_INFO, "Throttle disarmed")
-        self.ekf_failsafe = False
+        self.ekf_unusable = False  # failsafe.ekf: the next EKF check clears it (disarmed)
         return True
 
     def takeover(self, mode_name: str) -> None:
@@ -595,7 +678,7 @@ class Boat:
 
     def _set_wp(self, xy: tuple[float, float]) -> bool:
         """ModeGuided::set_desired_location."""
-        if self.ekf_failsafe or self.ekf_origin_xy is None:
+        if self.ekf_unusable or self.ekf_origin_xy is None:
             self.counters["targets_ignored"] += 1
             return False
         self.counters["position_targets"] += 1
@@ -780,7 +863,7 @@ class Boat:
         return b
 
     def system_status(self) -> int:
-        if self.fs_triggered or self.ekf_failsafe:  # GCS_MAVLINK_Rover::vehicle_system_status
+        if self.fs_triggered or self.ekf_failsafe or self.ekf_unusable:  # GCS_MAVLINK_Rover::vehicle_system_status
             return M.MAV_STATE_CRITICAL
         if self.mode == HOLD:
             return M.MAV_STATE_STANDBY
@@ -902,7 +985,7 @@ class Boat:
             "lat_deg": lat * 1e-7, "lon_deg": lon * 1e-7, "gps_fix": self.gps_fix,
             "ekf_origin": self.ekf_origin_xy is not None, "gcs_failsafe": self.gcs_failsafe,
             "radio_failsafe": self.radio_failsafe, "battery_failsafe": self.battery_failsafe is not None,
-            "ekf_failsafe": self.ekf_failsafe, "guided": self.guided_kind if self.mode == GUIDED else None,
+            "ekf_failsafe": self.ekf_failsafe or self.ekf_unusable, "guided": self.guided_kind if self.mode == GUIDED else None,
             "distance_m": round(self.distance_m, 3), **self.counters,
         }
 

@@ -8,11 +8,12 @@ import time
 import pytest
 
 from conftest import free_port, free_port_block
-from emulator_harness import GcsClient, M
+from emulator_harness import GcsClient, M, statustexts
 from usvlink.config import ConfigError, EmulatorConfig, FaultConfig
 from usvlink.geo import LocalFrame
 from usvlink.mavlink.wire import LinkAddress
 
+from sim.faults import NO_FAULTS
 from sim.runner import Emulator, ServedBoat
 from sim.vehicle import GUIDED, HOLD, MANUAL, BoatSetup
 
@@ -209,3 +210,142 @@ def test_control_port_status_fault_speedup_and_garbage(emu):
     time.sleep(0.2)
     assert e.sim_time() - t0 == pytest.approx(4.0, abs=1.0)
     s.close()
+
+
+def _gpi_ms_before(msgs, text: str) -> int:
+    """time_boot_ms of the last GLOBAL_POSITION_INT that arrived before the STATUSTEXT `text`."""
+    last = None
+    for m in msgs:
+        if m.get_type() == "GLOBAL_POSITION_INT":
+            last = m.time_boot_ms
+        elif m.get_type() == "STATUSTEXT" and m.text == text:
+            assert last is not None, f"no position report before {text!r}"
+            return last
+    raise AssertionError(f"no {text!r} in {statustexts(msgs)}")
+
+
+def test_ekf_fail_from_config_is_rovers_ekf_failsafe_after_ten_checks_then_clears_and_stays_in_hold(emu):
+    """ekf-fail on one boat at sim 32 s for 3 s (FS_EKF_ACTION 1, Rover's default): nothing at once;
+    after 10 bad checks at 10 Hz (~1 s) "EKF variance" (its 30 s rate limit has run out: boot + 32 s),
+    HOLD, "EKF failsafe", a CRITICAL heartbeat; GUIDED refused meanwhile; 10 good checks after the end,
+    "EKF failsafe cleared", still HOLD. The other boat never had it."""
+    e, base = emu(n=2, speedup=20.0, faults=(FaultConfig(kind="ekf-fail", at_s=32.0, duration_s=3.0, vessels=("b1",)),))
+    c1, c2 = GcsClient(base, target=1), GcsClient(base + 1, target=2)
+    ready(c1)
+    ready(c2)
+    assert c1.set_interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10).result == M.MAV_RESULT_ACCEPTED
+    c1.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms >= 31_000, timeout=5)
+    c1.drain()
+    hb = c1.wait("HEARTBEAT", lambda m: m.custom_mode == HOLD, timeout=4, keep=True)
+    assert hb.system_status == M.MAV_STATE_CRITICAL and hb.base_mode & 128  # still armed
+    on = list(c1.inbox)
+    texts = c1.texts(on)
+    ekf = [t for t in texts if t.startswith("EKF")]
+    assert ekf == ["EKF variance", "EKF failsafe"], texts
+    assert 32_800 <= _gpi_ms_before(on, "EKF failsafe") <= 33_100  # ~1 s after the fault began, not at once
+    early = [m for m in on if m.get_type() == "HEARTBEAT" and m.custom_mode == GUIDED]
+    assert early and all(m.system_status == M.MAV_STATE_ACTIVE for m in early)  # not CRITICAL before it acted
+    c1.drain()
+    assert c1.set_mode_ack(GUIDED).result == M.MAV_RESULT_FAILED  # a mode needing a position: refused
+    assert "Flight mode change failed" in c1.texts()
+    c1.drain()
+    hb = c1.wait("HEARTBEAT", lambda m: m.system_status != M.MAV_STATE_CRITICAL, timeout=4, keep=True)
+    off = list(c1.inbox)
+    assert hb.custom_mode == HOLD and hb.system_status == M.MAV_STATE_STANDBY  # cleared; it stays in HOLD
+    assert "EKF failsafe cleared" in c1.texts(off)
+    assert 35_800 <= _gpi_ms_before(off, "EKF failsafe cleared") <= 36_200  # counted back down over ~1 s
+    assert c1.set_mode_ack(GUIDED).result == M.MAV_RESULT_ACCEPTED  # a position is trusted again
+    assert c2.wait("HEARTBEAT").custom_mode == GUIDED and not any(t.startswith("EKF f") for t in c2.texts())
+    assert e.schedule.describe()[0] == {"kind": "ekf-fail", "start_s": 32.0, "end_s": 35.0, "vessels": ["b1"]}
+
+
+def test_ekf_fail_report_only_keeps_the_mode_and_is_critical(emu):
+    """FS_EKF_ACTION 2: "EKF failsafe" (no "EKF variance" in the first 30 s after boot), the mode stays
+    GUIDED, the heartbeat is CRITICAL; other modes needing a position are refused, HOLD is not."""
+    e, port = emu(params={"FS_EKF_ACTION": 2})
+    c = GcsClient(port)
+    ready(c)
+    c.collect(0.05)  # 0.5 sim s: Rover's check acts only once it has passed while armed
+    e.inject({"kind": "ekf-fail", "duration_s": 3.0})
+    hb = c.wait("HEARTBEAT", lambda m: m.system_status == M.MAV_STATE_CRITICAL, timeout=3)
+    assert hb.custom_mode == GUIDED and e.now < 30
+    assert [t for t in c.texts() if t.startswith("EKF")] == ["EKF failsafe"]
+    assert c.set_mode_ack(GUIDED).result == M.MAV_RESULT_ACCEPTED  # the mode it is in
+    assert c.set_mode_ack(5).result == M.MAV_RESULT_FAILED  # LOITER
+    assert c.set_mode_ack(HOLD).result == M.MAV_RESULT_ACCEPTED
+    assert c.set_mode_ack(GUIDED).result == M.MAV_RESULT_FAILED
+    c.wait("HEARTBEAT", lambda m: m.system_status != M.MAV_STATE_CRITICAL, timeout=3)
+    assert "EKF failsafe cleared" in c.texts()
+
+
+def test_ekf_fail_with_action_0_says_only_the_clearance_and_under_the_threshold_nothing(emu):
+    """FS_EKF_ACTION 0: failsafe.ekf is set (CRITICAL heartbeat) but neither HOLD nor "EKF failsafe"
+    (Rover returns before the text); its clearance is still announced. Variances under FS_EKF_THRESH
+    (b2) are no failsafe at all."""
+    e, base = emu(n=2, params={"FS_EKF_ACTION": 0})
+    c1, c2 = GcsClient(base, target=1), GcsClient(base + 1, target=2)
+    ready(c1)
+    ready(c2)
+    c1.collect(0.05)  # 0.5 sim s: Rover's check acts only once it has passed while armed
+    c2.drain()
+    e.inject({"kind": "ekf-fail", "duration_s": 3.0, "vessels": ["b1"]})
+    e.inject({"kind": "ekf-fail", "duration_s": 3.0, "variance": 0.7, "vessels": ["b2"]})
+    hb = c1.wait("HEARTBEAT", lambda m: m.system_status == M.MAV_STATE_CRITICAL, timeout=3)
+    assert hb.custom_mode == GUIDED
+    c1.wait("HEARTBEAT", lambda m: m.system_status != M.MAV_STATE_CRITICAL, timeout=3)
+    texts = c1.texts()
+    assert "EKF failsafe cleared" in texts and "EKF failsafe" not in texts and "EKF variance" not in texts
+    seen = c2.collect(0.1)
+    assert all(m.system_status == M.MAV_STATE_ACTIVE and m.custom_mode == GUIDED
+               for m in seen if m.get_type() == "HEARTBEAT")
+    assert not any(t.startswith("EKF f") for t in c2.texts(seen))
+
+
+def test_ekf_check_disarmed_armed_during_the_fault_and_in_manual():
+    """The boat's own check, without sockets: disarmed, the failsafe clears at the next check (and says
+    so); until then a normal arm is refused; a boat armed while its variances are bad never trips until
+    they have once been good (has_ever_passed); in MANUAL it trips silently (no position needed)."""
+    from sim.faults import ActiveFaults
+    from sim.vehicle import Boat
+
+    bad = ActiveFaults(ekf_variance=1.0)
+    emu_cfg = EmulatorConfig(boot_delay_s=0.2, gps_fix_delay_s=0.3, ekf_origin_delay_s=0.3)
+    b = Boat(BoatSetup("b", 1), FRAME, emu_cfg)
+    b.advance(1.0)
+    assert b.arm(False) and b.set_mode(GUIDED)
+    b.advance(1.5)
+    b.faults = bad
+    b.advance(2.35)
+    assert b.mode == GUIDED and b.ekf_fail_count >= 8  # 9 or 10 checks of 10 so far
+    b.advance(2.6)
+    assert b.mode == HOLD and b.ekf_failsafe and b.system_status() == M.MAV_STATE_CRITICAL
+    b.outbox.clear()
+    b.disarm()
+    assert not b.arm(False) and "Arm: EKF failsafe" in statustexts(b.outbox)  # before the next check
+    b.advance(b.t + 0.11)
+    assert not b.ekf_failsafe and b.ekf_fail_count == 0 and "EKF failsafe cleared" in statustexts(b.outbox)
+    assert b.arm(False) and b.set_mode(GUIDED)  # the fault is still on, but the count starts again
+    b.advance(b.t + 1.5)
+    assert b.mode == HOLD
+
+    fresh = Boat(BoatSetup("c", 2), FRAME, emu_cfg)
+    fresh.faults = bad
+    fresh.advance(1.0)
+    assert fresh.arm(False) and fresh.set_mode(GUIDED)
+    fresh.advance(4.0)
+    assert fresh.mode == GUIDED and not fresh.ekf_failsafe  # its checks have never passed
+    fresh.faults = NO_FAULTS
+    fresh.advance(4.2)
+    fresh.faults = bad
+    fresh.advance(5.3)
+    assert fresh.mode == HOLD and fresh.ekf_failsafe
+
+    manual = Boat(BoatSetup("d", 3), FRAME, emu_cfg)
+    manual.advance(1.0)
+    assert manual.arm(False)
+    manual.advance(1.5)
+    manual.faults = bad
+    manual.outbox.clear()
+    manual.advance(3.0)
+    assert manual.mode == MANUAL and manual.ekf_failsafe and manual.system_status() == M.MAV_STATE_CRITICAL
+    assert not any(t.startswith("EKF") for t in statustexts(manual.outbox))
