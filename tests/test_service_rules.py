@@ -453,3 +453,66 @@ def test_telemetry_rates_are_asked_for_again_when_positions_come_slowly(tmp_path
     steps = [json.loads(line) for line in (out / "run.jsonl").read_text().splitlines()[1:]]
     events = [e for s in steps for e in s.get("events", [])]
     assert any(e.get("vessel") == "usv1" and "telemetry rates asked for again" in e["event"] for e in events)
+
+
+def test_an_ekf_failsafe_is_hands_off_naming_it_an_obstacle_and_never_asked_for_guided_again(tmp_path):
+    """A follower's EKF variances go bad (the emulator's ekf-fail, sim 12-17 s): about 1 s later Rover's
+    EKF failsafe puts it in HOLD ("EKF failsafe", CRITICAL heartbeat). The service puts it hands-off
+    with a reason naming the EKF failsafe, never asks it for GUIDED again (not after "EKF failsafe
+    cleared" either), and steers the leader and the other follower on, round it as an obstacle."""
+    base = free_port_block(3)
+    data = yaml.safe_load(open(fleet_yaml(tmp_path, base)))
+    data["mission"] = {"goal": {"x_m": 300.0, "y_m": 0.0}}
+    data["mavlink"]["telemetry_timeout_s"] = 1.5
+    for v, y in zip(data["vessels"], (0.0, 4.0, -4.0)):
+        v["start"] = {"x_m": 0.0, "y_m": y, "heading_deg": 90.0}
+    data["emulator"] = {"faults": [{"kind": "ekf-fail", "at_s": 12.0, "duration_s": 5.0, "vessels": ["usv1"]}]}
+    cfg = tmp_path / "ekf.yaml"
+    cfg.write_text(yaml.safe_dump(data))
+    status = tmp_path / "status.json"
+    emu = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "emulate", "--config", str(cfg), "--speedup", "10",
+                            "--quiet", "--out", str(tmp_path / "emu")], stderr=subprocess.DEVNULL, cwd=REPO)
+    svc = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(cfg), "--speedup", "10",
+                            "--out", str(tmp_path / "run"), "--quiet", "--status-file", str(status)],
+                           stderr=open(tmp_path / "svc.err", "w"), cwd=REPO)
+
+    def st():
+        try:
+            return json.loads(status.read_text())
+        except (OSError, ValueError):
+            return {}
+
+    try:
+        wait_for(lambda: st().get("vessels", {}).get("usv1", {}).get("phase") == "hands-off", 30, "usv1 hands-off")
+        time.sleep(1.0)  # 10 vessel seconds: the fault is over (sim 17 s) and the failsafe cleared (~18 s)
+        assert svc.poll() is None
+        assert st()["vessels"]["usv0"]["phase"] == "active" and st()["vessels"]["usv2"]["phase"] == "active"
+        stop_fleet_then_emulator(svc, emu, tmp_path / "svc.err")
+    finally:
+        for p in (svc, emu):
+            if p.poll() is None:
+                p.kill()
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    link = summary["links"]["usv1"]
+    assert link["phase"] == "hands-off" and link["hands_off_reason"] == "EKF failsafe put it in HOLD", link
+    assert not any("another hand" in e["event"] or "GCS failsafe" in e["event"]
+                   for e in summary["events"] if e.get("vessel") == "usv1")
+    assert summary["links"]["usv0"]["phase"] == summary["links"]["usv2"]["phase"] == "active"
+    final = {b["id"]: b["final"] for b in json.loads((tmp_path / "emu" / "emulator-summary.json").read_text())["boats"]}
+    assert final["usv1"]["mode"] == "HOLD" and not final["usv1"]["ekf_failsafe"]  # cleared, left in HOLD
+    assert final["usv0"]["x_m"] > 15 and final["usv2"]["x_m"] > 15 and final["usv1"]["x_m"] < final["usv0"]["x_m"] - 5
+    steps = [json.loads(x) for x in (tmp_path / "run" / "run.jsonl").read_text().splitlines()[1:]]
+    steps = [s for s in steps if s["kind"] == "step"]
+    idx = next(i for i, s in enumerate(steps) if s["status"]["usv1"] == "hands-off")
+    off = steps[idx:-1]  # the last step is the shutdown's
+    assert len(off) > 50 and all(s["status"]["usv1"] == "hands-off" for s in off)
+    # the others steered on, usv1 never commanded
+    assert all("usv1" not in s["commands"] and {"usv0", "usv2"} <= set(s["commands"]) for s in off)
+    # usv1 is an obstacle where it is, in every step since (the log repeats the list only when it changes)
+    current = next(s["obstacles"] for s in reversed(steps[:idx + 1]) if "obstacles" in s)
+    for s in off:
+        current = s.get("obstacles", current)
+        x, y = s["positions"][1]
+        assert any(abs(o[0] - x) < 0.01 and abs(o[1] - y) < 0.01 and o[2] > 0 for o in current), (s["i"], current)
+    asked = guided_requests(tmp_path / "run" / "tlogs" / "usv1.tlog")
+    assert asked and all(t < off[0]["wall_unix"] for t in asked), (asked, off[0]["wall_unix"])  # start-up only
