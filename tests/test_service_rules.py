@@ -3,6 +3,7 @@ start-up report and arm retry, the service's MAVLink identity and streams, garba
 a sysid not in the config, hands-off, stale and rejoin, a lost follower, SIGTERM -> HOLD."""
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import signal
@@ -358,15 +359,11 @@ def guided_requests(tlog) -> list[float]:
     return out
 
 
-def test_a_radio_failsafe_is_hands_off_naming_it_and_never_asked_for_guided_again(tmp_path):
-    """The boats' own radio failsafe is not ours to undo: the follower is hands-off for good with a
-    reason that names it (not "another hand"), even when its STATUSTEXT was lost with the link and
-    only a CRITICAL heartbeat in HOLD was seen (usv2: the service waits as for a GCS failsafe, and
-    "Radio Failsafe Cleared" tells it whose failsafe it was); the leader goes on; after the failsafes
-    clear, neither follower is asked for GUIDED, and both are still in HOLD at the end. A battery
-    failsafe (usv3) is hands-off too, its reason quoting the boat's own words."""
-    base = free_port_block(4)
-    cfg = radio_failsafe_config(tmp_path, base)
+@contextlib.contextmanager
+def emulate_and_fleet(cfg, tmp_path):
+    """`usvlink emulate` and `usvlink fleet` at x10 on one config, as a user starts them: (emulator,
+    service, a reader of the service's status file ({} until it is written)); killed on the way out
+    if still running."""
     status = tmp_path / "status.json"
     emu = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "emulate", "--config", str(cfg), "--speedup", "10",
                             "--quiet", "--out", str(tmp_path / "emu")], stderr=subprocess.DEVNULL, cwd=REPO)
@@ -381,15 +378,28 @@ def test_a_radio_failsafe_is_hands_off_naming_it_and_never_asked_for_guided_agai
             return {}
 
     try:
+        yield emu, svc, st
+    finally:
+        for p in (svc, emu):
+            if p.poll() is None:
+                p.kill()
+
+
+def test_a_radio_failsafe_is_hands_off_naming_it_and_never_asked_for_guided_again(tmp_path):
+    """The boats' own radio failsafe is not ours to undo: the follower is hands-off for good with a
+    reason that names it (not "another hand"), even when its STATUSTEXT was lost with the link and
+    only a CRITICAL heartbeat in HOLD was seen (usv2: the service waits as for a GCS failsafe, and
+    "Radio Failsafe Cleared" tells it whose failsafe it was); the leader goes on; after the failsafes
+    clear, neither follower is asked for GUIDED, and both are still in HOLD at the end. A battery
+    failsafe (usv3) is hands-off too, its reason quoting the boat's own words."""
+    base = free_port_block(4)
+    cfg = radio_failsafe_config(tmp_path, base)
+    with emulate_and_fleet(cfg, tmp_path) as (emu, svc, st):
         wait_for(lambda: st().get("vessels", {}).get("usv2", {}).get("phase") == "hands-off", 30, "usv2 hands-off")
         t_clear = time.time()  # both rc-loss faults are over (sim 18 and 20 s) once usv2 is hands-off
         time.sleep(1.0)  # 10 vessel seconds after the clearance
         assert svc.poll() is None and st()["vessels"]["usv0"]["phase"] == "active"
         stop_fleet_then_emulator(svc, emu, tmp_path / "svc.err")
-    finally:
-        for p in (svc, emu):
-            if p.poll() is None:
-                p.kill()
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     events = [e["event"] for e in summary["events"]]
     for vid in ("usv1", "usv2"):
@@ -461,37 +471,17 @@ def test_an_ekf_failsafe_is_hands_off_naming_it_an_obstacle_and_never_asked_for_
     with a reason naming the EKF failsafe, never asks it for GUIDED again (not after "EKF failsafe
     cleared" either), and steers the leader and the other follower on, round it as an obstacle."""
     base = free_port_block(3)
-    data = yaml.safe_load(open(fleet_yaml(tmp_path, base)))
-    data["mission"] = {"goal": {"x_m": 300.0, "y_m": 0.0}}
-    data["mavlink"]["telemetry_timeout_s"] = 1.5
-    for v, y in zip(data["vessels"], (0.0, 4.0, -4.0)):
-        v["start"] = {"x_m": 0.0, "y_m": y, "heading_deg": 90.0}
+    data = yaml.safe_load(radio_failsafe_config(tmp_path, base).read_text())
+    data["vessels"] = data["vessels"][:3]  # the leader and two followers, without the radio test's faults
     data["emulator"] = {"faults": [{"kind": "ekf-fail", "at_s": 12.0, "duration_s": 5.0, "vessels": ["usv1"]}]}
     cfg = tmp_path / "ekf.yaml"
     cfg.write_text(yaml.safe_dump(data))
-    status = tmp_path / "status.json"
-    emu = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "emulate", "--config", str(cfg), "--speedup", "10",
-                            "--quiet", "--out", str(tmp_path / "emu")], stderr=subprocess.DEVNULL, cwd=REPO)
-    svc = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(cfg), "--speedup", "10",
-                            "--out", str(tmp_path / "run"), "--quiet", "--status-file", str(status)],
-                           stderr=open(tmp_path / "svc.err", "w"), cwd=REPO)
-
-    def st():
-        try:
-            return json.loads(status.read_text())
-        except (OSError, ValueError):
-            return {}
-
-    try:
+    with emulate_and_fleet(cfg, tmp_path) as (emu, svc, st):
         wait_for(lambda: st().get("vessels", {}).get("usv1", {}).get("phase") == "hands-off", 30, "usv1 hands-off")
         time.sleep(1.0)  # 10 vessel seconds: the fault is over (sim 17 s) and the failsafe cleared (~18 s)
         assert svc.poll() is None
         assert st()["vessels"]["usv0"]["phase"] == "active" and st()["vessels"]["usv2"]["phase"] == "active"
         stop_fleet_then_emulator(svc, emu, tmp_path / "svc.err")
-    finally:
-        for p in (svc, emu):
-            if p.poll() is None:
-                p.kill()
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     link = summary["links"]["usv1"]
     assert link["phase"] == "hands-off" and link["hands_off_reason"] == "EKF failsafe put it in HOLD", link
