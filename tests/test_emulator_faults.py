@@ -181,8 +181,18 @@ def test_bad_faults_are_config_errors_naming_the_field():
         with pytest.raises(ConfigError) as err:
             e.inject({"kind": "meteor"})
         assert err.value.path == "fault.kind"
+        with pytest.raises(ConfigError) as err:
+            e.inject({"kind": "ekf-fail", "variance": -1.0})
+        assert err.value.path == "fault.variance"
     finally:
         e.finish()
+
+
+def test_ekf_failsafe_parameters_are_checked_against_rovers_ranges():
+    for name, value in (("FS_EKF_ACTION", 3), ("FS_EKF_THRESH", -0.1)):
+        with pytest.raises(ConfigError) as err:
+            emulator(params={name: value})
+        assert err.value.path == f"emulator.params.{name}"
 
 
 def test_control_port_status_fault_speedup_and_garbage(emu):
