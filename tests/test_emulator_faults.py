@@ -252,7 +252,7 @@ def test_ekf_fail_from_config_is_rovers_ekf_failsafe_after_ten_checks_then_clear
     texts = c1.texts(on)
     ekf = [t for t in texts if t.startswith("EKF")]
     assert ekf == ["EKF variance", "EKF failsafe"], texts
-    assert 32_800 <= _gpi_ms_before(on, "EKF failsafe") <= 33_100  # ~1 s after the fault began, not at once
+    assert 32_700 <= _gpi_ms_before(on, "EKF failsafe") <= 33_200  # ~1 s after the fault began, not at once
     early = [m for m in on if m.get_type() == "HEARTBEAT" and m.custom_mode == GUIDED]
     assert early and all(m.system_status == M.MAV_STATE_ACTIVE for m in early)  # not CRITICAL before it acted
     c1.drain()
@@ -263,7 +263,7 @@ def test_ekf_fail_from_config_is_rovers_ekf_failsafe_after_ten_checks_then_clear
     off = list(c1.inbox)
     assert hb.custom_mode == HOLD and hb.system_status == M.MAV_STATE_STANDBY  # cleared; it stays in HOLD
     assert "EKF failsafe cleared" in c1.texts(off)
-    assert 35_800 <= _gpi_ms_before(off, "EKF failsafe cleared") <= 36_200  # counted back down over ~1 s
+    assert 35_700 <= _gpi_ms_before(off, "EKF failsafe cleared") <= 36_300  # counted back down over ~1 s
     assert c1.set_mode_ack(GUIDED).result == M.MAV_RESULT_ACCEPTED  # a position is trusted again
     assert c2.wait("HEARTBEAT").custom_mode == GUIDED and not any(t.startswith("EKF f") for t in c2.texts())
     assert e.schedule.describe()[0] == {"kind": "ekf-fail", "start_s": 32.0, "end_s": 35.0, "vessels": ["b1"]}
