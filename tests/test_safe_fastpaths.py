@@ -415,3 +415,26 @@ def test_path_samples_broadcasting_in_the_arithmetic_is_broadcasting_first():
         for got, want in zip(path_samples(*args), _path_samples_broadcast_first(*args)):
             assert _same(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
             assert got.flags.writeable
+
+
+def test_first_in_sight_is_the_first_true_of_line_of_sight():
+    from usvlink.planner import stall
+    found = missed = 0
+    for trial in range(600):
+        caps = _random_capsules(int(RNG.integers(0, 6)), trial % 2 == 0)
+        k = int(RNG.integers(0, 14))
+        spread = 40.0 if trial % 4 == 0 else 13.0
+        targets = RNG.uniform(-spread, spread, (k, 2))
+        p = RNG.uniform(-1, 13, 2)
+        inflate = float(RNG.uniform(0.0, 1.0))
+        seen = stall.line_of_sight(p, targets, caps, inflate)
+        want = int(np.argmax(seen)) if seen.any() else None
+        for pairs in (stall.SCALAR_PAIRS, 0, 1000):
+            old, stall.SCALAR_PAIRS = stall.SCALAR_PAIRS, pairs
+            try:
+                assert stall.first_in_sight(p, targets, caps, inflate) == want
+            finally:
+                stall.SCALAR_PAIRS = old
+        found += want is not None and want > 0
+        missed += want is None and k > 0
+    assert found > 50 and missed > 50, (found, missed)

@@ -28,7 +28,7 @@ from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResu
 from usvlink.planner.neighbours import pairs_within
 from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
 from usvlink.planner.safety import SAMPLE_TOLERANCE_M, motion_filter
-from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, grid_path, line_of_sight,
+from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, first_in_sight, grid_path, line_of_sight,
                                    lookahead_point, path_to_go, push_out, stall_kind, update_progress)
 
 # Tangential (vortex) weight relative to the repulsion: how hard a boat slides round an
@@ -851,9 +851,9 @@ def _trail_point(p: np.ndarray, pts: np.ndarray, behind: np.ndarray, want: float
     by_fit = np.argsort(np.abs(behind - want), kind="stable")       # ties in track order, as argmin takes them
     for lo in range(0, len(by_fit), batch):
         near = by_fit[lo:lo + batch]
-        seen = line_of_sight(p, pts[near], caps, inflate)
-        if seen.any():
-            return int(near[int(np.argmax(seen))])
+        k = first_in_sight(p, pts[near], caps, inflate)
+        if k is not None:
+            return int(near[k])
     return None
 
 

@@ -124,12 +124,10 @@ def segment_distance_1(p, q, a, b) -> float:
 SCALAR_PAIRS = 24
 
 
-def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
-    """(K,) bool: the straight segment p -> targets[k] keeps inflate_m from every capsule.
-    p is one point (2,) or one per target (K, 2)."""
+def _sight_lines(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float):
+    """line_of_sight's set-up: the targets (K, 2), the start(s), whether there is one start, the clearance each
+    capsule needs (M,), and the (K, M) sight-line/capsule pairs a lower bound leaves for the exact test."""
     targets = np.asarray(targets, float).reshape(-1, 2)
-    if len(caps) == 0:
-        return np.ones(len(targets), bool)
     p = np.asarray(p, float)
     if p.ndim != 1 and p.shape != targets.shape:
         p = np.broadcast_to(p, targets.shape)
@@ -139,10 +137,18 @@ def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m:
     # from a sight line cannot block it, and only the others need the exact segment distance
     lower = (planar_norm(0.5 * (p + targets)[:, None, :] - caps.mid[None])
              - 0.5 * planar_norm(targets - p)[:, None] - caps.half[None])
-    near = lower <= need[None, :]
+    return targets, p, one, need, lower <= need[None, :]
+
+
+def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
+    """(K,) bool: the straight segment p -> targets[k] keeps inflate_m from every capsule.
+    p is one point (2,) or one per target (K, 2)."""
+    if len(caps) == 0:
+        return np.ones(len(np.asarray(targets, float).reshape(-1, 2)), bool)
+    targets, p, one, need, near = _sight_lines(p, targets, caps, inflate_m)
     if not near.any():                   # no capsule near any sight line (the common case): all clear
         return np.ones(len(targets), bool)
-    clear = np.ones(lower.shape, bool)
+    clear = np.ones(near.shape, bool)
     ki, mj = np.nonzero(near)
     if len(ki) <= SCALAR_PAIRS:
         starts = [p.tolist()] * len(ki) if one else p[ki].tolist()
@@ -153,6 +159,26 @@ def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m:
         pk = np.broadcast_to(p, (len(ki), 2)) if one else p[ki]
         clear[ki, mj] = segment_distance(pk, targets[ki], caps.a[mj], caps.b[mj]) > need[mj]
     return clear.all(axis=1)
+
+
+def first_in_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float) -> int | None:
+    """The index of the first target in sight from p (one point), or None: what the first True of
+    line_of_sight(p, targets, caps, inflate_m) says (tested so). The targets are looked at in order and the
+    exact test stops at the first one in sight (on plain floats, up to SCALAR_PAIRS pairs), where
+    line_of_sight tests every pair."""
+    if len(targets) == 0:
+        return None
+    if len(caps) == 0:
+        return 0
+    targets, p, one, need, near = _sight_lines(p, targets, caps, inflate_m)
+    if not one or near.sum() > SCALAR_PAIRS:
+        seen = line_of_sight(p, targets, caps, inflate_m)
+        return int(np.argmax(seen)) if seen.any() else None
+    start, a, b, need_l = p.tolist(), caps.a.tolist(), caps.b.tolist(), need.tolist()
+    for k, (row, target) in enumerate(zip(near.tolist(), targets.tolist())):
+        if all(segment_distance_1(start, target, a[j], b[j]) > need_l[j] for j, m in enumerate(row) if m):
+            return k
+    return None
 
 
 def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: int = 3, quick: bool = True) -> np.ndarray:
