@@ -438,3 +438,14 @@ def test_first_in_sight_is_the_first_true_of_line_of_sight():
         found += want is not None and want > 0
         missed += want is None and k > 0
     assert found > 50 and missed > 50, (found, missed)
+
+
+def test_einsum_without_its_wrapper_is_np_einsum():
+    """hull.einsum (np.einsum's C function) for the subscripts the planner takes: the same values and shapes."""
+    from usvlink.hull import einsum
+    w, u = RNG.normal(size=(5, 9, 2)), RNG.normal(size=(5, 2))
+    w.flat[::7] = -0.0
+    for sub, ops in (("nki,ni->nk", (w, u)), ("nki,nki->nk", (w, w)), ("...i,...i->...", (w, w[:1])),
+                     ("...i,...i->...", (u[:, None, :], w))):
+        got, want = einsum(sub, *ops), np.einsum(sub, *ops)
+        assert _same(got, want) and np.array_equal(np.signbit(got), np.signbit(want))

@@ -19,14 +19,17 @@ import math
 import numpy as np
 
 try:        # numpy >= 2
+    from numpy._core.multiarray import c_einsum as einsum
     from numpy._core.umath import clip
 except ImportError:     # pragma: no cover (numpy 1.x)
+    from numpy.core.multiarray import c_einsum as einsum
     from numpy.core.umath import clip
 
 __all__ = [
     "planar_norm",
     "planar_stack",
     "clip",
+    "einsum",
     "hull_circumradius",
     "hull_corners",
     "point_hull_signed_distance",
@@ -47,6 +50,8 @@ def planar_norm(v) -> np.ndarray:
 
 
 # ``clip``: np.clip's own ufunc (np.clip reaches it through three Python calls; the same values)
+# ``einsum``: np.einsum's C function, which np.einsum calls as it is without ``optimize`` (the same values,
+# without its Python wrapper and dispatcher)
 
 
 def planar_stack(x, y) -> np.ndarray:

@@ -19,8 +19,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from usvlink.hull import (clip, hull_circumradius, planar_norm, planar_stack, rect_circle_clearance, rect_rect_clearance,
-                          rect_rect_clearance_few)
+from usvlink.hull import (clip, einsum, hull_circumradius, planar_norm, planar_stack, rect_circle_clearance,
+                          rect_rect_clearance, rect_rect_clearance_few)
 # Eq 4's law for pairs with a given rho (forces.py); the safe planner gives it the hull gap minus the margin
 from usvlink.planner.forces import _pair_forces, attraction, capped_attraction
 from usvlink.planner.formation import world_slots
@@ -28,8 +28,8 @@ from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResu
 from usvlink.planner.neighbours import pairs_within
 from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
 from usvlink.planner.safety import SAMPLE_TOLERANCE_M, motion_filter
-from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, first_in_sight, grid_path, line_of_sight,
-                                   lookahead_point, path_to_go, push_out, stall_kind, update_progress)
+from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, first_in_sight, grid_path,
+                                   line_of_sight, lookahead_point, path_to_go, push_out, stall_kind, update_progress)
 
 # Tangential (vortex) weight relative to the repulsion: how hard a boat slides round an
 # obstacle that stands between it and its attractor.
@@ -212,9 +212,9 @@ def _vortex(diff: np.ndarray, force: np.ndarray, to_target: np.ndarray, heading_
     ``d``: planar_norm(diff), if the caller has it."""
     d = planar_norm(diff) if d is None else d
     u = np.divide(diff, d[..., None], out=np.zeros_like(diff), where=d[..., None] > 0)
-    behind = np.maximum(0.0, -np.einsum("...i,...i->...", u, to_target))     # attractor beyond the obstacle
+    behind = np.maximum(0.0, -einsum("...i,...i->...", u, to_target))     # attractor beyond the obstacle
     t = planar_stack(-u[..., 1], u[..., 0])                                   # CCW tangent
-    side = np.einsum("...i,...i->...", t, to_target + SIDE_HEADING_WEIGHT * heading_u)
+    side = einsum("...i,...i->...", t, to_target + SIDE_HEADING_WEIGHT * heading_u)
     sign = np.where(side >= 0, 1.0, -1.0)
     mag = planar_norm(force) * behind * VORTEX_GAIN
     return t * (sign * mag)[..., None]
@@ -497,7 +497,7 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
         return speeds
     u = planar_stack(np.cos(heads), np.sin(heads))
     w = pos[:, None, :] - room.end[None]
-    b = np.einsum("nki,ni->nk", w, u)
+    b = einsum("nki,ni->nk", w, u)
     # only where the boat heads closer (b < 0), would come within want and is not inside now (c >= 0: at the
     # floor or below it, want is where it is, up to rounding); with none of those the speeds stand (the cap
     # is +inf), and the rest is not worked out
@@ -506,7 +506,7 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
         return np.minimum(speeds, math.inf)
     h = (room.gaps(pos, floor_m) if clear is None else clear)[0]
     want = floor_m + np.where(h > 0, (1.0 - room.share[None]) * h, h) + room.reach[None]     # least centre distance
-    c = np.einsum("nki,nki->nk", w, w) - want ** 2
+    c = einsum("nki,nki->nk", w, w) - want ** 2
     disc = b * b - c
     limit &= (disc > 0) & (c >= -1e-9 * np.maximum(want, 1.0) ** 2)
     if not limit.any():
@@ -529,7 +529,7 @@ def slide_along(pos: np.ndarray, force: np.ndarray, room: Room, floor_m: float, 
     h, diff, d = room.gaps(pos, floor_m) if clear is None else clear
     active = room.mask & (h < step_m / room.share[None])
     out = force.copy()
-    near = np.nonzero(active.any(axis=1))[0]
+    near = np.logical_or.reduce(active, axis=1).nonzero()[0]      # (what active.any(axis=1) and np.nonzero call)
     u = _units(diff, d) if len(near) else None
     for i in near:
         f = force[i].copy()

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from usvlink.hull import clip, planar_norm
+from usvlink.hull import clip, einsum, planar_norm
 
 # The grid is at most this many cells a side; the cell grows for large areas.
 MAX_GRID_CELLS = 240
@@ -70,8 +70,8 @@ class Capsules:
 def closest_on_segments(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Closest points to q (..., 2) on segments a -> b (..., 2), broadcast."""
     ab = b - a
-    den = np.einsum("...i,...i->...", ab, ab)
-    num = np.einsum("...i,...i->...", q - a, ab)        # its shape is q's, a's and b's broadcast (den's within it)
+    den = einsum("...i,...i->...", ab, ab)
+    num = einsum("...i,...i->...", q - a, ab)        # its shape is q's, a's and b's broadcast (den's within it)
     t = np.divide(num, den, out=np.zeros(num.shape), where=den > 0)
     return a + clip(t, 0.0, 1.0)[..., None] * ab
 
