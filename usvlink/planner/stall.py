@@ -145,7 +145,12 @@ def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m:
     p is one point (2,) or one per target (K, 2)."""
     if len(caps) == 0:
         return np.ones(len(np.asarray(targets, float).reshape(-1, 2)), bool)
-    targets, p, one, need, near = _sight_lines(p, targets, caps, inflate_m)
+    return _in_sight(caps, *_sight_lines(p, targets, caps, inflate_m))
+
+
+def _in_sight(caps: Capsules, targets: np.ndarray, p: np.ndarray, one: bool, need: np.ndarray,
+              near: np.ndarray) -> np.ndarray:
+    """line_of_sight's answer from its set-up (_sight_lines): the exact test of the pairs left near."""
     if not near.any():                   # no capsule near any sight line (the common case): all clear
         return np.ones(len(targets), bool)
     clear = np.ones(near.shape, bool)
@@ -170,13 +175,19 @@ def first_in_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m
         return None
     if len(caps) == 0:
         return 0
-    targets, p, one, need, near = _sight_lines(p, targets, caps, inflate_m)
+    sight = _sight_lines(p, targets, caps, inflate_m)
+    targets, p, one, need, near = sight
     if not one or near.sum() > SCALAR_PAIRS:
-        seen = line_of_sight(p, targets, caps, inflate_m)
+        seen = _in_sight(caps, *sight)
         return int(np.argmax(seen)) if seen.any() else None
-    start, a, b, need_l = p.tolist(), caps.a.tolist(), caps.b.tolist(), need.tolist()
-    for k, (row, target) in enumerate(zip(near.tolist(), targets.tolist())):
-        if all(segment_distance_1(start, target, a[j], b[j]) > need_l[j] for j, m in enumerate(row) if m):
+    ki, mj = near.nonzero()
+    start, ends = p.tolist(), targets.tolist()
+    a, b, need_l = caps.a[mj].tolist(), caps.b[mj].tolist(), need[mj].tolist()
+    pairs = [[] for _ in ends]           # each target's near pairs
+    for q, k in enumerate(ki.tolist()):
+        pairs[k].append(q)
+    for k, (end, qs) in enumerate(zip(ends, pairs)):
+        if all(segment_distance_1(start, end, a[q], b[q]) > need_l[q] for q in qs):
             return k
     return None
 
