@@ -87,7 +87,7 @@ def point_to_local(p: GeoPointConfig, frame: LocalFrame) -> np.ndarray:
     return np.array(frame.to_local(p.lat_deg * 1e7, p.lon_deg * 1e7), float)
 
 
-@dataclass
+@dataclass(eq=False)  # one per configured vessel: compared (and hashed) by identity
 class Vessel:
     """The service's picture of one configured vessel (own: driven by this process)."""
 
@@ -178,6 +178,10 @@ class FleetService:
         self._trigger = "none"
         self._arrivals = False  # a position report arrived since the loop last looked
         self._all_new = False  # every steered vessel has reported since the last tick
+        self._awaited: set = set()  # steered vessels (as of the last tick) yet to report a new position
+        self._steered_at_tick = 0
+        self._fd_vessel: dict[int, Vessel] = {}  # the links' sockets (they change only when polled or read)
+        self._rlist: list[int] = []
         self._goals: Optional[list] = None
         self._static: Optional[tuple] = None
         self._wake_r, self._wake_w = os.pipe()  # a signal handler wakes the select loop through it
@@ -223,17 +227,28 @@ class FleetService:
 
     # ------------------------------------------------------------ I/O
 
+    def _watch_socket(self, v: Vessel) -> None:
+        """Keep the select list in step with v's link, whose socket changes only when its transport
+        (re)connects or drops: when the link is polled or read (cheaper than asking every link each turn)."""
+        fd = v.link.fileno()
+        if self._fd_vessel.get(fd) is v:
+            return
+        for old in [k for k, w in self._fd_vessel.items() if w is v]:
+            del self._fd_vessel[old]
+        if fd >= 0:
+            self._fd_vessel[fd] = v
+        self._rlist = list(self._fd_vessel) + [self._wake_r]
+
+    def _await_reports(self, now: float) -> None:
+        """A tick starts a new set: every vessel steered now must report a new position to complete it."""
+        self._awaited = {v for v in self.own if v.phase in ("active", "station") and v.link.is_fresh(now)}
+        self._steered_at_tick = len(self._awaited)
+
     def _wait_and_read(self, until: float) -> None:
         """Block in select until a link is readable, a signal arrives or ``until`` (monotonic)."""
-        fds = {}
-        for v in self.own:
-            fd = v.link.fileno()
-            if fd >= 0:
-                fds[fd] = v
-        rlist = list(fds) + [self._wake_r]
         timeout = max(0.0, until - time.monotonic())
         try:
-            ready, _, _ = select.select(rlist, [], [], timeout)
+            ready, _, _ = select.select(self._rlist, [], [], timeout)
         except InterruptedError:
             return
         now = time.monotonic()
@@ -244,11 +259,15 @@ class FleetService:
                 except OSError:
                     pass
                 continue
-            v = fds[fd]
+            v = self._fd_vessel.get(fd)
+            if v is None:  # closed and replaced since the list was made
+                continue
             v.link.on_readable(now)
+            self._watch_socket(v)
             t = v.link.telemetry
             if t is not None and t.rx_monotonic == now:
                 self._arrivals = True
+                self._awaited.discard(v)
             if v.link.heartbeat_rx != v.mode_checked_rx or v.phase == "failsafe":  # a new heartbeat
                 v.mode_checked_rx = v.link.heartbeat_rx
                 self._check_mode(v, now)
@@ -914,6 +933,7 @@ class FleetService:
             for v in self.own:
                 if now >= v.next_poll:  # heartbeat, retries: only when due (cheap loop turns)
                     v.link.poll(now)
+                    self._watch_socket(v)
                     v.next_poll = min(v.link.next_deadline(now), now + 0.05)
                     if v.intervals_requested and v.phase != "hands-off":  # never commanded again, not even this
                         self._watch_stream(v, now)
@@ -930,6 +950,7 @@ class FleetService:
                     # the first tick waits for telemetry newer than all that (tens of ms): steering on
                     # positions that sat unread meanwhile would start the run late and stale
                     self.last_tick = time.monotonic()
+                    self._await_reports(self.last_tick)
                 elif now - started_wall > self.cfg.startup.wait_timeout_s:
                     self.event(now, f"start-up timed out after {self.cfg.startup.wait_timeout_s:g} s: "
                                     f"{self.startup_report()}")
@@ -942,14 +963,13 @@ class FleetService:
                 due = self.last_tick + 1.5 * self.period_vs / self.speedup
                 if self._arrivals:  # has the set completed? only a new position can complete it
                     self._arrivals = False
-                    steer = [v for v in self.own if v.phase in ("active", "station") and v.link.is_fresh(now)]
-                    self._all_new = bool(steer) and all(v.link.telemetry.rx_monotonic > self.last_tick
-                                                        for v in steer)
+                    self._all_new = self._steered_at_tick > 0 and not self._awaited
                 all_new = self._all_new
                 early = all_new and now >= self.last_tick + MIN_TICK_SPACING * self.period_vs / self.speedup
                 if early or now >= due:
                     self.last_tick = now
                     self._all_new = False
+                    self._await_reports(now)
                     if self.bus is not None:  # obstacles and peers as of now: they reach this very tick
                         snap = self.bus.poll(now)
                     self.tick(now, snap, "telemetry" if all_new else "deadline")
@@ -997,6 +1017,8 @@ class FleetService:
         if to_hold:
             self.event(now, f"stopping ({self.stop_reason}): HOLD to {', '.join(v.id for v in to_hold)}")
         pending = {v.id: v.link.set_mode(HOLD, now) for v in to_hold}
+        for v in self.own:  # (whatever state the loop left the select list in)
+            self._watch_socket(v)
         deadline = now + STOP_DEADLINE_S
         while pending and time.monotonic() < deadline:
             self._wait_and_read(min(deadline, time.monotonic() + 0.05))
@@ -1006,6 +1028,7 @@ class FleetService:
                     continue
                 pc = pending[v.id]
                 v.link.poll(now)
+                self._watch_socket(v)
                 if v.link.custom_mode == HOLD or pc.result == "accepted":
                     del pending[v.id]
                 elif pc.done and pc.result != "accepted":  # refused or timed out: ask again until the deadline
