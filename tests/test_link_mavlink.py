@@ -384,3 +384,5 @@ def test_pose_is_carried_forward_from_its_reports_with_their_velocity_and_yaw_ra
     assert heading == pytest.approx(-0.1, abs=1e-6)  # right turn: clockwise, negative in ENU
     x, y, _ = link.pose_now(at + 30.0)  # never further than the telemetry timeout (1.5 s)
     assert (x, y) == pytest.approx((3.0, 11.5), abs=0.02)
+    x, y, heading = link.pose_now(at + 0.2, carry=False)  # a stale vessel: where it last said it was
+    assert (x, y) == pytest.approx((0.0, 10.0), abs=0.02) and heading == pytest.approx(0.0, abs=1e-6)

@@ -493,10 +493,8 @@ class FleetService:
                 fresh = link.is_fresh(now)
                 t = link.telemetry
                 if t is not None and t.x_m is not None:
-                    if fresh:  # as it is now; a stale vessel stays an obstacle where it last was
-                        x, y, heading = link.pose_now(now)
-                    else:
-                        x, y, heading = t.x_m, t.y_m, link.yaw_rad if link.yaw_rad is not None else t.course_rad
+                    # as it is now; a stale vessel stays an obstacle where it last was
+                    x, y, heading = link.pose_now(now, carry=fresh)
                     v.last_xy = (x, y)
                     v.last_speed = t.speed_mps
                     if heading is not None:

@@ -232,13 +232,14 @@ class VesselLink:
             return math.inf
         return self.vehicle_time_s(now) - self.telemetry.time_boot_ms / 1000.0
 
-    def pose_now(self, now: float) -> tuple[float, float, Optional[float]]:
-        """Position (local x, y) and heading (ENU rad; None if unknown) carried forward from their reports to
-        ``now`` with the reported velocity and yaw rate: boats report at phases of their own, so at a tick
-        the first reports of a set are up to a period old (0.2 m at 2 m/s, 6 deg at 60 deg/s at 10 Hz).
-        Needs a position; never carried further than the telemetry timeout."""
+    def pose_now(self, now: float, carry: bool = True) -> tuple[float, float, Optional[float]]:
+        """Position (local x, y) and heading (ENU rad: ATTITUDE's yaw, else the course; None if unknown)
+        carried forward from their reports to ``now`` with the reported velocity and yaw rate: boats report
+        at phases of their own, so at a tick the first reports of a set are up to a period old (0.2 m at
+        2 m/s, 6 deg at 60 deg/s at 10 Hz). ``carry=False``: as last reported. Needs a position; never
+        carried further than the telemetry timeout."""
         t = self.telemetry
-        cap = self.cfg.telemetry_timeout_s
+        cap = self.cfg.telemetry_timeout_s if carry else 0.0
         x, y = carried_forward(t.x_m, t.y_m, t.vx_mps, t.vy_mps, self.telemetry_age_s(now), cap)
         heading = t.course_rad
         if self.yaw_rad is not None:
