@@ -274,6 +274,7 @@ def run_once(side: str, name: str, data: dict, leader_pose, out: Path, args) -> 
             print("\r\033[K", end="", file=sys.stderr)
     res = analyse(out / "run", data, leader_pose)
     res.update(side=side, scenario=name, exit_status=rc, wall_s=round(time.monotonic() - t0, 1),
+               steering=data["boat"].get("steering"), safety=data.get("safety"),
                model=args.model if side == "sitl" else "emulator", speedup=args.speedup)
     (out / "result.json").write_text(json.dumps(res, indent=1))
     return res
@@ -402,6 +403,10 @@ def main() -> int:
     ap.add_argument("--scale", type=float, default=2.0, help="cluttered: geometry scale (paper metres -> real)")
     ap.add_argument("--side", choices=("sitl", "emulator", "both"), default="sitl")
     ap.add_argument("--model", choices=MODELS, default="motorboat")
+    ap.add_argument("--steering", choices=("auto", "rudder", "skid"), default="auto",
+                    help="boat.steering the planner is told (auto: rudder for motorboat, skid for motorboat-skid)")
+    ap.add_argument("--safety", metavar="FIELD=V,...", default="",
+                    help="override safety fields of every scenario, e.g. slot_time_constant_s=1.5")
     ap.add_argument("--defaults", help="an extra SITL parameter file (e.g. boat tuning for motorboat-skid)")
     ap.add_argument("--speedup", type=float, default=4.0)
     ap.add_argument("--repeat", type=int, default=1)
@@ -420,6 +425,12 @@ def main() -> int:
         scenarios = [("demo", *demo())]
     else:
         scenarios = [(f"clutter{s}", *cluttered(s, args.scale)) for s in _seeds(args.seeds)]
+    steering = args.steering if args.steering != "auto" else ("skid" if args.model == "motorboat-skid" else "rudder")
+    for _, data, _ in scenarios:
+        data.setdefault("boat", {})["steering"] = steering
+        for kv in filter(None, args.safety.split(",")):
+            k, _, v = kv.partition("=")
+            data.setdefault("safety", {})[k.strip()] = yaml.safe_load(v)
     results = []
     total = len(scenarios) * len(sides) * args.repeat
     k = 0

@@ -258,8 +258,18 @@ class GainsConfig:
 
 @dataclass(frozen=True)
 class BoatConfig:
+    """The hull and how the boat steers, as the planner models it (usvlink/planner/safe.py)."""
+
     length_m: float = checked(1.0, check=positive)
     width_m: float = checked(0.8, check=positive)
+    steering: Literal["skid", "rudder"] = checked(
+        "skid", doc="skid: two thrusters, turns on the spot (the paper's model; SITL motorboat-skid); "
+                    "rudder: no yaw rate without way on (ArduRover's default boat, SITL motorboat)")
+    turn_radius_m: float = checked(0.9, check=positive,
+                                   doc="rudder: the smallest turning radius under way (ArduRover TURN_RADIUS; "
+                                       "SITL motorboat: 0.9 m)")
+    steerage_speed_mps: float = checked(0.5, check=positive,
+                                        doc="rudder: the least speed a boat that must turn keeps, so that it can")
 
 
 @dataclass(frozen=True)
@@ -347,6 +357,15 @@ class SafetyConfig:
         None, check=positive,
         doc="a real boat's braking deceleration: the filter keeps each boat's run-out v^2/2a clear too; "
             "null: the kinematic model, in which boats stop at once (as in the paper)")
+    formation_turn_rate_dps: Optional[float] = checked(
+        None, check=positive,
+        doc="the formation's heading (and so its slots) turns at most this fast, deg/s; null: it is the "
+            "leader's heading, as in the paper (Eq 13). About (v_m - v_f) / farthest slot keeps every slot "
+            "within the followers' top speed in a turn")
+    slot_time_constant_s: Optional[float] = checked(
+        None, check=positive,
+        doc="followers in formation steer for their slot's own motion plus their error to it over this "
+            "time (feed forward); null: Eq 25, to land on the slot within one step")
 
 
 @dataclass(frozen=True)

@@ -689,7 +689,14 @@ class FleetService:
         controller turns the boat as far as planned (usvlink/steering.py); a zero velocity would turn
         it north."""
         vx, vy = (float(a) for a in result.velocities[k])
-        if math.hypot(vx, vy) >= MIN_VELOCITY_MPS:
+        speed = math.hypot(vx, vy)
+        if speed >= MIN_VELOCITY_MPS:
+            if self.params.rudder:
+                # a rudder boat turns only under way, at its autopilot's pace: told the planned course it
+                # turns a fraction of the planned turn (2 deg/s for 32 planned on SITL), so it is led too
+                course = led_heading(v.last_heading, math.atan2(vy, vx), float(result.wanted_headings[k]),
+                                     self.cfg.steering.atc_str_ang_p, self.params.dt_s)
+                vx, vy = speed * math.cos(course), speed * math.sin(course)
             v.link.send_velocity(vx, vy, now)
             commands[v.id] = ["velocity", round(vx, 4), round(vy, 4)]
         else:

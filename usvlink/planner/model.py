@@ -96,6 +96,10 @@ class PlannerParams:
     readings: PaperReadingsConfig = field(default_factory=PaperReadingsConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)  # planner 'safe' only (usvlink/planner/safe.py)
     stall_window_steps: int = 400  # no progress for this many steps = stalled (see params.py)
+    # a rudder boat's smallest turning radius (m): it turns at most v dt / r per step, not at all
+    # without way on; 0 = a boat that turns on the spot (skid steering, the paper's model)
+    turn_radius_m: float = 0.0
+    steerage_speed_mps: float = 0.0  # rudder: the least speed a boat that must turn keeps
     grid_min_pairs: int = 4096     # use the neighbour grid above this many boat x (obstacle + boat) pairs
 
     def __post_init__(self) -> None:
@@ -119,6 +123,10 @@ class PlannerParams:
     def leader_goal_tolerance_m(self) -> float:
         """ERRATA 13: the leader is at the goal within one step."""
         return self.leader_step_m
+
+    @property
+    def rudder(self) -> bool:
+        return self.turn_radius_m > 0
 
     @property
     def slot_tolerance_m(self) -> float:

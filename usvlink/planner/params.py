@@ -35,6 +35,8 @@ def build_params(*, dt_s: float, limits: LimitsConfig, gains: GainsConfig, boat:
         readings=readings,
         safety=safety or SafetyConfig(),
         stall_window_steps=window,
+        turn_radius_m=boat.turn_radius_m if boat.steering == "rudder" else 0.0,
+        steerage_speed_mps=boat.steerage_speed_mps if boat.steering == "rudder" else 0.0,
     )
 
 

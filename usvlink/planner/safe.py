@@ -68,6 +68,8 @@ class SafeSettings:
     grid_cell_m: float
     filter_on: bool
     brake_decel_mps2: float | None   # the filter also keeps each boat's braking run-out clear
+    formation_turn_rad: float | None  # rad/s: how fast the formation's heading may turn (None: the leader's)
+    slot_tau_s: float | None          # followers' feed-forward time constant (None: Eq 25 with dt)
 
 
 # settings() of the last few parameter sets: they are fixed for a run, so derive them once
@@ -115,7 +117,9 @@ def _derive_settings(params: PlannerParams) -> SafeSettings:
         horizon_s=s.prediction_horizon_s, window_steps=window, progress_m=s.stall_progress_m,
         give_up_steps=max(window, int(math.ceil(s.give_up_s / params.dt_s))),
         escape=s.escape == "subgoal", grid_cell_m=s.grid_cell_m, filter_on=s.safety_filter,
-        brake_decel_mps2=s.brake_decel_mps2)
+        brake_decel_mps2=s.brake_decel_mps2,
+        formation_turn_rad=None if s.formation_turn_rate_dps is None else math.radians(s.formation_turn_rate_dps),
+        slot_tau_s=s.slot_time_constant_s)
 
 
 @dataclass(frozen=True)
@@ -554,18 +558,52 @@ def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_he
     clear = room.gaps(pos, room_floor) if len(pos) and len(room.reach) else None   # for both below
     steer = slide_along(pos, total, room, room_floor, speed_cap * params.dt_s, clear)
     want = desired_heading(steer, heads, "atan2")                               # Eqs 10-11, 19-20
-    turned = limit_turn(heads, want, params.max_turn_rad, "wrapped")            # Eqs 12-13, 21-22
-    if turn_sign is not None and turn_sign.any():
-        # DEPARTURE (turn hysteresis): a boat turning on the spot towards a heading more than 90 deg
-        # away keeps turning the way it started. Near obstacles the force's direction depends on the
-        # hull's own heading; without this it can flip each step and the boat dithers in place.
-        delta = wrap_angle(want - heads)
-        keep = (np.abs(delta) > 0.5 * math.pi) & (turn_sign != 0) & (np.sign(delta) != turn_sign)
-        turned = np.where(keep, wrap_angle(heads + turn_sign * params.max_turn_rad), turned)
-    err = wrap_angle(want - turned)
-    v = follower_speed(dist_for_speed, speed_cap, params.dt_s, "per-dt") * speed_factor(err, st)  # Eq 25 + slow-down
+    v_top = follower_speed(dist_for_speed, speed_cap, params.dt_s, "per-dt")    # Eq 25
+    if params.rudder:
+        turned, v = rudder_motion(params, st, heads, want, v_top, turn_sign)
+    else:
+        turned = _hysteresis(heads, want, limit_turn(heads, want, params.max_turn_rad, "wrapped"),  # Eqs 12-13, 21-22
+                             turn_sign, params.max_turn_rad)
+        v = v_top * speed_factor(wrap_angle(want - turned), st)                 # Eq 25 + slow-down
     v = room_to_turn_cap(pos, turned, v, params.dt_s, room, room_floor, clear)
+    if params.rudder:  # slowed for room: it turns only as far as that speed lets it
+        turned = limit_turn(heads, turned, rudder_turn_limit(params, v), "wrapped")
     return turned, v, att, rep, repelled, want
+
+
+def _hysteresis(heads: np.ndarray, want: np.ndarray, turned: np.ndarray, turn_sign, max_turn) -> np.ndarray:
+    """DEPARTURE (turn hysteresis): a boat turning towards a heading more than 90 deg away keeps
+    turning the way it started. Near obstacles the force's direction depends on the hull's own
+    heading; without this it can flip each step and the boat dithers in place (or, with a rudder,
+    swings its circle from side to side)."""
+    if turn_sign is None or not turn_sign.any():
+        return turned
+    delta = wrap_angle(want - heads)
+    keep = (np.abs(delta) > 0.5 * math.pi) & (turn_sign != 0) & (np.sign(delta) != turn_sign)
+    return np.where(keep, wrap_angle(heads + turn_sign * max_turn), turned)
+
+
+def rudder_turn_limit(params: PlannerParams, speeds: np.ndarray) -> np.ndarray:
+    """A rudder boat's largest heading change in one step at ``speeds``: v dt / r (its turning circle),
+    at most omega_m dt, none without way on."""
+    return np.minimum(params.max_turn_rad, np.abs(speeds) * params.dt_s / params.turn_radius_m)
+
+
+def rudder_motion(params: PlannerParams, st: SafeSettings, heads: np.ndarray, want: np.ndarray,
+                  v_top: np.ndarray, turn_sign) -> tuple[np.ndarray, np.ndarray]:
+    """DEPARTURE (rudder boats): the paper's boat, and the speed fall-off above (speed_factor), turn on
+    the spot; a boat with a rudder has no yaw rate without way on (ArduPilot's SITL motorboat,
+    SIM_Sailboat.cpp get_yaw_rate), so a boat held still to turn never turns and drifts instead (a
+    follower was stranded 102 m from its slot on SITL). Here a boat that must turn keeps at least
+    its steerage speed (unless its attractor is nearer than that in one step) and turns at most as
+    far as its turning circle allows at the speed it goes."""
+    # the speed fall-off judged on the turn it could make at full speed; then the turn at the speed taken
+    reach = limit_turn(heads, want, rudder_turn_limit(params, v_top), "wrapped")
+    floor = np.minimum(params.steerage_speed_mps, v_top)
+    v = np.maximum(v_top * speed_factor(wrap_angle(want - reach), st), floor)
+    limit = rudder_turn_limit(params, v)
+    turned = _hysteresis(heads, want, limit_turn(heads, want, limit, "wrapped"), turn_sign, limit)
+    return turned, v
 
 
 def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: Obstacles,
@@ -651,6 +689,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                                obstacle_growth_m=filter_growth, obstacle_velocities=obstacles.velocities,
                                hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m,
                                max_turn_rad=params.max_turn_rad, brake_decel_mps2=st.brake_decel_mps2,
+                               turn_radius_m=params.turn_radius_m,
                                current_speeds=state.speeds, max_speeds=max_speeds)
         prop_h = heads0.copy()
         prop_v = np.zeros(n)
@@ -659,7 +698,15 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         if fr.headings[0] != new_head[0]:  # the filter chose another motion: that is where it turns
             wanted[0] = fr.headings[0]
         new_head[0], speeds[0] = fr.headings[0], fr.speeds[0]
-    theta = float(new_head[0]) if d_goal0 > tol else theta
+    theta0 = theta
+    if d_goal0 > tol:
+        theta = float(new_head[0])
+        if st.formation_turn_rad is not None:
+            # DEPARTURE (formation turn rate): the slots swing round the leader as fast as the formation
+            # heading turns; with the leader's heading (Eq 13) a 90 deg corner moves a slot 6 m away by
+            # several metres within a second, more than a real follower can make up (7-10 m slot errors
+            # on SITL). The formation's heading follows the leader's at a rate its followers can keep.
+            theta = float(limit_turn(theta0, theta, st.formation_turn_rad * dt, "wrapped"))
     lead_new = advance(pos[:1], new_head[:1], speeds[:1], dt)[0]                # Eq 14
 
     # ---- followers: Eqs 15-26, with the slot as the attractor even when repelled
@@ -690,7 +737,17 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                 caps_f = Capsules(np.concatenate([caps_apf.a, lane.a]), np.concatenate([caps_apf.b, lane.b]),
                                   np.concatenate([caps_apf.r, lane.r]))
                 lane_index = len(caps_apf)
-        targets = push_out(slots[rows], caps_f, inflate)
+        aims = slots[rows]
+        if st.slot_tau_s is not None:
+            # DEPARTURE (feed forward): Eq 25 aims to land on the slot within one step, so a follower in its
+            # slot is told to stop, falls behind, is told full speed, overshoots: at 10 Hz a real boat, whose
+            # speed lags its command by about a second, surges round its slot (1.7 m RMS on SITL). Here a
+            # follower aims at where its slot will be one time constant ahead: its velocity is the slot's
+            # own (the leader's step and the formation's turn) plus its error over that time.
+            slots_now = world_slots(pos[0], theta0, offsets)   # where the slots are at the step's start
+            slot_v = (slots[rows] - slots_now) / dt
+            aims = slots_now + slot_v * st.slot_tau_s
+        targets = push_out(aims, caps_f, inflate)
         # DEPARTURE (Eq 24, the reference of a repelled follower): a follower whose slot is blocked
         # (inside an obstacle grown by hull and margin, or out of sight behind one) follows the
         # leader's track instead, to the point of it about as far behind the leader as its slot is,
@@ -719,12 +776,16 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         others = np.concatenate([lead_new[None], pos[1:]])                      # ERRATA 12
         others_h = np.concatenate([new_head[:1], heads0[1:]])
         d_ref = planar_norm(targets - pf)
+        if st.slot_tau_s is not None:  # Eq 25 with the time constant for dt: v = min(v_m, |aim - p| / tau)
+            d_ref = np.where(reference[rows] == "slot", d_ref * (dt / st.slot_tau_s), d_ref)
         h, v, a, r, rep_f, want_f = _propose(params, st, pf, heads0[rows], targets, params.k_slot, caps_f, others, others_h,
                                      rows, params.follower_max_speed_mps, d_ref,
                                      Room.of_parts(n - 1, obstacles.centres, scene.room_end, scene.room_reach, st.hull_radius_m,
                                                    others, rows), room_floor,
                                      n_real=len(caps), turn_sign=turn_sign[rows], lane_index=lane_index)
         settled = d_slot <= params.slot_tolerance_m                             # Algorithm 1 line 9
+        if st.slot_tau_s is not None:  # in a slot that moves, a follower moves with it
+            settled &= planar_norm(slot_v) * dt <= params.slot_tolerance_m
         new_head[rows] = np.where(settled, heads0[rows], h)
         wanted[rows] = np.where(settled, heads0[rows], want_f)
         speeds[rows] = np.where(settled, 0.0, v)

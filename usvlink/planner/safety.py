@@ -102,6 +102,18 @@ def _candidates(h0: float, h1: float, v: float, max_turn_rad: float) -> tuple[np
             np.array([v] + [v * f for f in SLOW_FRACTIONS] + [0.0, 0.0, 0.0]))
 
 
+def _rudder_candidates(h0: float, h1: float, v: float, max_turn_rad: float, dt_s: float,
+                       turn_radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """A rudder boat's candidates: the proposal, slower (SLOW_FRACTIONS), each turning only as far as its
+    speed allows (v dt / r), then stopped without turning. It cannot turn on the spot, so the candidates
+    of _candidates that do (stop after the turn, turn the other way) are not among them."""
+    w = wrap_angle1(h1 - h0)
+    speeds = [v] + [v * f for f in SLOW_FRACTIONS]
+    heads = [h1] + [wrap_angle1(h0 + max(-lim, min(lim, w)))
+                    for lim in (min(max_turn_rad, abs(s) * dt_s / turn_radius_m) for s in speeds[1:])]
+    return np.array(heads + [h0]), np.array(speeds + [0.0])
+
+
 def path_samples(p0: np.ndarray, h0: np.ndarray, h1: np.ndarray, v: np.ndarray, dt_s: float,
                  n_turn: int, n_straight: int) -> tuple[np.ndarray, np.ndarray]:
     """Poses along turn-then-straight motions: positions (..., S, 2), headings (..., S), S = n_turn + n_straight + 1.
@@ -172,7 +184,8 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
                   soft_margin_m: float | None = None,
                   obstacle_growth_m: np.ndarray | None = None,
                   brake_decel_mps2: float | None = None,
-                  current_speeds: np.ndarray | None = None):
+                  current_speeds: np.ndarray | None = None,
+                  turn_radius_m: float = 0.0):
     """The safety filter for boats at ``positions``/``headings``: a function (new_headings, speeds, *, order,
     committed, quick_accept) -> FilterResult, which filter_motions calls once. What does not depend on the
     proposals (the broad phase, the sweeps of boats standing still) is derived here once, so a planner
@@ -193,6 +206,9 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
     boat's own run-out (boats not yet filtered brake from ``current_speeds``
     along their current heading), so that standing still stays a fallback that
     a boat with momentum can really take.
+    With ``turn_radius_m`` (rudder boats) every candidate turns at most v dt / r
+    at its speed v, and none turns without way on; stopping straight ahead
+    stays the fallback.
     """
     pos = np.asarray(positions, float).reshape(-1, 2)
     h0 = np.asarray(headings, float).reshape(-1)
@@ -421,7 +437,10 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
             #    else the first that keeps the hard one (the soft margin slows a boat down; stopping in a
             #    narrow gap can wedge it). Each candidate's scores depend on its own motion only, so all
             #    are scored at once: one pass over small arrays costs about what one candidate does.
-            cand_h, cand_v = _candidates(h0_l[i], h1i, vi, max_turn_rad)
+            if turn_radius_m > 0:
+                cand_h, cand_v = _rudder_candidates(h0_l[i], h1i, vi, max_turn_rad, dt_s, turn_radius_m)
+            else:
+                cand_h, cand_v = _candidates(h0_l[i], h1i, vi, max_turn_rad)
             score, soft_score, real_score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
             k = 0
             if not soft_score[0] >= -1e-12:
@@ -435,9 +454,13 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
                     # 3. a moving obstacle too near: turns on the spot and evasive turns at full and half
                     #    speed; of those that keep the hard margin to the real obstacles, the one that turns
                     #    the boat most away from the nearest obstacle; else the best score
-                    turns = wrap_angle(h0[i] + max_turn_rad * np.array(EVASIVE_TURNS))
-                    eh = np.concatenate([cand_h, np.repeat(turns, 3)])
-                    ev = np.concatenate([cand_v, np.tile([vmax[i], 0.5 * vmax[i], 0.0], len(turns))])
+                    turns = np.repeat(max_turn_rad * np.array(EVASIVE_TURNS), 3)
+                    speeds_e = np.tile([vmax[i], 0.5 * vmax[i], 0.0], len(EVASIVE_TURNS))
+                    if turn_radius_m > 0:  # a rudder turns only as far as the speed lets it
+                        lim = np.minimum(max_turn_rad, speeds_e * dt_s / turn_radius_m)
+                        turns = np.minimum(np.maximum(turns, -lim), lim)
+                    eh = np.concatenate([cand_h, wrap_angle(h0[i] + turns)])
+                    ev = np.concatenate([cand_v, speeds_e])
                     score, soft_score, real_score, bmin, cp, ch, cm = evaluate(eh, ev)
                     ok_real = np.nonzero(real_score >= -1e-12)[0]
                     if len(ok_real) and len(jo):
