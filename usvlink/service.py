@@ -595,8 +595,10 @@ class FleetService:
             if self.cfg.mission.station_keeping == "position" and rows and rows[0] is leader:
                 far = [v for v in rows if v.own and v.station_xy is not None and v.last_xy is not None
                        and math.dist(v.last_xy, v.station_xy) > STATION_NEAR_M]
-            if far:  # still on its way to its station: the planner steers it round obstacles
-                result = self._plan(now, rows, goal, obstacles)
+            if far:  # still on its way to its station: the planner steers it round obstacles, to the station
+                result = self._plan(now, rows, goal, obstacles,
+                                    stations=np.array([v.station_xy if v.station_xy is not None else v.last_xy
+                                                       for v in rows], float))
                 for k, v in enumerate(rows):
                     if v in far:
                         self._steer(v, result, k, now, commands)
@@ -668,12 +670,12 @@ class FleetService:
             planner_pkg.step(self.cfg.planner, self.params, state, self.goals()[self.goal_index],
                              self._obstacles(now, snap, lost), slot_ids)
 
-    def _plan(self, now: float, rows: list, goal: np.ndarray, obstacles: Obstacles):
+    def _plan(self, now: float, rows: list, goal: np.ndarray, obstacles: Obstacles, stations=None):
         state, slot_ids = self._planner_inputs(rows)
         self.formation_heading = state.formation_heading
         ids = tuple(v.id for v in rows)
         t0 = time.perf_counter()
-        result = planner_pkg.step(self.cfg.planner, self.params, state, goal, obstacles, slot_ids)
+        result = planner_pkg.step(self.cfg.planner, self.params, state, goal, obstacles, slot_ids, stations)
         self.summary.planner_ms.append((time.perf_counter() - t0) * 1000)
         if self.leader.own:
             self.formation_heading = float(result.state.formation_heading)
@@ -699,6 +701,14 @@ class FleetService:
                 vx, vy = speed * math.cos(course), speed * math.sin(course)
             v.link.send_velocity(vx, vy, now)
             commands[v.id] = ["velocity", round(vx, 4), round(vy, 4)]
+        elif self.params.rudder:
+            # a rudder boat cannot turn without way on, and a zero speed does not hold it in wind: it holds
+            # its position, where it stops straight ahead (the run-out the safety filter kept clear)
+            x, y = v.last_xy
+            run_out = v.last_speed ** 2 / (2.0 * (self.cfg.safety.brake_decel_mps2 or 1.0))
+            px, py = x + run_out * math.cos(v.last_heading), y + run_out * math.sin(v.last_heading)
+            v.link.send_position(px, py, now)
+            commands[v.id] = ["position", round(px, 3), round(py, 3)]
         else:
             heading = led_heading(v.last_heading, float(result.state.headings[k]),
                                   float(result.wanted_headings[k]), self.cfg.steering.atc_str_ang_p, self.params.dt_s)

@@ -29,7 +29,11 @@ def planner_step(name: str):
 
 
 def step(name: str, params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: Obstacles,
-         slot_ids: np.ndarray | None = None) -> StepResult:
+         slot_ids: np.ndarray | None = None, stations: np.ndarray | None = None) -> StepResult:
+    """One step of planner ``name``. ``stations``: fixed stations at the goal (safe planner only; the
+    paper's method has no station keeping: its followers keep their slots round the leader)."""
+    if stations is not None and name == "safe":
+        return planner_step(name)(params, state, goal, obstacles, slot_ids, stations)
     return planner_step(name)(params, state, goal, obstacles, slot_ids)
 
 
