@@ -341,8 +341,13 @@ def analyse(run: Path, data: dict, leader_pose) -> dict:
         "min_clearance_obstacle_m": None if not obs else round(float(obs_c.min()), 3),
         "min_clearance_boats_m": round(float(np.nanmin(boat_c)), 3) if pos.shape[1] > 1 else None,
     })
+    # a step's slots are where the planner puts them at the end of the step (from the leader's planned
+    # position): they are compared with the positions reported at the next tick, not with the positions
+    # the step started from (which would count the formation's own step, v dt, as an error)
     slots = traj.slots[ok]
-    err = np.linalg.norm(pos[:, 1:] - slots[:, 1:], axis=-1)
+    err = np.full(pos.shape[:2], np.nan)[:, 1:]
+    err[1:] = np.linalg.norm(pos[1:, 1:] - slots[:-1, 1:], axis=-1)
+    err[0] = np.linalg.norm(pos[0, 1:] - slots[0, 1:], axis=-1)
     under_way = slice(0, arrive[0]) if len(arrive) else slice(None)
     with np.errstate(invalid="ignore"):
         res["rms_slot_error_m"] = [round(float(v), 2) for v in np.sqrt(np.nanmean(err[under_way] ** 2, axis=0))]
