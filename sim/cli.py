@@ -40,17 +40,13 @@ def _column_pose(i: int, spacing: float) -> tuple[float, float, float]:
 
 
 def boats_from_fleet(cfg: FleetConfig, frame: LocalFrame) -> tuple[list[ServedBoat], list[ObstacleTruth]]:
-    spacing = max(cfg.formation.spacing_m, 2 * cfg.boat.length_m)
     boats = []
     for i, v in enumerate(cfg.vessels):
         try:
             serve = serve_address(parse_link_url(v.link))
         except ValueError as e:
             raise ConfigError(f"vessels[{i}].link", str(e)) from None
-        if v.start is not None:
-            x, y, h = v.start.x_m, v.start.y_m, math.radians(v.start.heading_deg)
-        else:
-            x, y, h = _column_pose(i, spacing)
+        x, y, h = cfg.start_pose(i)     # checked at load: clear of obstacles and of each other
         boats.append(ServedBoat(BoatSetup(v.id, v.sysid, x, y, h), serve))
     obstacles = []
     for o in cfg.obstacles:

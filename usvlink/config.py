@@ -3,7 +3,7 @@
 One loader serves every file usvlink reads (scenario files for `usvlink sim`
 and `usvlink campaign`, fleet files for `usvlink fleet` and `usvlink emulate`).
 Each schema is a frozen dataclass whose fields carry their type hints; a field
-may add a check in its metadata (``check=positive``) and a class may add
+may add a check in its metadata (``check=above(0, 20)``, a :class:`Range`) and a class may add
 cross-field checks in ``_validate(self, path)``. A failure raises
 :class:`ConfigError` with the dotted path (``obstacles[2].radius_m``) and the
 problem; the CLI prints it and exits with status 2.
@@ -12,13 +12,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
+import stat
+import sys
 import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Literal, Optional, Union
 
+import numpy as np
 import yaml
 
 
@@ -29,13 +33,60 @@ class ConfigError(ValueError):
         self.path = path or "<root>"
         self.problem = problem
         self.source = source
-        where = f"{source}: " if source else ""
-        super().__init__(f"{where}{self.path}: {problem}")
+        if source and not path:     # about the file itself: "FILE: is a directory, not a config file"
+            super().__init__(f"{source}: {problem}")
+        else:
+            super().__init__(f"{source + ': ' if source else ''}{self.path}: {problem}")
 
 
 # ---------------------------------------------------------------- checks
 
 Check = Callable[[Any], Optional[str]]
+
+
+def _num(x: float) -> str:
+    try:
+        if isinstance(x, int) or (isinstance(x, float) and x.is_integer() and abs(x) < 1e15):
+            return str(int(x)) if abs(x) < 1e15 else format(x, "g")
+        return format(x, "g")
+    except (OverflowError, ValueError):       # an integer of hundreds of digits (str() of one over 4300 digits raises)
+        return _big_int(x)
+
+
+def _big_int(x: int) -> str:
+    return f"an integer of {len(str(abs(x))) if x.bit_length() < 10_000 else 'thousands of'} digits"
+
+
+@dataclass(frozen=True)
+class Range:
+    """A number's physical range, the check every int and float field carries (tests/test_config_ranges.py).
+
+    Far beyond any boat, harbour or radio, a value is a typo or an attack (1e300 m/s,
+    heartbeat_hz: 1e9), never a setting: these bounds say where that starts."""
+
+    lo: float
+    hi: float
+    lo_open: bool = False
+
+    def __call__(self, v: Any) -> str | None:
+        if (v > self.lo if self.lo_open else v >= self.lo) and v <= self.hi:
+            return None
+        if self.lo_open:
+            return f"must be > {_num(self.lo)} and <= {_num(self.hi)}, got {_num(v)}"
+        return f"must be between {_num(self.lo)} and {_num(self.hi)}, got {_num(v)}"
+
+    def __str__(self) -> str:
+        return f"{'(' if self.lo_open else '['}{_num(self.lo)}, {_num(self.hi)}]"
+
+
+def in_range(lo: float, hi: float) -> Range:
+    """lo <= v <= hi."""
+    return Range(lo, hi)
+
+
+def above(lo: float, hi: float) -> Range:
+    """lo < v <= hi (a speed, a length, a rate: more than nothing, at most hi)."""
+    return Range(lo, hi, lo_open=True)
 
 
 def positive(v: Any) -> str | None:
@@ -46,15 +97,26 @@ def non_negative(v: Any) -> str | None:
     return None if v >= 0 else "must be >= 0"
 
 
-def in_range(lo: float, hi: float) -> Check:
-    def check(v: Any) -> str | None:
-        return None if lo <= v <= hi else f"must be between {lo} and {hi}"
-
-    return check
-
-
 def non_empty(v: Any) -> str | None:
     return None if len(v) > 0 else "must not be empty"
+
+
+# Physical ranges shared by many fields (SI units; one place to widen them).
+SPEED_MPS = above(0, 20)            # a boat through the water: 20 m/s is ~39 kn
+TURN_RATE_DPS = above(0, 360)       # a full turn a second
+ACCEL_MPS2 = above(0, 20)           # ~2 g
+LOCAL_M = in_range(-100_000, 100_000)   # the flat local frame is for a harbour or a bay, not an ocean
+HEADING_DEG = in_range(-360, 360)
+BEARING_DEG = in_range(-360, 360)
+LENGTH_M = above(0, 1000)           # spacings, distances, influence ranges
+RADIUS_M = above(0, 1000)           # an obstacle, an arrival circle
+HULL_M = above(0, 100)
+MARGIN_M = in_range(0, 100)
+DRIFT_MPS = in_range(-10, 10)       # water current, obstacle velocity
+WIND_MPS = in_range(-60, 60)
+TIMEOUT_S = above(0, 3600)
+SIM_TIME_S = in_range(0, 1_000_000)  # ~11.6 days of sim time
+GAIN = above(0, 1000)
 
 
 def checked(default: Any = dataclasses.MISSING, *, check: Check | None = None,
@@ -83,6 +145,22 @@ def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
+def _short(value: Any, limit: int = 60) -> str:
+    """repr(value), cut short: an error line stays one line even for a 1 MiB string."""
+    if isinstance(value, int) and value.bit_length() > 200:
+        return _big_int(value)
+    r = repr(value)
+    return r if len(r) <= limit else f"{r[:limit]}... ({len(r)} characters)"
+
+
+def _looks_numeric(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _convert(tp: Any, value: Any, path: str) -> Any:
     origin = typing.get_origin(tp)
     if tp is Any:
@@ -101,11 +179,11 @@ def _convert(tp: Any, value: Any, path: str) -> Any:
                 errors.append(e)
         if len(errors) == 1:
             raise errors[0]
-        raise ConfigError(path, f"expected {_type_name(tp)}, got {value!r}")
+        raise ConfigError(path, f"expected {_type_name(tp)}, got {_short(value)}")
     if origin is Literal:
         allowed = typing.get_args(tp)
         if value not in allowed:
-            raise ConfigError(path, f"must be one of {', '.join(repr(a) for a in allowed)}, got {value!r}")
+            raise ConfigError(path, f"must be one of {', '.join(repr(a) for a in allowed)}, got {_short(value)}")
         return value
     if origin is tuple:
         if not isinstance(value, (list, tuple)):
@@ -116,21 +194,28 @@ def _convert(tp: Any, value: Any, path: str) -> Any:
         return load_dataclass(tp, value, path)
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(path, f"expected true or false, got {value!r}")
+            raise ConfigError(path, f"expected true or false, got {_short(value)}")
         return value
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(path, f"expected an integer, got {value!r}")
+            raise ConfigError(path, f"expected an integer, got {_short(value)}")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(path, f"expected a number, got {value!r}")
-        if not math.isfinite(value):
+            hint = ""
+            if isinstance(value, str) and _looks_numeric(value):    # YAML 1.1 reads 1e3 (no dot) as text
+                hint = " (YAML reads a number without a '.' before its exponent as text: write 1.0e3)"
+            raise ConfigError(path, f"expected a number, got {_short(value)}{hint}")
+        try:
+            x = float(value)
+        except OverflowError:       # an integer literal of hundreds of digits
+            raise ConfigError(path, f"must be finite, got {_big_int(value)}") from None
+        if not math.isfinite(x):
             raise ConfigError(path, f"must be finite, got {value!r}")
-        return float(value)
+        return x
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(path, f"expected a string, got {value!r}")
+            raise ConfigError(path, f"expected a string, got {_short(value)}")
         return value
     raise TypeError(f"config schema uses unsupported type {tp!r} at {path}")
 
@@ -147,7 +232,7 @@ def load_dataclass(cls: type, data: Any, path: str = "") -> Any:
     for key in data:
         if key not in fields:
             known = ", ".join(sorted(fields))
-            raise ConfigError(f"{prefix}{key}", f"unknown key (known keys: {known})")
+            raise ConfigError(f"{prefix}{_key_name(key)}", f"unknown key (known keys: {known})")
     kwargs = {}
     for name, f in fields.items():
         fpath = f"{prefix}{name}"
@@ -169,19 +254,130 @@ def load_dataclass(cls: type, data: Any, path: str = "") -> Any:
     return obj
 
 
-def read_yaml(path: str | Path) -> Any:
-    """Read a YAML file; a missing file or a syntax error is a ConfigError."""
+MAX_CONFIG_BYTES = 1 << 20
+"""A config file is read up to this size (1 MiB); a longer one is refused, not truncated."""
+
+
+def read_config_text(path: str | Path) -> str:
+    """The text of a config file: a regular file of at most 1 MiB of UTF-8 (an optional BOM).
+
+    Anything else (missing, a directory, a device such as /dev/zero or /dev/urandom,
+    a FIFO, binary data, UTF-16 or Latin-1 text) is a one-line ConfigError naming the
+    file. The file type is checked before reading and the read is capped, so a
+    device can neither hang the reader nor fill its memory."""
     p = Path(path)
+
+    def fail(problem: str) -> ConfigError:
+        return ConfigError("", problem, source=str(p))
+
     try:
-        text = p.read_text()
+        # O_NONBLOCK: opening a FIFO (or a tty) must not wait for a writer; fstat then refuses it
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
     except OSError as e:
-        raise ConfigError("", f"cannot read file: {e.strerror}", source=str(p)) from None
+        raise fail(f"cannot read file: {e.strerror}") from None
     try:
-        return yaml.safe_load(text)
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise fail("is a directory, not a config file")
+        if not stat.S_ISREG(st.st_mode):
+            raise fail("is not a regular file (a device, FIFO or socket); give a YAML file")
+        if st.st_size > MAX_CONFIG_BYTES:
+            raise fail(f"is {st.st_size} bytes; a config file is at most {MAX_CONFIG_BYTES} bytes (1 MiB)")
+        chunks, size = [], 0
+        while size <= MAX_CONFIG_BYTES:      # the size can change after fstat (a growing file, /proc)
+            chunk = os.read(fd, MAX_CONFIG_BYTES + 1 - size)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+    except OSError as e:
+        raise fail(f"cannot read file: {e.strerror}") from None
+    finally:
+        os.close(fd)
+    data = b"".join(chunks)
+    if len(data) > MAX_CONFIG_BYTES:
+        raise fail(f"is larger than {MAX_CONFIG_BYTES} bytes; a config file is at most 1 MiB")
+    if data.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise fail("is UTF-16 text; save it as UTF-8")
+    nul = data.find(b"\x00")
+    if nul >= 0:
+        raise fail(f"is not text (a NUL byte at offset {nul}: binary data or UTF-16); give a UTF-8 YAML file")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise fail(f"is not UTF-8 text (byte 0x{data[e.start]:02x} on line {line}: binary data, or "
+                   f"Latin-1 or another encoding); save it as UTF-8") from None
+    return text[1:] if text.startswith("\ufeff") else text
+
+
+class _ConfigLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses duplicate keys (PyYAML lets the last one win silently)."""
+
+
+def _key_name(key: Any) -> str:
+    """A mapping key as it goes into a field path: as written when it is a short printable string."""
+    if isinstance(key, str) and key.isprintable() and 0 < len(key) <= 60:
+        return key
+    return _short(key)
+
+
+def _key_text(node: yaml.Node) -> str:
+    return _key_name(node.value) if isinstance(node, yaml.ScalarNode) else "?"
+
+
+def _check_duplicate_keys(node: yaml.Node, path: str, seen: set[int]) -> None:
+    """A duplicate key anywhere in the document is a ConfigError naming its path (``vessels[1].sysid``)."""
+    if id(node) in seen:        # an alias: its node was checked where it was defined (no exponential walk)
+        return
+    seen.add(id(node))
+    if isinstance(node, yaml.MappingNode):
+        first: dict[str, yaml.Node] = {}
+        for key, value in node.value:
+            if key.tag == "tag:yaml.org,2002:merge":        # "<<: *base": later keys override by design
+                _check_duplicate_keys(value, path, seen)
+                continue
+            name = _key_text(key)
+            kpath = f"{path}.{name}" if path else name
+            if name in first and isinstance(key, yaml.ScalarNode):
+                a, b = first[name].start_mark, key.start_mark
+                raise ConfigError(kpath, f"duplicate key (line {a.line + 1}, column {a.column + 1} and "
+                                         f"line {b.line + 1}, column {b.column + 1}); give each key once")
+            first[name] = key
+            _check_duplicate_keys(value, kpath, seen)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _check_duplicate_keys(item, f"{path}[{i}]", seen)
+
+
+def parse_yaml(text: str) -> Any:
+    """YAML text -> plain data (safe types only); duplicate keys and syntax errors are ConfigErrors."""
+    loader = _ConfigLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _check_duplicate_keys(node, "", set())
+        return loader.construct_document(node)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError("", f"invalid YAML{where}: {getattr(e, 'problem', e)}", source=str(p)) from None
+        raise ConfigError("", f"invalid YAML{where}: {getattr(e, 'problem', None) or e}") from None
+    except RecursionError:
+        raise ConfigError("", "invalid YAML: nested too deeply") from None
+    except (ValueError, TypeError, OverflowError) as e:  # a value PyYAML cannot build: 2001-13-45, 5000 digits
+        raise ConfigError("", f"invalid YAML: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+    finally:
+        loader.dispose()
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Read a YAML config file (read_config_text, parse_yaml); every problem is a ConfigError naming the file."""
+    text = read_config_text(path)
+    try:
+        return parse_yaml(text)
+    except ConfigError as e:
+        raise ConfigError("" if e.path == "<root>" else e.path, e.problem, source=str(path)) from None
 
 
 def load_file(cls: type, path: str | Path) -> Any:
@@ -190,7 +386,7 @@ def load_file(cls: type, path: str | Path) -> Any:
     try:
         return load_dataclass(cls, data)
     except ConfigError as e:
-        raise ConfigError(e.path, e.problem, source=str(path)) from None
+        raise ConfigError("" if e.path == "<root>" else e.path, e.problem, source=str(path)) from None
 
 
 def embedded_config_path(name: str) -> Path:
@@ -213,8 +409,8 @@ def embedded_config_path(name: str) -> Path:
 class SlotConfig:
     """One follower's slot in the paper's convention (Eq 6, 15)."""
 
-    bearing_deg: float = checked(doc="azimuth alpha_i in the leader's body frame")
-    distance_m: float = checked(check=positive, doc="distance l_i from the leader")
+    bearing_deg: float = checked(check=BEARING_DEG, doc="azimuth alpha_i in the leader's body frame")
+    distance_m: float = checked(check=LENGTH_M, doc="distance l_i from the leader")
 
 
 @dataclass(frozen=True)
@@ -223,7 +419,7 @@ class FormationConfig:
 
     shape: Optional[Literal["paper-triangle", "line-abreast", "column", "wedge", "diamond"]] = checked(
         None, doc="a named shape; any N except paper-triangle (six boats)")
-    spacing_m: float = checked(3.0, check=positive, doc="distance between neighbours in a named shape")
+    spacing_m: float = checked(3.0, check=LENGTH_M, doc="distance between neighbours in a named shape")
     boats: Optional[int] = checked(None, check=in_range(1, 1000), doc="number of boats for a named shape (leader included)")
     slots: Optional[tuple[SlotConfig, ...]] = checked(None, check=non_empty, doc="explicit follower slots")
 
@@ -242,53 +438,125 @@ class LimitsConfig:
     """Physical limits; the planner turns them into per-step limits from dt_s.
     No defaults: a paper run (0.1 m/s) and a real boat (1.5 m/s) differ too much."""
 
-    leader_speed_mps: float = checked(check=positive, doc="formation speed v_f")
-    follower_max_speed_mps: float = checked(check=positive, doc="follower speed cap v_m")
-    max_turn_rate_dps: float = checked(check=positive, doc="turn-rate limit omega_m, deg/s")
+    leader_speed_mps: float = checked(check=SPEED_MPS, doc="formation speed v_f")
+    follower_max_speed_mps: float = checked(check=SPEED_MPS, doc="follower speed cap v_m")
+    max_turn_rate_dps: float = checked(check=TURN_RATE_DPS, doc="turn-rate limit omega_m, deg/s")
 
 
 @dataclass(frozen=True)
 class GainsConfig:
-    goal: float = checked(5.0, check=positive, doc="goal attractive gain k_att")
-    slot: float = checked(5.0, check=positive, doc="ideal-position attractive gain")
-    repulsive: float = checked(5.0, check=positive, doc="repulsive gain k_rep")
-    influence_m: float = checked(1.0, check=positive, doc="limit distance rho_0")
-    cap_weight: float = checked(1.0, check=positive, doc="attractive-force weighting a (Eq 8, 17)")
+    goal: float = checked(5.0, check=GAIN, doc="goal attractive gain k_att")
+    slot: float = checked(5.0, check=GAIN, doc="ideal-position attractive gain")
+    repulsive: float = checked(5.0, check=GAIN, doc="repulsive gain k_rep")
+    influence_m: float = checked(1.0, check=LENGTH_M, doc="limit distance rho_0")
+    cap_weight: float = checked(1.0, check=above(0, 100), doc="attractive-force weighting a (Eq 8, 17)")
 
 
 @dataclass(frozen=True)
 class BoatConfig:
-    length_m: float = checked(1.0, check=positive)
-    width_m: float = checked(0.8, check=positive)
+    length_m: float = checked(1.0, check=HULL_M, doc="hull length, along the heading")
+    width_m: float = checked(0.8, check=HULL_M, doc="hull width (beam)")
 
 
 @dataclass(frozen=True)
 class PoseConfig:
-    x_m: float = checked(0.0, doc="east of the local origin")
-    y_m: float = checked(0.0, doc="north of the local origin")
-    heading_deg: float = checked(0.0, doc="counter-clockwise from east (+x)")
+    x_m: float = checked(0.0, check=LOCAL_M, doc="east of the local origin")
+    y_m: float = checked(0.0, check=LOCAL_M, doc="north of the local origin")
+    heading_deg: float = checked(0.0, check=HEADING_DEG, doc="counter-clockwise from east (+x)")
 
 
 @dataclass(frozen=True)
 class PointConfig:
-    x_m: float = checked(doc="east of the local origin")
-    y_m: float = checked(doc="north of the local origin")
+    x_m: float = checked(check=LOCAL_M, doc="east of the local origin")
+    y_m: float = checked(check=LOCAL_M, doc="north of the local origin")
 
 
 @dataclass(frozen=True)
 class ObstacleConfig:
-    x_m: float = checked()
-    y_m: float = checked()
-    radius_m: float = checked(check=positive)
-    vx_mps: float = checked(0.0, doc="velocity east, for a moving obstacle")
-    vy_mps: float = checked(0.0, doc="velocity north, for a moving obstacle")
+    x_m: float = checked(check=LOCAL_M, doc="centre, east of the local origin")
+    y_m: float = checked(check=LOCAL_M, doc="centre, north of the local origin")
+    radius_m: float = checked(check=RADIUS_M)
+    vx_mps: float = checked(0.0, check=DRIFT_MPS, doc="velocity east, for a moving obstacle")
+    vy_mps: float = checked(0.0, check=DRIFT_MPS, doc="velocity north, for a moving obstacle")
 
 
-def _inside_any_obstacle(x: float, y: float, obstacles: tuple[ObstacleConfig, ...]) -> int | None:
-    for i, o in enumerate(obstacles):
-        if math.hypot(x - o.x_m, y - o.y_m) <= o.radius_m:
+# ---------------------------------------------------------------- geometry checks (scenario and fleet files)
+
+_WARNED: set[str] = set()
+
+
+def warn(message: str) -> None:
+    """A config warning: one line on stderr, once per process for each message."""
+    if message not in _WARNED:
+        _WARNED.add(message)
+        print(f"usvlink: config warning: {message}", file=sys.stderr)
+
+
+def _slot_name(k: int, formation: "FormationConfig") -> str:
+    if k == 0:
+        return "the leader"
+    return f"slot {k} (formation.slots[{k - 1}])" if formation.slots is not None else f"slot {k}"
+
+
+def formation_fit(formation: "FormationConfig", n_boats: int, boat: "BoatConfig", safety: "SafetyConfig",
+                  reading: str = "astern") -> tuple[str | None, str | None]:
+    """(error, warning) for a formation's hulls with every boat at its slot at the formation heading.
+
+    An error when two hulls come closer than ``safety.hard_margin_m`` (the filter never lets them, so
+    the followers could never settle, and hulls that overlap start in contact); a warning when they
+    fit only closer than ``safety.margin_m`` (the soft margin's repulsion holds them off their slots).
+    The paper planner has no margins of its own: the same rule keeps its hulls apart at the slots."""
+    from usvlink.planner.formation import formation_offsets, tightest_slot_pair
+
+    pair = tightest_slot_pair(formation_offsets(formation, n_boats, reading), boat.length_m, boat.width_m)
+    if pair is None:
+        return None, None
+    c = pair.clearance_m
+    what = (f"{_slot_name(pair.a, formation)} and {_slot_name(pair.b, formation)} are {pair.distance_m:.3g} m apart "
+            f"centre to centre: with every boat at its slot at the formation heading their "
+            f"{boat.length_m:g} x {boat.width_m:g} m hulls ")
+    what += f"overlap by {-c:.3g} m" if c < 0 else f"are {c:.3g} m apart"
+    if c < safety.hard_margin_m:
+        return (what + f", less than safety.hard_margin_m ({safety.hard_margin_m:g} m); "
+                       "spread the formation (spacing_m, or the slots' distance_m)"), None
+    if c < safety.margin_m:
+        return None, what + (f": the formation fits only without the soft margin (safety.margin_m "
+                             f"{safety.margin_m:g} m), whose repulsion keeps the followers off their slots")
+    return None, None
+
+
+def check_formation_fits(formation: "FormationConfig", n_boats: int, boat: "BoatConfig", safety: "SafetyConfig",
+                         path: str, reading: str = "astern") -> None:
+    """formation_fit as a ConfigError on ``path`` (the error) or a warning on stderr, once."""
+    error, warning = formation_fit(formation, n_boats, boat, safety, reading)
+    if error:
+        raise ConfigError(path, error)
+    if warning:
+        warn(f"{path}: {warning}")
+
+
+def _goal_problem(x: float, y: float, centres: list, radii: list, boat: "BoatConfig",
+                  safety: "SafetyConfig") -> int | None:
+    """The first obstacle that leaves no heading at which the leader's hull at (x, y) clears it by the hard
+    margin (closer to its edge than half the hull's width plus the margin), or None."""
+    for i, ((cx, cy), r) in enumerate(zip(centres, radii)):
+        if math.hypot(x - cx, y - cy) < r + 0.5 * boat.width_m + safety.hard_margin_m:
             return i
     return None
+
+
+def _hulls_in_obstacles(poses: list, centres: list, radii: list, boat: "BoatConfig") -> tuple[int, int, float] | None:
+    """(pose index, obstacle index, overlap m) of the deepest hull-obstacle overlap of hulls at poses
+    [(x, y, heading_rad)], or None when every hull is clear."""
+    if not poses or not centres:
+        return None
+    from usvlink.hull import hull_obstacle_clearance
+
+    pos = [(x, y) for x, y, _ in poses]
+    gaps = hull_obstacle_clearance(pos, [h for _, _, h in poses], boat.length_m, boat.width_m, centres, radii)
+    k = int(gaps.argmin())
+    i, j = divmod(k, gaps.shape[1])
+    return (i, j, -float(gaps[i, j])) if gaps[i, j] < 0 else None
 
 
 # ---------------------------------------------------------------- scenario files (`usvlink sim`)
@@ -313,7 +581,7 @@ class PaperReadingsConfig:
     follower_update: Literal["simultaneous", "sequential"] = checked(
         "simultaneous", doc="ERRATA 12: followers update from each other's previous positions")
     speed: Literal["per-dt", "literal"] = checked("per-dt", doc="ERRATA 15: v = min(v_m, d/dt); literal min(v_m, d)")
-    slot_reached_m: float = checked(0.01, check=positive, doc="ERRATA 13: a follower is in its slot within this")
+    slot_reached_m: float = checked(0.01, check=above(0, 100), doc="ERRATA 13: a follower is in its slot within this")
 
 
 @dataclass(frozen=True)
@@ -322,29 +590,29 @@ class SafetyConfig:
     Every distance the safe planner uses is measured between hull rectangles
     (boat.length_m x boat.width_m) and obstacle edges, plus these margins."""
 
-    margin_m: float = checked(0.3, check=non_negative,
+    margin_m: float = checked(0.3, check=MARGIN_M,
                               doc="clearance the planner keeps from obstacles and other hulls (soft, by repulsion)")
-    hard_margin_m: float = checked(0.05, check=non_negative,
+    hard_margin_m: float = checked(0.05, check=MARGIN_M,
                                    doc="clearance the last-line filter never lets a swept hull go below")
-    influence_m: Optional[float] = checked(None, check=positive,
+    influence_m: Optional[float] = checked(None, check=LENGTH_M,
                                            doc="repulsion range beyond the margin; null: derived from speed, turn rate and stopping distance")
     full_speed_heading_error_deg: float = checked(20.0, check=in_range(0, 180),
                                                   doc="above this heading error the speed falls off (no orbiting)")
     stop_heading_error_deg: float = checked(90.0, check=in_range(1, 180),
                                             doc="at or above this heading error a boat turns on the spot")
-    prediction_horizon_s: float = checked(120.0, check=non_negative,
+    prediction_horizon_s: float = checked(120.0, check=in_range(0, 3600),
                                           doc="moving obstacles repel from where they will be within this time")
-    stall_window_s: float = checked(60.0, check=positive,
+    stall_window_s: float = checked(60.0, check=above(0, 86_400),
                                     doc="the leader must gain progress_m towards the goal within this time")
-    stall_progress_m: float = checked(1.0, check=positive, doc="progress expected per stall window")
+    stall_progress_m: float = checked(1.0, check=LENGTH_M, doc="progress expected per stall window")
     escape: Literal["subgoal", "none"] = checked(
         "subgoal", doc="local-minimum escape: sub-goals from a coarse grid path search, or none (report stalled)")
-    grid_cell_m: float = checked(0.5, check=positive, doc="cell size of the escape path search")
-    give_up_s: float = checked(600.0, check=positive,
+    grid_cell_m: float = checked(0.5, check=in_range(0.05, 100), doc="cell size of the escape path search")
+    give_up_s: float = checked(600.0, check=above(0, 86_400),
                                doc="stalled (with reason) when no progress for this long despite escaping")
     safety_filter: bool = checked(True, doc="the last-line filter; off only to measure what it does")
     brake_decel_mps2: Optional[float] = checked(
-        None, check=positive,
+        None, check=ACCEL_MPS2,
         doc="a real boat's braking deceleration: the filter keeps each boat's run-out v^2/2a clear too; "
             "null: the kinematic model, in which boats stop at once (as in the paper)")
 
@@ -357,24 +625,49 @@ class ScenarioConfig:
     limits: LimitsConfig = checked()
     name: str = checked("", doc="free text shown in reports")
     planner: Literal["paper", "safe"] = checked("safe", doc="the production planner (default), or the paper's method as published")
-    dt_s: float = checked(1.0, check=positive, doc="one iteration, seconds")
+    dt_s: float = checked(1.0, check=above(0, 60), doc="one iteration, seconds")
     formation: FormationConfig = checked(default_factory=lambda: FormationConfig(shape="paper-triangle"))
     gains: GainsConfig = checked(default_factory=GainsConfig)
     boat: BoatConfig = checked(default_factory=BoatConfig)
     start: PoseConfig = checked(default_factory=PoseConfig, doc="the leader's start; followers start in their slots")
     obstacles: tuple[ObstacleConfig, ...] = checked(())
-    max_iterations: int = checked(3000, check=positive)
+    max_iterations: int = checked(3000, check=in_range(1, 1_000_000), doc="a run stops after this many steps")
     readings: PaperReadingsConfig = checked(default_factory=PaperReadingsConfig)
     safety: SafetyConfig = checked(default_factory=SafetyConfig, doc="planner: safe only")
 
     def _validate(self, path: str) -> None:
         p = f"{path}." if path else ""
-        i = _inside_any_obstacle(self.goal.x_m, self.goal.y_m, self.obstacles)
+        centres = [(o.x_m, o.y_m) for o in self.obstacles]
+        radii = [o.radius_m for o in self.obstacles]
+        i = _goal_problem(self.goal.x_m, self.goal.y_m, centres, radii, self.boat, self.safety)
         if i is not None:
-            raise ConfigError(f"{p}goal", f"lies inside obstacles[{i}]")
-        i = _inside_any_obstacle(self.start.x_m, self.start.y_m, self.obstacles)
-        if i is not None:
-            raise ConfigError(f"{p}start", f"lies inside obstacles[{i}]")
+            raise ConfigError(f"{p}goal", f"lies inside obstacles[{i}] (hull included: no heading puts the leader's "
+                                          f"hull there clear of it by safety.hard_margin_m)")
+        # followers start in their slots: the start layout is the formation, at the start heading
+        check_formation_fits(self.formation, self.n_boats(), self.boat, self.safety, f"{p}formation",
+                             self.readings.slot_bearing)
+        hit = _hulls_in_obstacles(self.start_poses(), centres, radii, self.boat)
+        if hit is not None:
+            k, j, depth = hit
+            who = "the leader's hull" if k == 0 else f"the hull of slot {k} (followers start in their slots)"
+            raise ConfigError(f"{p}start", f"{who} lies inside obstacles[{j}] (overlap {depth:.3g} m)")
+
+    def n_boats(self) -> int:
+        """formation.boats, or len(slots) + 1, or 6 for the paper triangle."""
+        f = self.formation
+        if f.slots is not None:
+            return len(f.slots) + 1
+        return f.boats if f.boats is not None else 6
+
+    def start_poses(self) -> list[tuple[float, float, float]]:
+        """(x_m, y_m, heading_rad) of every boat at the start: the leader at ``start``, followers in their slots."""
+        from usvlink.planner.formation import formation_offsets, world_slots
+
+        h = math.radians(self.start.heading_deg)
+        lead = (self.start.x_m, self.start.y_m)
+        offsets = formation_offsets(self.formation, self.n_boats(), self.readings.slot_bearing)
+        slots = world_slots(np.array(lead), h, offsets) if len(offsets) else []
+        return [(*lead, h)] + [(float(x), float(y), h) for x, y in slots]
 
 
 def load_scenario(path: str | Path) -> ScenarioConfig:
@@ -393,8 +686,8 @@ def _vessel_id(v: str) -> str | None:
 class GeoPointConfig:
     """A point given either in local metres (x_m east, y_m north) or as lat/lon degrees."""
 
-    x_m: Optional[float] = checked(None)
-    y_m: Optional[float] = checked(None)
+    x_m: Optional[float] = checked(None, check=LOCAL_M, doc="east of the local origin")
+    y_m: Optional[float] = checked(None, check=LOCAL_M, doc="north of the local origin")
     lat_deg: Optional[float] = checked(None, check=in_range(-90, 90))
     lon_deg: Optional[float] = checked(None, check=in_range(-180, 180))
 
@@ -411,7 +704,7 @@ class GeoPointConfig:
 
 @dataclass(frozen=True)
 class GeoObstacleConfig(GeoPointConfig):
-    radius_m: float = checked(1.0, check=positive)
+    radius_m: float = checked(1.0, check=RADIUS_M)
 
 
 @dataclass(frozen=True)
@@ -440,7 +733,7 @@ class VesselConfig:
 class MissionConfig:
     goal: Optional[GeoPointConfig] = checked(None)
     waypoints: Optional[tuple[GeoPointConfig, ...]] = checked(None, check=non_empty)
-    arrival_radius_m: float = checked(2.0, check=positive, doc="the leader has reached a waypoint within this")
+    arrival_radius_m: float = checked(2.0, check=RADIUS_M, doc="the leader has reached a waypoint within this")
     station_keeping: Literal["position", "loiter", "hold"] = checked(
         "position", doc="at the goal: position targets at each slot, LOITER, or HOLD")
 
@@ -454,9 +747,10 @@ class MavlinkConfig:
     sysid: int = checked(255, check=in_range(1, 255), doc="the service's own system id (the boats' SYSID_MYGCS)")
     compid: int = checked(191, check=in_range(1, 255), doc="the service's component id (190 or 191)")
     signing_key_file: Optional[str] = checked(None, doc="file holding the 32-byte key (raw, or 64 hex digits)")
-    heartbeat_hz: float = checked(1.0, check=positive)
-    telemetry_timeout_s: float = checked(1.5, check=positive, doc="older telemetry is stale (vehicle clock)")
-    command_timeout_s: float = checked(1.0, check=positive, doc="wait this long for a COMMAND_ACK")
+    heartbeat_hz: float = checked(1.0, check=in_range(0.2, 50), doc="heartbeats a second to each boat "
+                                  "(at least 0.2 Hz: below it the boats' FS_GCS_TIMEOUT of 5 s trips)")
+    telemetry_timeout_s: float = checked(1.5, check=above(0, 60), doc="older telemetry is stale (vehicle clock)")
+    command_timeout_s: float = checked(1.0, check=above(0, 60), doc="wait this long for a COMMAND_ACK")
     command_retries: int = checked(3, check=in_range(0, 20))
 
 
@@ -466,7 +760,7 @@ class SteeringConfig:
     a boat turning on the spot turns as fast as the planner plans (usvlink/steering.py)."""
 
     atc_str_ang_p: Optional[float] = checked(
-        2.5, check=positive, doc="the boats' ATC_STR_ANG_P (turn rate per heading error, 1/s; ArduRover's "
+        2.5, check=above(0, 20), doc="the boats' ATC_STR_ANG_P (turn rate per heading error, 1/s; ArduRover's "
                                  "default 2.5); null: targets are the planned headings, not led")
 
 
@@ -474,7 +768,7 @@ class SteeringConfig:
 class StartupConfig:
     arm: bool = checked(True, doc="arm each vessel (normal arm, retried until the EKF is ready)")
     force_arm: bool = checked(False, doc="force the arm (21196) — only when the operator says so")
-    wait_timeout_s: float = checked(120.0, check=positive, doc="give up start-up after this long")
+    wait_timeout_s: float = checked(120.0, check=TIMEOUT_S, doc="give up start-up after this long")
 
 
 @dataclass(frozen=True)
@@ -504,12 +798,12 @@ class ZenohConfig:
 class MotionConfig:
     """`usvlink emulate`: the surface-vessel model of each emulated boat."""
 
-    max_speed_mps: float = checked(3.0, check=positive, doc="hull speed limit through the water")
-    accel_mps2: float = checked(1.0, check=positive, doc="surge acceleration")
-    decel_mps2: float = checked(1.5, check=positive, doc="surge deceleration (throttle off / reverse)")
-    max_turn_rate_dps: float = checked(60.0, check=positive, doc="turn-rate limit")
-    yaw_time_constant_s: float = checked(0.4, check=positive, doc="first-order lag of the yaw rate")
-    heading_gain: float = checked(2.5, check=positive, doc="turn rate demanded per radian of heading error, 1/s "
+    max_speed_mps: float = checked(3.0, check=SPEED_MPS, doc="hull speed limit through the water")
+    accel_mps2: float = checked(1.0, check=ACCEL_MPS2, doc="surge acceleration")
+    decel_mps2: float = checked(1.5, check=ACCEL_MPS2, doc="surge deceleration (throttle off / reverse)")
+    max_turn_rate_dps: float = checked(60.0, check=TURN_RATE_DPS, doc="turn-rate limit")
+    yaw_time_constant_s: float = checked(0.4, check=above(0, 60), doc="first-order lag of the yaw rate")
+    heading_gain: float = checked(2.5, check=above(0, 100), doc="turn rate demanded per radian of heading error, 1/s "
                                                           "(ArduRover's ATC_STR_ANG_P, 2.5 by default)")
 
 
@@ -517,10 +811,10 @@ class MotionConfig:
 class DriftConfig:
     """`usvlink emulate`: water current and wind that push every boat."""
 
-    current_east_mps: float = checked(0.0)
-    current_north_mps: float = checked(0.0)
-    wind_east_mps: float = checked(0.0)
-    wind_north_mps: float = checked(0.0)
+    current_east_mps: float = checked(0.0, check=DRIFT_MPS)
+    current_north_mps: float = checked(0.0, check=DRIFT_MPS)
+    wind_east_mps: float = checked(0.0, check=WIND_MPS)
+    wind_north_mps: float = checked(0.0, check=WIND_MPS)
     windage: float = checked(0.03, check=in_range(0.0, 1.0), doc="drift speed per wind speed")
 
 
@@ -530,36 +824,36 @@ class FaultConfig:
 
     kind: Literal["link-drop", "packet-loss", "latency", "gps-jump", "dead-autopilot", "takeover", "rc-loss",
                   "battery-low", "ekf-fail"] = checked()
-    at_s: float = checked(0.0, check=non_negative, doc="when it starts")
-    duration_s: Optional[float] = checked(None, check=positive, doc="how long; null: until the end")
+    at_s: float = checked(0.0, check=SIM_TIME_S, doc="when it starts")
+    duration_s: Optional[float] = checked(None, check=above(0, 1_000_000), doc="how long; null: until the end")
     vessels: tuple[str, ...] = checked((), doc="vessel ids it hits; empty: every boat")
     probability: float = checked(0.5, check=in_range(0.0, 1.0), doc="packet-loss: chance each packet is lost")
-    latency_s: float = checked(0.2, check=non_negative, doc="latency: extra delay each way (sim seconds)")
-    north_m: float = checked(0.0, doc="gps-jump: reported position offset north")
-    east_m: float = checked(0.0, doc="gps-jump: reported position offset east")
+    latency_s: float = checked(0.2, check=in_range(0, 60), doc="latency: extra delay each way (sim seconds)")
+    north_m: float = checked(0.0, check=in_range(-10_000, 10_000), doc="gps-jump: reported position offset north")
+    east_m: float = checked(0.0, check=in_range(-10_000, 10_000), doc="gps-jump: reported position offset east")
     mode: Literal["MANUAL", "HOLD"] = checked("HOLD", doc="takeover: the mode the operator switches to")
-    voltage_v: float = checked(10.0, check=non_negative, doc="battery-low: what the battery monitor reads meanwhile")
-    variance: float = checked(1.0, check=non_negative, doc="ekf-fail: the EKF's compass, velocity and position variances meanwhile (bad at or over FS_EKF_THRESH, 0.8 by default)")
+    voltage_v: float = checked(10.0, check=in_range(0, 100), doc="battery-low: what the battery monitor reads meanwhile")
+    variance: float = checked(1.0, check=in_range(0, 1000), doc="ekf-fail: the EKF's compass, velocity and position variances meanwhile (bad at or over FS_EKF_THRESH, 0.8 by default)")
 
 
 @dataclass(frozen=True)
 class EmulatorConfig:
     """`usvlink emulate` only: how the bundled boats behave. Times are sim seconds."""
 
-    speedup: float = checked(1.0, check=positive, doc="sim seconds per wall second")
-    boot_delay_s: float = checked(0.5, check=non_negative, doc="first HEARTBEAT after this long")
-    boot_spread_s: float = checked(0.25, check=non_negative, doc="each boat boots up to this much before boot_delay_s (its own seeded share, on a tick of its main loop), as boats powered up together do not start in step")
-    gps_fix_delay_s: float = checked(2.0, check=non_negative, doc="no GPS fix (lat = lon = 0) for this long after boot")
-    ekf_origin_delay_s: float = checked(1.0, check=non_negative, doc="EKF origin (and home) set this long after the fix; a normal arm waits for it")
+    speedup: float = checked(1.0, check=above(0, 1000), doc="sim seconds per wall second (benchmarks use 200)")
+    boot_delay_s: float = checked(0.5, check=in_range(0, 3600), doc="first HEARTBEAT after this long")
+    boot_spread_s: float = checked(0.25, check=in_range(0, 60), doc="each boat boots up to this much before boot_delay_s (its own seeded share, on a tick of its main loop), as boats powered up together do not start in step")
+    gps_fix_delay_s: float = checked(2.0, check=in_range(0, 3600), doc="no GPS fix (lat = lon = 0) for this long after boot")
+    ekf_origin_delay_s: float = checked(1.0, check=in_range(0, 3600), doc="EKF origin (and home) set this long after the fix; a normal arm waits for it")
     motion: MotionConfig = checked(default_factory=MotionConfig)
     drift: DriftConfig = checked(default_factory=DriftConfig)
-    gps_noise_m: float = checked(0.0, check=non_negative, doc="std dev of the reported position noise")
-    seed: int = checked(0, doc="random seed for noise and packet loss")
+    gps_noise_m: float = checked(0.0, check=in_range(0, 100), doc="std dev of the reported position noise")
+    seed: int = checked(0, check=in_range(0, 2**32 - 1), doc="random seed for noise and packet loss")
     params: Any = checked(None, doc="parameter overrides for every boat, e.g. {WP_SPEED: 1.5, FS_GCS_ENABLE: 1}")
     outputs: tuple[str, ...] = checked((), doc="fixed outputs every boat also sends to, e.g. udpout:127.0.0.1:14550")
     signing_key_file: Optional[str] = checked(None, doc="32-byte key (raw or 64 hex digits); null: mavlink.signing_key_file")
     signing: bool = checked(True, doc="false: start unsigned even if a key file is set (SETUP_SIGNING still works)")
-    contact_check_hz: float = checked(20.0, check=positive, doc="hull contact checks per sim second")
+    contact_check_hz: float = checked(20.0, check=above(0, 200), doc="hull contact checks per sim second")
     faults: tuple[FaultConfig, ...] = checked(())
 
     def _validate(self, path: str) -> None:
@@ -622,6 +916,94 @@ class FleetConfig:
                 raise ConfigError(f"{p}vessels[{i}].sysid", f"equals the service's own mavlink.sysid {v.sysid}")
             seen_ids[v.id] = i
             seen_sysids[v.sysid] = i
+        self._check_links(p)
+        check_formation_fits(self.formation, len(self.vessels), self.boat, self.safety, f"{p}formation")
+        self._check_geometry(p)
+
+    def _check_links(self, p: str) -> None:
+        """Two vessels on one network endpoint would share one socket's traffic (or fail to bind): refused.
+        A serial device may repeat: it names the device on the computer that drives the vessel, and a
+        companion config names each companion's own UART (configs/companion.yaml)."""
+        from usvlink.mavlink.wire import parse_link_url
+
+        seen: dict[tuple, int] = {}
+        for i, v in enumerate(self.vessels):
+            a = parse_link_url(v.link)
+            if a.kind == "serial":
+                continue
+            host = "127.0.0.1" if a.host == "localhost" else a.host
+            proto = "tcp" if a.kind.startswith("tcp") else "udp"
+            # a bound port is one port whatever the address; a remote endpoint is its address and port
+            key = (a.kind, a.port) if a.kind in ("udpin", "tcpin") else (a.kind, host, a.port)
+            if key in seen:
+                raise ConfigError(f"{p}vessels[{i}].link", f"{v.link!r} is the {proto} endpoint of "
+                                                          f"vessels[{seen[key]}].link too; each vessel needs its own")
+            seen[key] = i
+
+    def start_pose(self, i: int) -> tuple[float, float, float]:
+        """Where `usvlink emulate` starts vessel i: (x_m, y_m, heading_rad) in the local frame, its ``start``
+        or, without one, a column astern of the origin heading east (x = -i * max(spacing_m, 2 * length_m))."""
+        s = self.vessels[i].start
+        if s is not None:
+            return s.x_m, s.y_m, math.radians(s.heading_deg)
+        return -i * max(self.formation.spacing_m, 2 * self.boat.length_m), 0.0, 0.0
+
+    def _check_geometry(self, p: str) -> None:
+        """Goals, waypoints and start poses clear of the obstacles (hulls included), starts clear of each other.
+
+        Points are compared in the local frame. With ``origin: null`` the local frame is the leader's first
+        fix, unknown here: local points are compared with local ones and lat/lon ones with lat/lon ones
+        (in a frame at the first of them), a local point with a lat/lon obstacle not at all."""
+        from usvlink.geo import LocalFrame
+
+        geo_frame = None
+        if self.origin is not None:
+            geo_frame = LocalFrame.from_degrees(self.origin.lat_deg, self.origin.lon_deg)
+        else:
+            first = next((q for q in (self.mission.goal, *(self.mission.waypoints or ()), *self.obstacles)
+                          if q is not None and q.lat_deg is not None), None)
+            if first is not None:
+                geo_frame = LocalFrame.from_degrees(first.lat_deg, first.lon_deg)
+
+        def place(q: GeoPointConfig) -> tuple[str, float, float]:
+            """(frame, x, y): frame "local" for everything when the origin is known."""
+            if q.x_m is not None:
+                return "local", q.x_m, q.y_m
+            x, y = geo_frame.to_local(q.lat_deg * 1e7, q.lon_deg * 1e7)
+            return ("local" if self.origin is not None else "geo"), x, y
+
+        obstacles = [(place(o), o.radius_m) for o in self.obstacles]
+        points = ([(f"{p}mission.goal", self.mission.goal)] if self.mission.goal is not None else []) + \
+                 [(f"{p}mission.waypoints[{k}]", w) for k, w in enumerate(self.mission.waypoints or ())]
+        for fpath, q in points:
+            frame, x, y = place(q)
+            same = [(i, (ox, oy), r) for i, ((f, ox, oy), r) in enumerate(obstacles) if f == frame]
+            j = _goal_problem(x, y, [c for _, c, _ in same], [r for _, _, r in same], self.boat, self.safety)
+            if j is not None:
+                raise ConfigError(fpath, f"lies inside obstacles[{same[j][0]}] (hull included: no heading puts "
+                                         f"the leader's hull there clear of it by safety.hard_margin_m)")
+        poses = [self.start_pose(i) for i in range(len(self.vessels))]
+
+        def start_text(i: int) -> str:
+            x, y, _ = poses[i]
+            given = "" if self.vessels[i].start is not None else ", the emulator's default column: give a start"
+            return f"vessels[{i}] at ({x:g}, {y:g}){given}"
+
+        local = [(i, (ox, oy), r) for i, ((f, ox, oy), r) in enumerate(obstacles) if f == "local"]
+        hit = _hulls_in_obstacles(poses, [c for _, c, _ in local], [r for _, _, r in local], self.boat)
+        if hit is not None:
+            k, j, depth = hit
+            raise ConfigError(f"{p}vessels[{k}].start", f"the hull of {start_text(k)} lies inside "
+                                                        f"obstacles[{local[j][0]}] (overlap {depth:.3g} m)")
+        if len(poses) > 1:
+            from usvlink.hull import hull_hull_clearance
+
+            gaps = hull_hull_clearance([q[:2] for q in poses], [q[2] for q in poses], self.boat.length_m,
+                                       self.boat.width_m)
+            a, b = sorted(divmod(int(gaps.argmin()), len(poses)))
+            if gaps[a, b] < 0:
+                raise ConfigError(f"{p}vessels[{b}].start", f"the start layout overlaps: the hulls of {start_text(a)} "
+                                                            f"and {start_text(b)} overlap by {-float(gaps[a, b]):.3g} m")
 
 
 def load_fleet(path: str | Path) -> FleetConfig:

@@ -1,5 +1,6 @@
 """Formation slots: (bearing, distance) pairs in the paper's convention (Eq 6),
-named shapes for any number of boats, and slots in the world frame (Eq 15).
+named shapes for any number of boats, slots in the world frame (Eq 15), and
+whether a formation fits its hulls (tightest_slot_pair).
 
 The paper's convention (ERRATA 7): a follower's bearing alpha is measured so
 that alpha = 270 deg is dead astern, 240 port-astern, 300 starboard-astern,
@@ -10,11 +11,13 @@ uses alpha itself, which puts the paper's followers beside the leader.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Literal, Sequence
 
 import numpy as np
 
 from usvlink.config import ConfigError, FormationConfig
+from usvlink.hull import hull_circumradius, planar_norm, rect_rect_clearance
 
 SlotBearingReading = Literal["astern", "literal"]
 SHAPES = ("paper-triangle", "line-abreast", "column", "wedge", "diamond")
@@ -96,3 +99,36 @@ def formation_offsets(cfg: FormationConfig, n_boats: int, reading: SlotBearingRe
         return np.zeros((0, 2))
     b, d = zip(*pairs)
     return slot_offsets_from_pairs(b, d, reading)
+
+
+# ---------------------------------------------------------------- does the formation fit?
+
+@dataclass(frozen=True)
+class SlotPair:
+    """Two boats of a formation at their slots: indices 0 (the leader) .. K (follower k at slot k)."""
+
+    a: int
+    b: int
+    distance_m: float       # centre to centre
+    clearance_m: float      # hull to hull (rect_rect_clearance): negative when the hulls overlap
+
+
+def tightest_slot_pair(offsets: np.ndarray, length_m: float, width_m: float) -> SlotPair | None:
+    """The pair of boats whose hulls are closest with every boat at its slot and at the formation heading
+    (the leader at the origin, followers at ``offsets`` (K, 2) in its body frame); None for one boat.
+
+    Clearances between hulls of one heading do not depend on that heading, so the body frame serves."""
+    pos = np.vstack([np.zeros((1, 2)), np.asarray(offsets, dtype=float).reshape(-1, 2)])
+    n = len(pos)
+    if n < 2:
+        return None
+    centre = planar_norm(pos[:, None, :] - pos[None, :, :])
+    i, j = np.triu_indices(n, 1)
+    # the tightest pair is among the nearest centres: hulls further apart than the closest centres plus
+    # both circumradii cannot have a smaller gap (a fleet of hundreds costs its near pairs, not N^2 SATs)
+    d = centre[i, j]
+    near = d <= d.min() + 2 * hull_circumradius(length_m, width_m) + 1e-9
+    i, j = i[near], j[near]
+    gaps = rect_rect_clearance(pos[i], np.zeros(len(i)), pos[j], np.zeros(len(j)), length_m, width_m)
+    k = int(np.argmin(gaps))
+    return SlotPair(int(i[k]), int(j[k]), float(centre[i[k], j[k]]), float(gaps[k]))

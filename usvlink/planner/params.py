@@ -40,10 +40,7 @@ def build_params(*, dt_s: float, limits: LimitsConfig, gains: GainsConfig, boat:
 
 def scenario_boats(cfg: ScenarioConfig) -> int:
     """Number of boats in a scenario: formation.boats, or len(slots) + 1, or 6 for the paper triangle."""
-    f = cfg.formation
-    if f.slots is not None:
-        return len(f.slots) + 1
-    return f.boats if f.boats is not None else 6
+    return cfg.n_boats()
 
 
 def params_from_scenario(cfg: ScenarioConfig) -> PlannerParams:
