@@ -359,6 +359,8 @@ def parse_yaml(text: str) -> Any:
             return None
         _check_duplicate_keys(node, "", set())
         return loader.construct_document(node)
+    except ConfigError:
+        raise
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
