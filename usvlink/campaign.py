@@ -2,8 +2,10 @@
 
 Each (seed, planner) run generates the seed's scenario (usvlink.scenarios) and
 runs it with ``usvlink.simulate.run_scenario``, so the campaign and `usvlink
-sim` compute metrics in one place. Contacts are counted per run in steps,
-hull-obstacle and hull-hull separately. Output in ``--out``:
+sim` compute metrics in one place. A scenario whose formation does not fit its
+hulls (usvlink.config.formation_fit, the rule `usvlink sim` applies to a file)
+is refused at load: counted and reported, not run. Contacts are counted per run
+in steps, hull-obstacle and hull-hull separately. Output in ``--out``:
 
 - ``<planner>/campaign.json``: the aggregate and every run;
 - ``<planner>/worst/seed-<N>/``: figures and metrics of the worst runs (re-run
@@ -24,7 +26,7 @@ from collections import Counter
 from pathlib import Path
 from statistics import median
 
-from usvlink.config import ConfigError, SafetyConfig, load_dataclass
+from usvlink.config import ConfigError, SafetyConfig, formation_fit, load_dataclass
 from usvlink.scenarios import SMALL, GeneratorOptions, generate
 
 SIZES = {"full": GeneratorOptions(), "small": SMALL}
@@ -52,14 +54,24 @@ def parse_safety(spec: str | None) -> dict:
     return out
 
 
+def _options(size: str | GeneratorOptions) -> GeneratorOptions:
+    return SIZES[size] if isinstance(size, str) else size
+
+
 def run_one(task: tuple) -> dict:
-    """One seed with one planner -> a summary row (plain data, cheap to send between processes)."""
+    """One seed with one planner -> a summary row (plain data, cheap to send between processes).
+    ``size``: a name in SIZES or GeneratorOptions. A scenario whose formation does not fit is not run:
+    its row has ``refused`` (the reason, naming the two slots) instead of the run's figures."""
     from usvlink.report import boat_clearances, obstacle_clearances
     from usvlink.simulate import run_scenario
 
     seed, planner, size = task[:3]
     safety = safety_config(task[3] if len(task) > 3 else None)
-    cfg = generate(seed, SIZES[size], safety=safety, planner=planner)
+    cfg = generate(seed, _options(size), safety=safety, planner=planner)
+    error, warning = formation_fit(cfg.formation, cfg.n_boats(), cfg.boat, cfg.safety, cfg.readings.slot_bearing)
+    if error:
+        return {"seed": seed, "planner": planner, "scenario": cfg.name, "boats": cfg.n_boats(),
+                "obstacles": len(cfg.obstacles), "refused": f"formation: {error}"}
     result = run_scenario(cfg)
     m = result.metrics
     traj = result.trajectory
@@ -87,6 +99,7 @@ def run_one(task: tuple) -> dict:
         "timed_out": bool(not complete and not m["stalled"]),
         "rms_slot_error_m": (sum(rms) / len(rms)) if rms else None,
         "wall_time_s": m["wall_time_s"],
+        "formation_warning": warning,
     }
 
 
@@ -103,6 +116,9 @@ def reason_kind(reason: str | None) -> str:
 
 
 def aggregate(rows: list[dict]) -> dict:
+    """The figures over the runs; refused scenarios (formation does not fit) only counted."""
+    refused = [r for r in rows if r.get("refused")]
+    rows = [r for r in rows if not r.get("refused")]
     n = len(rows)
     done = [r for r in rows if r["complete"]]
     times = [r["all_in_slot_s"] for r in done]
@@ -126,13 +142,15 @@ def aggregate(rows: list[dict]) -> dict:
                                          if r["min_clearance_obstacle_m"] is not None), default=None),
         "min_clearance_boats_m": min((r["min_clearance_boats_m"] for r in rows
                                       if r["min_clearance_boats_m"] is not None), default=None),
+        "refused": len(refused),
+        "refused_seeds": [r["seed"] for r in refused],
     }
 
 
 def paired(rows_a: list[dict], rows_b: list[dict]) -> dict:
     """Median time to goal of two planners on the runs both complete, and their ratio (b / a)."""
-    a = {r["seed"]: r for r in rows_a if r["complete"]}
-    b = {r["seed"]: r for r in rows_b if r["complete"]}
+    a = {r["seed"]: r for r in rows_a if r.get("complete")}
+    b = {r["seed"]: r for r in rows_b if r.get("complete")}
     both = sorted(set(a) & set(b))
     if not both:
         return {"runs_both_complete": 0}
@@ -145,10 +163,10 @@ def paired(rows_a: list[dict], rows_b: list[dict]) -> dict:
 
 
 def worst(rows: list[dict], k: int = WORST_RUNS) -> list[dict]:
-    """The worst runs: most contact steps, then not complete, then slowest."""
+    """The worst runs: most contact steps, then not complete, then slowest (refused scenarios did not run)."""
     def badness(r):
         return (r["contacts_obstacle"] + r["contacts_boat"], not r["complete"], r["iterations"])
-    return sorted(rows, key=badness, reverse=True)[:k]
+    return sorted((r for r in rows if not r.get("refused")), key=badness, reverse=True)[:k]
 
 
 def _fmt(x, spec: str = ".1f") -> str:
@@ -157,7 +175,8 @@ def _fmt(x, spec: str = ".1f") -> str:
 
 def table(aggs: dict[str, dict], pair: dict | None) -> str:
     head = ("planner", "runs", "complete", "contact runs obst/boat", "contact steps obst/boat", "stalled",
-            "timed out", "median t goal (s)", "median t all in slot (s)", "median RMS slot err (m)")
+            "timed out", "median t goal (s)", "median t all in slot (s)", "median RMS slot err (m)",
+            "refused (formation does not fit)")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, a in aggs.items():
         lines.append("| " + " | ".join([
@@ -165,11 +184,16 @@ def table(aggs: dict[str, dict], pair: dict | None) -> str:
             f"{a['runs_with_obstacle_contact']} / {a['runs_with_boat_contact']}",
             f"{a['contact_steps_obstacle']} / {a['contact_steps_boat']}",
             str(a["stalled"]), str(a["timed_out"]), _fmt(a["median_time_to_goal_s"]),
-            _fmt(a["median_time_all_in_slot_s"]), _fmt(a["median_rms_slot_error_m"], ".3f")]) + " |")
+            _fmt(a["median_time_all_in_slot_s"]), _fmt(a["median_rms_slot_error_m"], ".3f"),
+            str(a.get("refused", 0))]) + " |")
     out = "\n".join(lines)
     for name, a in aggs.items():
         for reason, count in a["stall_reasons"].items():
             out += f"\n- {name} stalled {count}x: {reason}"
+        if a.get("refused"):
+            seeds = a["refused_seeds"]
+            out += (f"\n- {name}: {a['refused']} scenarios refused, their formation does not fit (seeds "
+                    f"{', '.join(map(str, seeds[:20]))}{', ...' if len(seeds) > 20 else ''}; reasons in campaign.json)")
     if pair and pair.get("runs_both_complete"):
         out += (f"\n- on the {pair['runs_both_complete']} seeds both complete: median time to goal "
                 f"{pair['median_time_to_goal_s'][0]:.0f} s vs {pair['median_time_to_goal_s'][1]:.0f} s "
@@ -199,7 +223,7 @@ class _Bar:
         sys.stderr.flush()
 
 
-def run_campaign(seeds: list[int], planners: list[str], size: str = "full", jobs: int = 0,
+def run_campaign(seeds: list[int], planners: list[str], size: str | GeneratorOptions = "full", jobs: int = 0,
                  progress: bool = False, safety: dict | None = None) -> dict[str, list[dict]]:
     """Every (seed, planner) run, in parallel on ``jobs`` processes (0: all cores)."""
     import multiprocessing as mp
@@ -229,7 +253,7 @@ def write_worst_figures(rows: list[dict], size: str, out: Path, safety: dict | N
     paths = []
     for r in worst(rows):
         d = out / f"seed-{r['seed']}"
-        cfg = generate(r["seed"], SIZES[size], safety=safety_config(safety), planner=r["planner"])
+        cfg = generate(r["seed"], _options(size), safety=safety_config(safety), planner=r["planner"])
         res = run_scenario(cfg, log_path=d / "run.jsonl")
         write_metrics(res.metrics, d)
         write_figures(res.trajectory, d, res.metrics)
@@ -259,6 +283,15 @@ def main(args: argparse.Namespace) -> int:
     aggs = {}
     for p, rows in results.items():
         aggs[p] = aggregate(rows)
+    first = next(iter(results.values()))
+    if all(r.get("refused") for r in first):     # the same scenarios for every planner
+        raise ConfigError("--safety" if safety else "--size",
+                          f"every scenario is refused, none runs: {first[0]['refused']} (seed {first[0]['seed']})")
+    tight = sorted({r["seed"] for rows in results.values() for r in rows if r.get("formation_warning")})
+    if tight:
+        print(f"usvlink campaign: warning: the formations of {len(tight)} scenarios fit only without the soft "
+              f"margin (seeds {', '.join(map(str, tight[:20]))}{', ...' if len(tight) > 20 else ''})", file=sys.stderr)
+    for p, rows in results.items():
         d = out / p
         d.mkdir(parents=True, exist_ok=True)
         (d / "campaign.json").write_text(json.dumps({"planner": p, "size": size, "seeds": [seeds[0], seeds[-1]],
