@@ -135,3 +135,14 @@ def test_shipped_configs_still_load():
         load_fleet(CONFIGS / name)
     for name in ("paper-obstacles.yaml", "paper-no-obstacles.yaml", "paper-obstacles-safe.yaml"):
         assert yaml.safe_load((CONFIGS / name).read_text()) == parse_yaml(read_config_text(CONFIGS / name))
+
+
+@pytest.mark.parametrize("device", ["/dev/zero", "/dev/urandom"])
+def test_a_signing_key_file_that_is_a_device_is_refused_not_read(tmp_path, device):
+    p = tmp_path / "keyed.yaml"
+    p.write_text(fleet_text().replace("mavlink: {sysid: 255", f"mavlink: {{signing_key_file: {device}, sysid: 255"))
+    for command in ("fleet", "emulate"):
+        r = usvlink(tmp_path, command, str(p), timeout=20)      # read to its end: a hang or all memory
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        line, = r.stderr.strip().splitlines()
+        assert "mavlink.signing_key_file: is not a regular file" in line

@@ -258,45 +258,53 @@ MAX_CONFIG_BYTES = 1 << 20
 """A config file is read up to this size (1 MiB); a longer one is refused, not truncated."""
 
 
+def read_regular_file(path: str | Path, limit: int) -> bytes:
+    """The bytes of a regular file of at most ``limit`` bytes, for files a user names (configs, key files).
+
+    The file type is checked (fstat) before anything is read, and the read is capped, so a device
+    (/dev/zero, /dev/urandom) can neither hang the reader nor fill its memory; opened O_NONBLOCK, so
+    a FIFO does not wait for a writer. Raises OSError when it cannot be opened or read, ValueError
+    (a one-line reason) for a directory, a device, FIFO or socket, or a file over ``limit``."""
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise ValueError("is a directory, not a file")
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError("is not a regular file (a device, FIFO or socket)")
+        if st.st_size > limit:
+            raise ValueError(f"is {st.st_size} bytes, more than {limit}")
+        chunks, size = [], 0
+        while size <= limit:        # the size can change after fstat (a growing file, /proc)
+            chunk = os.read(fd, limit + 1 - size)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+    finally:
+        os.close(fd)
+    if size > limit:
+        raise ValueError(f"is larger than {limit} bytes")
+    return b"".join(chunks)
+
+
 def read_config_text(path: str | Path) -> str:
     """The text of a config file: a regular file of at most 1 MiB of UTF-8 (an optional BOM).
 
     Anything else (missing, a directory, a device such as /dev/zero or /dev/urandom,
     a FIFO, binary data, UTF-16 or Latin-1 text) is a one-line ConfigError naming the
-    file. The file type is checked before reading and the read is capped, so a
-    device can neither hang the reader nor fill its memory."""
+    file (read_regular_file: typed before reading, read with a cap)."""
     p = Path(path)
 
     def fail(problem: str) -> ConfigError:
         return ConfigError("", problem, source=str(p))
 
     try:
-        # O_NONBLOCK: opening a FIFO (or a tty) must not wait for a writer; fstat then refuses it
-        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
+        data = read_regular_file(p, MAX_CONFIG_BYTES)
     except OSError as e:
         raise fail(f"cannot read file: {e.strerror}") from None
-    try:
-        st = os.fstat(fd)
-        if stat.S_ISDIR(st.st_mode):
-            raise fail("is a directory, not a config file")
-        if not stat.S_ISREG(st.st_mode):
-            raise fail("is not a regular file (a device, FIFO or socket); give a YAML file")
-        if st.st_size > MAX_CONFIG_BYTES:
-            raise fail(f"is {st.st_size} bytes; a config file is at most {MAX_CONFIG_BYTES} bytes (1 MiB)")
-        chunks, size = [], 0
-        while size <= MAX_CONFIG_BYTES:      # the size can change after fstat (a growing file, /proc)
-            chunk = os.read(fd, MAX_CONFIG_BYTES + 1 - size)
-            if not chunk:
-                break
-            chunks.append(chunk)
-            size += len(chunk)
-    except OSError as e:
-        raise fail(f"cannot read file: {e.strerror}") from None
-    finally:
-        os.close(fd)
-    data = b"".join(chunks)
-    if len(data) > MAX_CONFIG_BYTES:
-        raise fail(f"is larger than {MAX_CONFIG_BYTES} bytes; a config file is at most 1 MiB")
+    except ValueError as e:
+        raise fail(f"{e}; a config file is a YAML file of at most 1 MiB") from None
     if data.startswith((b"\xff\xfe", b"\xfe\xff")):
         raise fail("is UTF-16 text; save it as UTF-8")
     nul = data.find(b"\x00")

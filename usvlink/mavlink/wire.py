@@ -176,10 +176,11 @@ def signing_timestamp(unix_s: float) -> int:
 
 def read_signing_key(path) -> bytes:
     """A 32-byte key from a file: raw bytes, or 64 hex digits (whitespace ignored).
-    Raises OSError if unreadable, ValueError if it is not a key."""
-    from pathlib import Path
+    Raises OSError if unreadable, ValueError if it is not a key (a device such as /dev/zero included:
+    it is neither read to its end nor waited on)."""
+    from usvlink.config import read_regular_file
 
-    data = Path(path).read_bytes()
+    data = read_regular_file(path, 4096)
     text = data.strip()
     if len(text) == 64:
         try:
