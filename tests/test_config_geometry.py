@@ -80,6 +80,10 @@ FLEET_BAD = [
      "slot 1 (formation.slots[0]) and slot 2 (formation.slots[1]) are 0.5 m apart"),
     (edit(fleet, lambda d: d.update(formation={"shape": "column", "spacing_m": 1.0})), "formation",
      "the leader and slot 1 are 1 m apart"),
+    (edit(fleet, lambda d: d.update(formation={"slots": [{"bearing_deg": 240, "distance_m": 6.0}]})),
+     "formation.slots", "1 slots for 5 followers"),
+    (edit(fleet, lambda d: d.update(formation={"shape": "wedge", "boats": 3})), "formation.boats",
+     "the fleet has 6 vessels"),
 ]
 
 

@@ -927,6 +927,13 @@ class FleetConfig:
             seen_ids[v.id] = i
             seen_sysids[v.sysid] = i
         self._check_links(p)
+        f, followers = self.formation, len(self.vessels) - 1
+        if f.slots is not None and len(f.slots) != followers:
+            raise ConfigError(f"{p}formation.slots", f"{len(f.slots)} slots for {followers} followers "
+                                                     f"(one slot per vessel after the leader)")
+        if f.boats is not None and f.boats != len(self.vessels):
+            raise ConfigError(f"{p}formation.boats", f"is {f.boats}, but the fleet has {len(self.vessels)} vessels "
+                                                     f"(leave it out: a fleet's formation has one boat per vessel)")
         check_formation_fits(self.formation, len(self.vessels), self.boat, self.safety, f"{p}formation")
         self._check_geometry(p)
 
