@@ -45,12 +45,12 @@ Check = Callable[[Any], Optional[str]]
 
 
 def _num(x: float) -> str:
-    try:
-        if isinstance(x, int) or (isinstance(x, float) and x.is_integer() and abs(x) < 1e15):
-            return str(int(x)) if abs(x) < 1e15 else format(x, "g")
-        return format(x, "g")
-    except (OverflowError, ValueError):       # an integer of hundreds of digits (str() of one over 4300 digits raises)
+    """A number for an error line: whole numbers as integers, others as %g, a huge integer by its size."""
+    if isinstance(x, int) and x.bit_length() > 1000:       # beyond a float: format() would overflow
         return _big_int(x)
+    if float(x).is_integer() and abs(x) < 1e15:
+        return str(int(x))
+    return format(x, "g")
 
 
 def _big_int(x: int) -> str:
@@ -87,14 +87,6 @@ def in_range(lo: float, hi: float) -> Range:
 def above(lo: float, hi: float) -> Range:
     """lo < v <= hi (a speed, a length, a rate: more than nothing, at most hi)."""
     return Range(lo, hi, lo_open=True)
-
-
-def positive(v: Any) -> str | None:
-    return None if v > 0 else "must be > 0"
-
-
-def non_negative(v: Any) -> str | None:
-    return None if v >= 0 else "must be >= 0"
 
 
 def non_empty(v: Any) -> str | None:
