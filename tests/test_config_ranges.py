@@ -88,7 +88,8 @@ def run(tmp_path, command, text, *extra):
 
 
 @pytest.mark.parametrize("field, text", [
-    ("limits.leader_speed_mps", "leader_speed_mps: 1.0e300"),
+    ("limits.leader_speed_mps", "leader_speed_mps: 1e300"),
+    ("limits.leader_speed_mps", "leader_speed_mps: 1.0e+300"),
     ("limits.leader_speed_mps", "leader_speed_mps: " + "9" * 400),    # an integer no float holds
     ("limits.leader_speed_mps", "leader_speed_mps: .nan"),
     ("mavlink.heartbeat_hz", None),
@@ -100,23 +101,35 @@ def test_cli_refuses_absurd_numbers(tmp_path, command, field, text):
     r = run(tmp_path, command, src)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     line, = r.stderr.strip().splitlines()
-    assert field in line, line
+    assert field in line and ("<= 20" in line or "finite" in line or "between 0.2 and 50" in line), line
     assert not (tmp_path / "out").exists()
 
 
-def test_exponent_without_dot_is_named_as_text():
-    # YAML 1.1 (PyYAML) reads 1e9 as a string: the error says why instead of only "expected a number"
+@pytest.mark.parametrize("text", ["1e9", "1.0e9", "1E9", "+1e9", "1.0e+9", ".5e10"])
+def test_exponents_are_numbers(text):
+    # PyYAML (YAML 1.1) reads 1e9 and 1.0e9 as text; written so, a number must still be a number (and checked)
+    from usvlink.config import parse_yaml
+
+    assert isinstance(parse_yaml(f"a: {text}")["a"], float)
     d = fleet()
-    d["mavlink"]["heartbeat_hz"] = "1e9"
+    d["mavlink"]["heartbeat_hz"] = parse_yaml(f"a: {text}")["a"]
     with pytest.raises(ConfigError) as e:
         load_dataclass(FleetConfig, d)
-    assert e.value.path == "mavlink.heartbeat_hz" and "1.0e3" in e.value.problem
+    assert e.value.path == "mavlink.heartbeat_hz" and "between 0.2 and 50" in e.value.problem
+
+
+def test_ints_and_strings_stay_what_they_were():
+    from usvlink.config import parse_yaml
+
+    assert parse_yaml("a: 12\nb: 1_000\nc: 0x10\nd: e9\ne: '1e9'\nf: 1.5\ng: 1e\n") == \
+        {"a": 12, "b": 1000, "c": 16, "d": "e9", "e": "1e9", "f": 1.5, "g": "1e"}
 
 
 def test_sim_scenario_numbers_have_ranges_too(tmp_path):
-    text = (CONFIGS / "paper-obstacles.yaml").read_text().replace("max_turn_rate_dps: 15", "max_turn_rate_dps: 1.0e300")
+    text = (CONFIGS / "paper-obstacles.yaml").read_text().replace("max_turn_rate_dps: 15", "max_turn_rate_dps: 1e300")
     r = run(tmp_path, "sim", text, "--no-figures", "--quiet")
-    assert r.returncode == 2 and "limits.max_turn_rate_dps" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "limits.max_turn_rate_dps: must be > 0 and <= 360" in r.stderr
+    assert "Traceback" not in r.stderr
 
 
 def test_what_is_used_stays_legal():

@@ -145,14 +145,6 @@ def _short(value: Any, limit: int = 60) -> str:
     return r if len(r) <= limit else f"{r[:limit]}... ({len(r)} characters)"
 
 
-def _looks_numeric(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
-
-
 def _convert(tp: Any, value: Any, path: str) -> Any:
     origin = typing.get_origin(tp)
     if tp is Any:
@@ -194,10 +186,7 @@ def _convert(tp: Any, value: Any, path: str) -> Any:
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            hint = ""
-            if isinstance(value, str) and _looks_numeric(value):    # YAML 1.1 reads 1e3 (no dot) as text
-                hint = " (YAML reads a number without a '.' before its exponent as text: write 1.0e3)"
-            raise ConfigError(path, f"expected a number, got {_short(value)}{hint}")
+            raise ConfigError(path, f"expected a number, got {_short(value)}")
         try:
             x = float(value)
         except OverflowError:       # an integer literal of hundreds of digits
@@ -312,7 +301,14 @@ def read_config_text(path: str | Path) -> str:
 
 
 class _ConfigLoader(yaml.SafeLoader):
-    """yaml.SafeLoader that refuses duplicate keys (PyYAML lets the last one win silently)."""
+    """yaml.SafeLoader that refuses duplicate keys (PyYAML lets the last one win silently) and reads
+    exponents as YAML 1.2 does: PyYAML (YAML 1.1) takes 1e9 and 1.0e9 for text, only 1.0e+9 for a number."""
+
+
+_ConfigLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+.0123456789"))
 
 
 def _key_name(key: Any) -> str:
