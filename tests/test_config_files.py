@@ -146,3 +146,16 @@ def test_a_signing_key_file_that_is_a_device_is_refused_not_read(tmp_path, devic
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
         line, = r.stderr.strip().splitlines()
         assert "mavlink.signing_key_file: is not a regular file" in line
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["campaign", "--seeds", "1", "--safety", "margin_m=[", "--out", "OUT"], "--safety"),
+    (["campaign", "--seeds", "1", "--safety", "margin_m=1e9", "--out", "OUT"], "safety.margin_m"),
+    (["sim", "--compare", "follower_max_speed_mps=[0.1", "--out", "OUT"], "--compare"),
+])
+def test_values_on_the_command_line_are_read_like_config_files(tmp_path, argv, field):
+    r = subprocess.run([sys.executable, "-m", "usvlink.cli", *[str(tmp_path / "o") if a == "OUT" else a for a in argv]],
+                       capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    line, = r.stderr.strip().splitlines()
+    assert f"{field}: " in line

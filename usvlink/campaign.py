@@ -26,7 +26,7 @@ from collections import Counter
 from pathlib import Path
 from statistics import median
 
-from usvlink.config import ConfigError, SafetyConfig, formation_fit, load_dataclass
+from usvlink.config import ConfigError, SafetyConfig, formation_fit, load_dataclass, parse_yaml
 from usvlink.scenarios import SMALL, GeneratorOptions, generate
 
 SIZES = {"full": GeneratorOptions(), "small": SMALL}
@@ -40,8 +40,6 @@ def safety_config(overrides: dict | None) -> SafetyConfig:
 
 def parse_safety(spec: str | None) -> dict:
     """'--safety margin_m=0.2,safety_filter=false' -> {'margin_m': 0.2, 'safety_filter': False}, checked."""
-    import yaml
-
     out: dict = {}
     for item in (spec or "").split(","):
         if not item.strip():
@@ -49,7 +47,10 @@ def parse_safety(spec: str | None) -> dict:
         if "=" not in item:
             raise ConfigError("--safety", f"expected FIELD=VALUE, got {item!r}")
         k, v = item.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
+        try:
+            out[k.strip()] = parse_yaml(v)
+        except ConfigError as e:
+            raise ConfigError("--safety", f"{k.strip()}: {e.problem}") from None
     safety_config(out)
     return out
 

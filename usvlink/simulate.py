@@ -123,13 +123,16 @@ def _field_path(cfg_cls: type, name: str) -> list[str]:
 
 
 def parse_compare(spec: str) -> tuple[str, list[Any]]:
-    """'FIELD=V1,V2' -> (FIELD, [V1, V2]) with YAML-typed values."""
-    import yaml
+    """'FIELD=V1,V2' -> (FIELD, [V1, V2]) with YAML-typed values (read as config files are)."""
+    from usvlink.config import parse_yaml
 
     if "=" not in spec:
         raise ConfigError("--compare", f"expected FIELD=V1,V2, got {spec!r}")
     name, values = spec.split("=", 1)
-    vals = [yaml.safe_load(v) for v in values.split(",") if v.strip()]
+    try:
+        vals = [parse_yaml(v) for v in values.split(",") if v.strip()]
+    except ConfigError as e:
+        raise ConfigError("--compare", e.problem) from None
     if not name.strip() or len(vals) < 1:
         raise ConfigError("--compare", f"expected FIELD=V1,V2, got {spec!r}")
     return name.strip(), vals
