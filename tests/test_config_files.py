@@ -159,3 +159,15 @@ def test_values_on_the_command_line_are_read_like_config_files(tmp_path, argv, f
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     line, = r.stderr.strip().splitlines()
     assert f"{field}: " in line
+
+
+def test_a_nest_of_aliases_is_refused_at_once(tmp_path):
+    # "billion laughs": 9 levels of 9 aliases, 387 million strings if anything walks or prints it in full
+    nest = ['  - &l0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    nest += [f"  - &l{k} [{', '.join([f'*l{k - 1}'] * 9)}]" for k in range(1, 9)]
+    p = tmp_path / "laughs.yaml"
+    p.write_text(fleet_text().replace("fleet: demo\n", "fleet:\n" + "\n".join(nest) + "\n"))
+    r = usvlink(tmp_path, "fleet", str(p), timeout=20)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    line, = r.stderr.strip().splitlines()
+    assert "fleet: expected a string" in line and len(line) < 400

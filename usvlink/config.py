@@ -138,11 +138,18 @@ def _type_name(tp: Any) -> str:
 
 
 def _short(value: Any, limit: int = 60) -> str:
-    """repr(value), cut short: an error line stays one line even for a 1 MiB string."""
+    """repr(value), cut short (reprlib: a few items, a few levels deep): an error line stays one short
+    line for a 1 MiB string and costs no time for a nest of aliases that would repr to gigabytes."""
+    import reprlib
+
     if isinstance(value, int) and value.bit_length() > 200:
         return _big_int(value)
-    r = repr(value)
-    return r if len(r) <= limit else f"{r[:limit]}... ({len(r)} characters)"
+    r = reprlib.Repr()
+    r.maxlevel, r.maxstring, r.maxother = 3, limit, limit
+    r.maxlist = r.maxtuple = r.maxdict = r.maxset = r.maxfrozenset = r.maxdeque = r.maxarray = 4
+    r.maxlong = 40
+    text = r.repr(value)
+    return text if len(text) <= 2 * limit else text[:2 * limit] + "..."
 
 
 def _convert(tp: Any, value: Any, path: str) -> Any:
