@@ -69,6 +69,11 @@ BAD = [
     (edit(lambda d: d["startup"].update(wait_timeout_s=1e300)), "startup.wait_timeout_s", "<= 3600"),
     (edit(lambda d: d["emulator"].update(motion={"max_turn_rate_dps": 1e5})), "emulator.motion.max_turn_rate_dps",
      "<= 360"),
+    # lists too: the load-time geometry and the planner are sized for a fleet, not for what 1 MiB can list
+    (edit(lambda d: d.update(obstacles=[{"x_m": 100.0 + i, "y_m": -50.0, "radius_m": 0.1} for i in range(10_001)])),
+     "obstacles", "at most 10000 entries"),
+    (edit(lambda d: d["vessels"].extend({"id": f"v{i}", "link": f"udpout:127.0.0.1:{20000 + i}", "sysid": 7}
+                                        for i in range(249))), "vessels", "at most 254 entries"),
 ]
 
 

@@ -93,6 +93,17 @@ def non_empty(v: Any) -> str | None:
     return None if len(v) > 0 else "must not be empty"
 
 
+def entries(lo: int, hi: int) -> Check:
+    """A list of lo..hi entries: the geometry checks and the planner are sized for what a fleet or a
+    scenario holds, not for the 30,000 obstacles a 1 MiB file could list."""
+    def check(v: Any) -> str | None:
+        if lo <= len(v) <= hi:
+            return None
+        return "must not be empty" if not v else f"must have at most {hi} entries, got {len(v)}"
+
+    return check
+
+
 # Physical ranges shared by many fields (SI units; one place to widen them).
 SPEED_MPS = above(0, 20)            # a boat through the water: 20 m/s is ~39 kn
 TURN_RATE_DPS = above(0, 360)       # a full turn a second
@@ -426,7 +437,7 @@ class FormationConfig:
         None, doc="a named shape; any N except paper-triangle (six boats)")
     spacing_m: float = checked(3.0, check=LENGTH_M, doc="distance between neighbours in a named shape")
     boats: Optional[int] = checked(None, check=in_range(1, 1000), doc="number of boats for a named shape (leader included)")
-    slots: Optional[tuple[SlotConfig, ...]] = checked(None, check=non_empty, doc="explicit follower slots")
+    slots: Optional[tuple[SlotConfig, ...]] = checked(None, check=entries(1, 999), doc="explicit follower slots")
 
     def _validate(self, path: str) -> None:
         p = f"{path}." if path else ""
@@ -635,7 +646,7 @@ class ScenarioConfig:
     gains: GainsConfig = checked(default_factory=GainsConfig)
     boat: BoatConfig = checked(default_factory=BoatConfig)
     start: PoseConfig = checked(default_factory=PoseConfig, doc="the leader's start; followers start in their slots")
-    obstacles: tuple[ObstacleConfig, ...] = checked(())
+    obstacles: tuple[ObstacleConfig, ...] = checked((), check=entries(0, 10_000))
     max_iterations: int = checked(3000, check=in_range(1, 1_000_000), doc="a run stops after this many steps")
     readings: PaperReadingsConfig = checked(default_factory=PaperReadingsConfig)
     safety: SafetyConfig = checked(default_factory=SafetyConfig, doc="planner: safe only")
@@ -737,7 +748,7 @@ class VesselConfig:
 @dataclass(frozen=True)
 class MissionConfig:
     goal: Optional[GeoPointConfig] = checked(None)
-    waypoints: Optional[tuple[GeoPointConfig, ...]] = checked(None, check=non_empty)
+    waypoints: Optional[tuple[GeoPointConfig, ...]] = checked(None, check=entries(1, 10_000))
     arrival_radius_m: float = checked(2.0, check=RADIUS_M, doc="the leader has reached a waypoint within this")
     station_keeping: Literal["position", "loiter", "hold"] = checked(
         "position", doc="at the goal: position targets at each slot, LOITER, or HOLD")
@@ -859,7 +870,7 @@ class EmulatorConfig:
     signing_key_file: Optional[str] = checked(None, doc="32-byte key (raw or 64 hex digits); null: mavlink.signing_key_file")
     signing: bool = checked(True, doc="false: start unsigned even if a key file is set (SETUP_SIGNING still works)")
     contact_check_hz: float = checked(20.0, check=above(0, 200), doc="hull contact checks per sim second")
-    faults: tuple[FaultConfig, ...] = checked(())
+    faults: tuple[FaultConfig, ...] = checked((), check=entries(0, 1000))
 
     def _validate(self, path: str) -> None:
         p = f"{path}." if path else ""
@@ -891,7 +902,7 @@ def fixed_output_address(url: str):
 @dataclass(frozen=True)
 class FleetConfig:
     fleet: str = checked(check=_vessel_id, doc="fleet name, the Zenoh key prefix usvlink/<fleet>/")
-    vessels: tuple[VesselConfig, ...] = checked(check=non_empty, doc="leader first")
+    vessels: tuple[VesselConfig, ...] = checked(check=entries(1, 254), doc="leader first (at most 254: one sysid each)")
     mission: MissionConfig = checked()
     limits: LimitsConfig = checked()
     origin: Optional[OriginConfig] = checked(None, doc="local frame origin; null: the leader's first fix")
@@ -900,7 +911,7 @@ class FleetConfig:
     formation: FormationConfig = checked(default_factory=lambda: FormationConfig(shape="wedge"))
     gains: GainsConfig = checked(default_factory=GainsConfig)
     boat: BoatConfig = checked(default_factory=BoatConfig)
-    obstacles: tuple[GeoObstacleConfig, ...] = checked(())
+    obstacles: tuple[GeoObstacleConfig, ...] = checked((), check=entries(0, 10_000))
     mavlink: MavlinkConfig = checked(default_factory=MavlinkConfig)
     startup: StartupConfig = checked(default_factory=StartupConfig)
     steering: SteeringConfig = checked(default_factory=SteeringConfig)
