@@ -89,10 +89,6 @@ def above(lo: float, hi: float) -> Range:
     return Range(lo, hi, lo_open=True)
 
 
-def non_empty(v: Any) -> str | None:
-    return None if len(v) > 0 else "must not be empty"
-
-
 def entries(lo: int, hi: int) -> Check:
     """A list of lo..hi entries: the geometry checks and the planner are sized for what a fleet or a
     scenario holds, not for the 30,000 obstacles a 1 MiB file could list."""
