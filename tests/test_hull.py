@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from usvlink.hull import (
@@ -129,6 +129,7 @@ def test_circle_clearance_matches_sampling(x, y, h, cx, cy, r):
 
 @settings(max_examples=200, deadline=None)
 @given(x=coord, y=coord, h1=angle, h2=angle, length=st.floats(0.3, 3.0), width=st.floats(0.2, 2.0))
+@example(x=1.0, y=1.0, h1=0.0, h2=1e-7, length=1.0, width=1.0)  # a gap of +5e-8 (the overlap branch)
 def test_hull_hull_clearance_matches_sampling(x, y, h1, h2, length, width):
     pa, pb = np.zeros(2), np.array([x, y])
     c = float(rect_rect_clearance(pa, h1, pb, h2, length, width))
@@ -149,8 +150,10 @@ def test_hull_hull_clearance_matches_sampling(x, y, h1, h2, length, width):
         depth = -c
         for t in np.linspace(0, 2 * math.pi, 72, endpoint=False):
             shift = 0.98 * depth * np.array([math.cos(t), math.sin(t)])
-            # (1e-8: one random case in CI-like runs came out at +1.04e-9, a hair's breadth from contact)
-            assert float(rect_rect_clearance(pa, h1, pb + shift, h2, length, width)) <= 1e-8
+            # (1e-8: one random case in CI-like runs came out at +1.04e-9, a hair's breadth from contact;
+            # a gap of 0 < c <= 1e-6 takes this branch too, and a clearance is 1-Lipschitz in the shift, so
+            # there the shifted clearance is at most c + 0.98 c: x=1, y=1, h2=1e-7, L=W=1 has c = +5e-8)
+            assert float(rect_rect_clearance(pa, h1, pb + shift, h2, length, width)) <= max(1e-8, 2 * c + 1e-9)
         # ... and one a little longer does, along one of the four edge normals
         normals = [np.array([math.cos(h + k * math.pi / 2), math.sin(h + k * math.pi / 2)])
                    for h in (h1, h2) for k in range(4)]
