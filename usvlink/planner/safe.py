@@ -549,8 +549,11 @@ def slide_along(pos: np.ndarray, force: np.ndarray, room: Room, floor_m: float, 
 # ---------------------------------------------------------------- the step
 
 def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_head, self_index, speed_cap,
-             dist_for_speed, room: Room, room_floor: float, n_real=None, turn_sign=None, lane_index=None):
-    """Headings and speeds the APF asks for (before the filter), the forces, and the headings turned to."""
+             dist_for_speed, room: Room, room_floor: float, n_real=None, turn_sign=None, lane_index=None,
+             max_turn=None):
+    """Headings and speeds the APF asks for (before the filter), the forces, and the headings turned to;
+    ``max_turn``: a per-step turn limit below the boat's own (params.max_turn_rad)."""
+    max_turn = params.max_turn_rad if max_turn is None else max_turn
     rep, repelled, tang = hull_repulsion(params, st, pos, heads, targets, caps, others_pos, others_head, self_index,
                                          n_real, lane_index)
     att = capped_attraction(attraction(pos, targets, k_att), rep - tang, params.cap_weight, "when-repelled")  # Eqs 8, 17
@@ -560,14 +563,14 @@ def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_he
     want = desired_heading(steer, heads, "atan2")                               # Eqs 10-11, 19-20
     v_top = follower_speed(dist_for_speed, speed_cap, params.dt_s, "per-dt")    # Eq 25
     if params.rudder:
-        turned, v = rudder_motion(params, st, heads, want, v_top, turn_sign)
+        turned, v = rudder_motion(params, st, heads, want, v_top, turn_sign, max_turn)
     else:
-        turned = _hysteresis(heads, want, limit_turn(heads, want, params.max_turn_rad, "wrapped"),  # Eqs 12-13, 21-22
-                             turn_sign, params.max_turn_rad)
+        turned = _hysteresis(heads, want, limit_turn(heads, want, max_turn, "wrapped"),  # Eqs 12-13, 21-22
+                             turn_sign, max_turn)
         v = v_top * speed_factor(wrap_angle(want - turned), st)                 # Eq 25 + slow-down
     v = room_to_turn_cap(pos, turned, v, params.dt_s, room, room_floor, clear)
     if params.rudder:  # slowed for room: it turns only as far as that speed lets it
-        turned = limit_turn(heads, turned, rudder_turn_limit(params, v), "wrapped")
+        turned = limit_turn(heads, turned, rudder_turn_limit(params, v, max_turn), "wrapped")
     return turned, v, att, rep, repelled, want
 
 
@@ -583,14 +586,15 @@ def _hysteresis(heads: np.ndarray, want: np.ndarray, turned: np.ndarray, turn_si
     return np.where(keep, wrap_angle(heads + turn_sign * max_turn), turned)
 
 
-def rudder_turn_limit(params: PlannerParams, speeds: np.ndarray) -> np.ndarray:
+def rudder_turn_limit(params: PlannerParams, speeds: np.ndarray, max_turn: float | None = None) -> np.ndarray:
     """A rudder boat's largest heading change in one step at ``speeds``: v dt / r (its turning circle),
-    at most omega_m dt, none without way on."""
-    return np.minimum(params.max_turn_rad, np.abs(speeds) * params.dt_s / params.turn_radius_m)
+    at most omega_m dt (or ``max_turn``), none without way on."""
+    top = params.max_turn_rad if max_turn is None else max_turn
+    return np.minimum(top, np.abs(speeds) * params.dt_s / params.turn_radius_m)
 
 
 def rudder_motion(params: PlannerParams, st: SafeSettings, heads: np.ndarray, want: np.ndarray,
-                  v_top: np.ndarray, turn_sign) -> tuple[np.ndarray, np.ndarray]:
+                  v_top: np.ndarray, turn_sign, max_turn: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """DEPARTURE (rudder boats): the paper's boat, and the speed fall-off above (speed_factor), turn on
     the spot; a boat with a rudder has no yaw rate without way on (ArduPilot's SITL motorboat,
     SIM_Sailboat.cpp get_yaw_rate), so a boat held still to turn never turns and drifts instead (a
@@ -598,10 +602,10 @@ def rudder_motion(params: PlannerParams, st: SafeSettings, heads: np.ndarray, wa
     its steerage speed (unless its attractor is nearer than that in one step) and turns at most as
     far as its turning circle allows at the speed it goes."""
     # the speed fall-off judged on the turn it could make at full speed; then the turn at the speed taken
-    reach = limit_turn(heads, want, rudder_turn_limit(params, v_top), "wrapped")
+    reach = limit_turn(heads, want, rudder_turn_limit(params, v_top, max_turn), "wrapped")
     floor = np.minimum(params.steerage_speed_mps, v_top)
     v = np.maximum(v_top * speed_factor(wrap_angle(want - reach), st), floor)
-    limit = rudder_turn_limit(params, v)
+    limit = rudder_turn_limit(params, v, max_turn)
     turned = _hysteresis(heads, want, limit_turn(heads, want, limit, "wrapped"), turn_sign, limit)
     return turned, v
 
@@ -681,14 +685,21 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         lead_room = Room.of_parts(1, obstacles.centres, scene.room_end, scene.room_reach, st.hull_radius_m,
                                   pos[1:], None)
 
-        # Eq 13: the leader's heading is the formation's; with a formation heading of its own (below), or
-        # at the goal, the leader turns from where it points, as fast as it can (held to the formation's
-        # rate it would orbit its goal)
-        lead_h0 = theta if st.formation_turn_rad is None and stations is None else float(heads0[0])
-        h, v, a, r, rep0, want0 = _propose(params, st, pos[:1], np.array([lead_h0]), target[None], params.k_goal,
-                                           caps_apf, np.zeros((0, 2)), np.zeros(0), None, params.leader_speed_mps,
-                                           np.array([d_goal0]), lead_room, room_floor, n_real=len(caps),
-                                           turn_sign=turn_sign[:1])
+        def lead(h0, max_turn=None):
+            return _propose(params, st, pos[:1], np.array([h0]), target[None], params.k_goal, caps_apf,
+                            np.zeros((0, 2)), np.zeros(0), None, params.leader_speed_mps, np.array([d_goal0]),
+                            lead_room, room_floor, n_real=len(caps), turn_sign=turn_sign[:1], max_turn=max_turn)
+
+        if st.formation_turn_rad is None and stations is None:
+            h, v, a, r, rep0, want0 = lead(theta)           # Eq 13: the leader's heading is the formation's
+        else:
+            # with a formation heading of its own (below) the leader turns from where it points: in open
+            # water at the formation's rate, so that its followers keep up; repelled, or back to its
+            # station at the goal (no formation to keep), as fast as it can
+            slow = st.formation_turn_rad * dt if st.formation_turn_rad is not None and stations is None else None
+            h, v, a, r, rep0, want0 = lead(float(heads0[0]), slow)
+            if rep0[0] and slow is not None:
+                h, v, a, r, rep0, want0 = lead(float(heads0[0]))
         new_head[0], speeds[0], wanted[0] = h[0], v[0], want0[0]
         f_att[0], f_rep[0], repelled[0] = a[0], r[0], rep0[0]
     if st.filter_on:
