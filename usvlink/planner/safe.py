@@ -694,9 +694,13 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             h, v, a, r, rep0, want0 = lead(theta)           # Eq 13: the leader's heading is the formation's
         else:
             # with a formation heading of its own (below) the leader turns from where it points: in open
-            # water at the formation's rate, so that its followers keep up; repelled, or back to its
-            # station at the goal (no formation to keep), as fast as it can
-            slow = st.formation_turn_rad * dt if st.formation_turn_rad is not None and stations is None else None
+            # water at the formation's rate, so that its followers keep up (a 90 deg corner of the L route
+            # cost 3-4.6 m of slot error with the leader turning at once); repelled, nearer its target than
+            # the formation's turning circle (held to that rate it would orbit it), or back to its station
+            # at the goal (no formation to keep), as fast as it can
+            circle_m = 2.0 * params.leader_speed_mps / st.formation_turn_rad if st.formation_turn_rad else 0.0
+            slow = st.formation_turn_rad * dt if (st.formation_turn_rad is not None and stations is None
+                                                  and float(np.hypot(*(target - pos[0]))) > circle_m) else None
             h, v, a, r, rep0, want0 = lead(float(heads0[0]), slow)
             if rep0[0] and slow is not None:
                 h, v, a, r, rep0, want0 = lead(float(heads0[0]))
