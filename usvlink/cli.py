@@ -2,14 +2,18 @@
 
 Each subcommand's module is imported only when it runs, so `usvlink fleet` on a
 Raspberry Pi does not pay for matplotlib. A :class:`ConfigError` anywhere
-becomes one line on stderr and exit status 2, never a traceback.
+becomes one line on stderr and exit status 2, never a traceback. A --config
+that names no file here but a bundled config (``fleet``, ``configs/fleet.yaml``)
+takes the bundled one, so the README's commands work outside the repository.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
+from usvlink import __version__
 from usvlink.config import ConfigError
 
 # subcommand -> "module:function"; the function takes the parsed args and returns an exit status
@@ -21,11 +25,13 @@ COMMANDS = {
     "demo": "usvlink.demo:main",
     "report": "usvlink.report:main",
     "obstacle": "usvlink.bus.inject:main",
+    "config": "usvlink.bundled:main",
 }
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="usvlink", description="Formation control for ArduPilot boats")
+    parser.add_argument("--version", action="version", version=f"usvlink {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("sim", help="run the paper's kinematic experiment offline (default: the obstacle run)")
@@ -112,6 +118,19 @@ def build_parser() -> argparse.ArgumentParser:
                        help="re-send for this long, for late-discovered peers (default 1)")
         x.add_argument("--zenoh-connect", action="append", help="fleet endpoint (default: from the config)")
         x.add_argument("--zenoh-listen", action="append", help="own endpoint (default tcp/127.0.0.1:0)")
+
+    p = sub.add_parser("config", help="the bundled configs: list, show, copy out; the config files' JSON Schema")
+    csub = p.add_subparsers(dest="config_command", required=True, metavar="ACTION")
+    csub.add_parser("list", help="the bundled configs, their kind (fleet or scenario) and what they are")
+    c = csub.add_parser("show", help="print a bundled config")
+    c.add_argument("name", metavar="NAME", help="e.g. fleet or fleet.yaml")
+    c = csub.add_parser("init", help="copy a bundled config into DIR as NAME.yaml, to edit")
+    c.add_argument("name", metavar="NAME")
+    c.add_argument("dir", metavar="DIR")
+    c.add_argument("--force", action="store_true", help="overwrite DIR/NAME.yaml if it exists")
+    c = csub.add_parser("schema", help="print the JSON Schema of config files (for editors and CI)")
+    c.add_argument("--kind", choices=("any", "fleet", "scenario"), default="any",
+                   help="fleet files, scenario files, or either (default)")
     return parser
 
 
@@ -119,6 +138,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     module_name, func_name = COMMANDS[args.command].split(":")
     try:
+        if getattr(args, "config", None) and args.command != "config":
+            from usvlink.bundled import resolve_config_arg
+
+            args.config = resolve_config_arg(args.config, args.command)
         func = getattr(importlib.import_module(module_name), func_name)
         return int(func(args) or 0)
     except ConfigError as e:
@@ -126,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # `usvlink config show fleet | head`: the reader left; say nothing more
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":
