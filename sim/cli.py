@@ -4,7 +4,9 @@ Start poses: a vessel's ``start`` (local frame relative to the fleet's
 ``origin``, or to --home when origin is null); a vessel without one starts in
 a column astern of the origin, vessel i at x = -i * max(formation.spacing_m,
 2 * boat.length_m), heading east. ``--boats N``: boat i is ``boat<i+1>``,
-sysid i + 1, on 127.0.0.1 port P + i, in the same column.
+sysid i + 1, on 127.0.0.1 port P + i (default 14551), in the same column.
+With --config, ``--base-port P`` moves the vessels' ports so that the first is
+P and the others keep their offsets (usvlink.ports.with_base_port).
 """
 from __future__ import annotations
 
@@ -16,12 +18,14 @@ import sys
 from usvlink.config import BoatConfig, ConfigError, EmulatorConfig, FleetConfig, fixed_output_address, load_fleet
 from usvlink.geo import LocalFrame
 from usvlink.mavlink.wire import LinkAddress, parse_link_url
+from usvlink.ports import ensure_free, with_base_port
 
 from sim.mavlink_io import read_key_file, serve_address
 from sim.runner import Emulator, ObstacleTruth, ServedBoat
 from sim.vehicle import BoatSetup
 
 DEFAULT_SPACING_M = 5.0
+DEFAULT_BASE_PORT = 14551
 
 
 def _home(text: str) -> LocalFrame:
@@ -77,6 +81,8 @@ def build(args) -> Emulator:
     home = _home(args.home)
     if args.config:
         cfg = load_fleet(args.config)
+        if args.base_port:
+            cfg = with_base_port(cfg, args.base_port)
         frame = LocalFrame.from_degrees(cfg.origin.lat_deg, cfg.origin.lon_deg) if cfg.origin else home
         boats, obstacles = boats_from_fleet(cfg, frame)
         if args.tcp:
@@ -90,7 +96,7 @@ def build(args) -> Emulator:
         if args.boats is None:
             raise ConfigError("--boats", "give --config FLEET.yaml or --boats N")
         frame = home
-        boats, obstacles = boats_from_args(args.boats, args.base_port, args.tcp), []
+        boats, obstacles = boats_from_args(args.boats, args.base_port or DEFAULT_BASE_PORT, args.tcp), []
         emu, hull = EmulatorConfig(), BoatConfig()
         key_file, key_field = None, ""
     if args.speedup is not None:
@@ -104,6 +110,9 @@ def build(args) -> Emulator:
             raise ConfigError("--output", str(e)) from None
     emu = dataclasses.replace(emu, outputs=emu.outputs + tuple(args.output or ()))
     key = read_key_file(key_file, key_field) if key_file else None
+    for b in boats:
+        if b.serve.kind in ("udp", "tcp"):
+            ensure_free(b.serve.kind, b.serve.host, b.serve.port)
     return Emulator(boats, frame, emu, hull, obstacles, key=key, out_dir=args.out,
                     control_port=args.control_port, duration_s=args.duration, quiet=args.quiet)
 

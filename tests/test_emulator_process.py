@@ -117,13 +117,14 @@ def test_bad_arguments_exit_2_with_one_line(args, field):
     assert len(r.stderr.strip().splitlines()) == 1
 
 
-def test_fleet_with_serial_link_or_busy_port_is_a_config_error(tmp_path):
+def test_fleet_with_serial_link_is_a_config_error_and_a_busy_port_is_named(tmp_path):
     busy = __import__("socket").socket(2, 2)
     busy.bind(("127.0.0.1", 0))
     port = busy.getsockname()[1]
     base = {"fleet": "t", "mission": {"goal": {"x_m": 1.0, "y_m": 0.0}},
             "limits": {"leader_speed_mps": 1.0, "follower_max_speed_mps": 1.5, "max_turn_rate_dps": 30.0}}
-    for link, field in (("/dev/ttyUSB0,57600", "vessels[0].link"), (f"udpout:127.0.0.1:{port}", "cannot serve")):
+    for link, field in (("/dev/ttyUSB0,57600", "config error: vessels[0].link"),
+                        (f"udpout:127.0.0.1:{port}", f"emulate: address in use: 127.0.0.1:{port}")):
         cfg = tmp_path / "f.yaml"
         cfg.write_text(yaml.safe_dump({**base, "vessels": [{"id": "a", "link": link, "sysid": 1}]}))
         r = subprocess.run([sys.executable, "-m", "usvlink.cli", "emulate", "--config", str(cfg)], cwd=REPO,
@@ -205,7 +206,7 @@ def test_the_emulator_never_imports_the_planner():
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=30)
     loaded = set(eval(r.stdout))
     assert loaded <= {"usvlink", "usvlink.config", "usvlink.geo", "usvlink.hull", "usvlink.mavlink",
-                      "usvlink.mavlink.wire"}, loaded
+                      "usvlink.mavlink.wire", "usvlink.ports"}, loaded
 
 
 def test_status_of_many_boats_is_answered_in_one_datagram():

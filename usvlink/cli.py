@@ -12,9 +12,12 @@ import argparse
 import importlib
 import os
 import sys
+import tempfile
+from pathlib import Path
 
 from usvlink import __version__
 from usvlink.config import ConfigError
+from usvlink.ports import AddressInUse
 
 # subcommand -> "module:function"; the function takes the parsed args and returns an exit status
 COMMANDS = {
@@ -27,6 +30,16 @@ COMMANDS = {
     "obstacle": "usvlink.bus.inject:main",
     "config": "usvlink.bundled:main",
 }
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 0 < port < 65536:
+        raise argparse.ArgumentTypeError(f"ports are 1..65535, got {port}")
+    return port
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -58,7 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("emulate", help="serve emulated ArduRover boats over MAVLink")
     p.add_argument("--config", help="fleet YAML: one boat per vessel, served where its link points")
     p.add_argument("--boats", type=int, help="without --config: number of boats")
-    p.add_argument("--base-port", type=int, default=14551, help="boat i on UDP/TCP port P + i (default 14551)")
+    p.add_argument("--base-port", type=_port, metavar="P",
+                   help="--boats: boat i on UDP/TCP port P + i (default 14551); --config: the first vessel's port "
+                        "becomes P, the others keep their offsets from it")
     p.add_argument("--home", default="-35.363261,149.165230",
                    help="LAT,LON of the local origin, where boat 1 starts (default: ArduPilot SITL home); "
                         "write --home=-35.36,149.16 when LAT is negative")
@@ -75,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("fleet", help="drive a fleet of boats in formation (the service)")
     p.add_argument("--config", required=True, help="fleet YAML")
     p.add_argument("--vessels", help="comma-separated vessel ids this process drives (default: all)")
+    p.add_argument("--base-port", type=_port, metavar="P",
+                   help="move the vessel links' ports: the first vessel's becomes P, the others keep their offsets "
+                        "(as `usvlink emulate --base-port P`)")
     p.add_argument("--out", help="run folder for the run log and tlogs (default runs/fleet-<time>)")
     p.add_argument("--speedup", type=float, default=1.0,
                    help="the boats run this many times faster than real time (paced by their time_boot_ms)")
@@ -134,6 +152,43 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _fleet_preflight(args, scratch: Path) -> None:
+    """`usvlink fleet`, before the service is built: --base-port, and links to bind that are taken.
+
+    The service reads its config from ``args.config``, so a config with moved ports is written to
+    ``scratch`` (the user's file validated first, so that errors name it) and read from there."""
+    from usvlink.config import load_fleet, read_yaml
+    from usvlink.mavlink.wire import parse_link_url
+    from usvlink.ports import ensure_free, moved_links
+    from usvlink.service import own_vessel_ids
+
+    cfg = load_fleet(args.config)
+    if args.base_port:
+        import yaml
+
+        data = read_yaml(args.config)
+        for v, link in zip(data["vessels"], moved_links([v.link for v in cfg.vessels], args.base_port)):
+            v["link"] = link
+        moved = scratch / Path(args.config).name
+        moved.write_text(f"# {args.config} with --base-port {args.base_port}\n" + yaml.safe_dump(data, sort_keys=False))
+        cfg = load_fleet(moved)
+        if not args.quiet:
+            print(f"usvlink fleet: --base-port {args.base_port}: " +
+                  ", ".join(f"{v.id} {v.link}" for v in cfg.vessels), file=sys.stderr)
+        args.config = str(moved)
+    own = set(own_vessel_ids(cfg, args.vessels))
+    for v in cfg.vessels:
+        a = parse_link_url(v.link)
+        if v.id in own and a.kind in ("udpin", "tcpin"):   # the links the service binds
+            ensure_free(a.kind[:3], a.host, a.port)
+    if cfg.zenoh.enabled:
+        for endpoint in args.zenoh_listen or cfg.zenoh.listen:
+            protocol, _, address = endpoint.partition("/")
+            host, _, port = address.rpartition(":")
+            if protocol in ("tcp", "udp") and port.isdigit() and int(port) and not host.startswith("["):
+                ensure_free(protocol, host, int(port))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     module_name, func_name = COMMANDS[args.command].split(":")
@@ -143,9 +198,15 @@ def main(argv: list[str] | None = None) -> int:
 
             args.config = resolve_config_arg(args.config, args.command)
         func = getattr(importlib.import_module(module_name), func_name)
-        return int(func(args) or 0)
+        with tempfile.TemporaryDirectory(prefix="usvlink-") as scratch:
+            if args.command == "fleet":
+                _fleet_preflight(args, Path(scratch))
+            return int(func(args) or 0)
     except ConfigError as e:
         print(f"usvlink {args.command}: config error: {e}", file=sys.stderr)
+        return 2
+    except AddressInUse as e:
+        print(f"usvlink {args.command}: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

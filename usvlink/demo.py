@@ -22,24 +22,20 @@ from pathlib import Path
 import yaml
 
 from usvlink.config import embedded_config_path, load_fleet
+from usvlink.ports import free_ports
 
 START_TIMEOUT_S = 60.0   # wall seconds for the whole demo beyond the mission's own time
 STOP_GRACE_S = 5.0
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def demo_config(src: Path, dst: Path) -> Path:
-    """A copy of ``src`` whose vessel links and Zenoh endpoint use free loopback ports."""
+    """A copy of ``src`` whose vessel links and Zenoh endpoint use free loopback ports (so that a
+    running SITL, another user's emulator or another demo keeps its own)."""
     data = yaml.safe_load(src.read_text())
-    for v in data["vessels"]:
-        v["link"] = f"udpout:127.0.0.1:{_free_port(socket.SOCK_DGRAM)}"
+    for v, port in zip(data["vessels"], free_ports(len(data["vessels"]))):
+        v["link"] = f"udpout:127.0.0.1:{port}"
     z = data.setdefault("zenoh", {})
-    z["listen"] = [f"tcp/127.0.0.1:{_free_port(socket.SOCK_STREAM)}"]
+    z["listen"] = [f"tcp/127.0.0.1:{free_ports(1, socket.SOCK_STREAM)[0]}"]
     z["connect"] = []
     z["multicast_scouting"] = False
     dst.write_text("# usvlink demo: configs/fleet.yaml with free loopback ports\n"
