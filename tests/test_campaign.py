@@ -28,6 +28,7 @@ def test_cli_writes_campaign_json_and_table(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "| paper |" in r.stdout and "| safe |" in r.stdout
     assert "campaign [" in r.stderr                    # the progress bar
+    assert "campaign: worst safe runs, seed" in r.stderr and "plotting clearances.png (5/5)" in r.stderr
     for p in ("paper", "safe"):
         data = json.loads((out / p / "campaign.json").read_text())
         assert data["runs"] == 4 and len(data["runs_detail"]) == 4

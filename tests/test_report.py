@@ -103,8 +103,12 @@ def test_usvlink_report_run_dir(tmp_path):
     assert r.returncode == 0, r.stderr
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert set(m) == KEYS and m["iterations"] == 19
-    for png in ("snapshots.png", "trajectories.png", "speeds.png", "slot_errors.png"):
+    for png in ("snapshots.png", "trajectories.png", "speeds.png", "slot_errors.png", "clearances.png"):
         assert (tmp_path / png).stat().st_size > 5_000
+    # stdout: a short summary, not the metrics JSON; stderr: progress while plotting
+    assert r.stdout.splitlines()[0].startswith("planner test, 2 boats over 19.0 s: the leader did not reach")
+    assert len(r.stdout.splitlines()) <= 4 and "{" not in r.stdout
+    assert "usvlink report: plotting snapshots.png (1/5)" in r.stderr
     r = subprocess.run([sys.executable, "-m", "usvlink.cli", "report", str(tmp_path / "nothing")],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "run.jsonl" in r.stderr and "Traceback" not in r.stderr

@@ -12,7 +12,7 @@ from usvlink.simulate import run_scenario
 
 from conftest import CONFIGS
 
-PNGS = ("snapshots.png", "trajectories.png", "speeds.png", "slot_errors.png")
+PNGS = ("snapshots.png", "trajectories.png", "speeds.png", "slot_errors.png", "clearances.png")
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +55,10 @@ def test_cli_default_runs_the_embedded_obstacle_experiment(tmp_path):
     assert r.returncode == 0, r.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert abs(m["leader_at_goal_iteration"] - 613) <= 5
-    assert json.loads(r.stdout)["iterations"] == m["iterations"]
+    # a short summary on stdout (metrics.json holds the rest), progress while plotting on stderr
+    assert f"the leader reached the goal at iteration {m['leader_at_goal_iteration']}" in r.stdout
+    assert f"contacts {m['contacts']}" in r.stdout and len(r.stdout.splitlines()) <= 4 and "{" not in r.stdout
+    assert "plotting clearances.png (5/5)" in r.stderr
     for png in PNGS:
         assert (out / png).stat().st_size > 10_000
     lines = (out / "run.jsonl").read_text().splitlines()

@@ -222,18 +222,27 @@ def run_campaign(seeds: list[int], planners: list[str], size: str = "full", jobs
     return out
 
 
-def write_worst_figures(rows: list[dict], size: str, out: Path, safety: dict | None = None) -> list[Path]:
-    from usvlink.report import write_figures, write_metrics
+def write_worst_figures(rows: list[dict], size: str, out: Path, safety: dict | None = None,
+                        progress: bool = False) -> list[Path]:
+    """The worst runs again, with their run logs, metrics and figures; ``progress`` says each on stderr."""
+    from usvlink.report import progress_printer, write_figures, write_metrics
     from usvlink.simulate import run_scenario
 
     paths = []
-    for r in worst(rows):
+    runs = worst(rows)
+    for n, r in enumerate(runs, start=1):
         d = out / f"seed-{r['seed']}"
+        show = progress_printer(f"campaign: worst {r['planner']} runs, seed {r['seed']} ({n}/{len(runs)})") \
+            if progress else None
+        if show is not None:
+            show("running again")
         cfg = generate(r["seed"], SIZES[size], safety=safety_config(safety), planner=r["planner"])
         res = run_scenario(cfg, log_path=d / "run.jsonl")
         write_metrics(res.metrics, d)
-        write_figures(res.trajectory, d, res.metrics)
+        write_figures(res.trajectory, d, res.metrics, progress=show)
         paths.append(d)
+    if progress and sys.stderr.isatty():
+        sys.stderr.write("\n")
     return paths
 
 
@@ -273,6 +282,6 @@ def main(args: argparse.Namespace) -> int:
     print(table(aggs, pair))
     if not getattr(args, "no_figures", False):
         for p, rows in results.items():
-            write_worst_figures(rows, size, out / p / "worst", safety)
+            write_worst_figures(rows, size, out / p / "worst", safety, progress=not args.quiet)
     print(f"wrote {out}/summary.json and <planner>/campaign.json ({wall:.0f} s)")
     return 0

@@ -110,8 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sim seconds per wall second (default 5: at 10 the service's ticks fall behind the boats)")
     p.add_argument("--quiet", action="store_true")
 
-    p = sub.add_parser("report", help="figures and metrics.json from a run folder")
+    p = sub.add_parser("report", help="figures and metrics.json from a run folder; a summary on stdout")
     p.add_argument("run_dir")
+    p.add_argument("--quiet", action="store_true", help="no progress while plotting")
 
     p = sub.add_parser("obstacle", help="publish obstacles on the fleet's Zenoh bus")
     osub = p.add_subparsers(dest="obstacle_command", required=True, metavar="ACTION")

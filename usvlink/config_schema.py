@@ -43,11 +43,12 @@ def check_keywords(check: Any) -> dict:
     return {}
 
 
-def _json_value(v: Any) -> Any:
+def config_data(v: Any) -> Any:
+    """A config dataclass (or a field's value) as plain YAML/JSON data: mappings, lists, scalars."""
     if isinstance(v, tuple):
-        return [_json_value(x) for x in v]
+        return [config_data(x) for x in v]
     if dataclasses.is_dataclass(v):
-        return {f.name: _json_value(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        return {f.name: config_data(getattr(v, f.name)) for f in dataclasses.fields(v)}
     return v
 
 
@@ -92,7 +93,7 @@ class _Builder:
             if doc:
                 s = {"description": doc, **s}
             if f.default is not dataclasses.MISSING:
-                s["default"] = _json_value(f.default)
+                s["default"] = config_data(f.default)
             elif f.default_factory is dataclasses.MISSING:
                 required.append(f.name)
             props[f.name] = s

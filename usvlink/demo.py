@@ -117,11 +117,9 @@ def main(args) -> int:
         if svc_rc != 0:
             print(f"usvlink demo: the service failed:\n{_tail(out / 'service.log')}", file=sys.stderr)
             return 1
-        metrics = _report(run_dir, out, emu_dir, emu_rc, time.monotonic() - t0)
+        metrics, lines = _report(run_dir, out, emu_dir, emu_rc, time.monotonic() - t0, quiet)
         if not quiet:
-            print(json.dumps({k: metrics.get(k) for k in (
-                "reached_goal", "emulator_contacts", "contacts", "min_clearance_obstacle_m", "min_clearance_boats_m",
-                "final_slot_error_m", "wall_s")}, indent=1))
+            print("\n".join(lines))
             print(f"usvlink demo: report in {out} (metrics.json, figures); run log {run_dir / 'run.jsonl'}, "
                   f"tlogs in {run_dir / 'tlogs'}", file=sys.stderr)
         rc = 0 if metrics.get("reached_goal") else 1
@@ -155,9 +153,11 @@ def _progress_line(status: Path, wall_s: float) -> str:
     return f"usvlink demo: {s.get('phase', '?')}, {steering} boats steered{dist}, t={s.get('vessel_s', 0):.0f} s"
 
 
-def _report(run_dir: Path, out: Path, emu_dir: Path, emu_rc, wall_s: float) -> dict:
+def _report(run_dir: Path, out: Path, emu_dir: Path, emu_rc, wall_s: float, quiet: bool = False
+            ) -> tuple[dict, list[str]]:
+    """metrics.json and the figures in ``out``; the metrics and a short summary for the terminal."""
     from usvlink.record import read_run_log
-    from usvlink.report import compute_metrics, write_figures, write_metrics
+    from usvlink.report import boat_names, compute_metrics, summary_lines, write_figures, write_metrics
 
     traj = read_run_log(run_dir / "run.jsonl")
     metrics = compute_metrics(traj)
@@ -175,8 +175,16 @@ def _report(run_dir: Path, out: Path, emu_dir: Path, emu_rc, wall_s: float) -> d
     except (IndexError, ValueError):
         pass
     write_metrics(metrics, out)
-    write_figures(traj, out, metrics)
-    return metrics
+    write_figures(traj, out, metrics, progress=None if quiet else lambda text: _show(f"usvlink demo: {text}"))
+    if not quiet:
+        _show("usvlink demo: figures drawn", end=True)
+    lines = summary_lines(metrics, traj)
+    lines.append(f"hull contacts the emulator saw: {metrics.get('emulator_contacts')}; wall time {wall_s:.0f} s")
+    errs = metrics.get("final_slot_error_m")
+    if errs:
+        lines.append("final distance to slot: " + ", ".join(
+            f"{name} {'-' if e is None else f'{e:.1f}'} m" for name, e in zip(boat_names(traj)[1:], errs)))
+    return metrics, lines
 
 
 def _emulator_summary(emu_dir: Path) -> dict | None:

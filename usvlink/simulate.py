@@ -21,6 +21,7 @@ from typing import Any, Callable
 import numpy as np
 
 from usvlink.config import ConfigError, ScenarioConfig, embedded_config_path, load_dataclass, read_yaml
+from usvlink.config_schema import config_data
 from usvlink.record import (LOG_NAME, RunLogWriter, Trajectory, make_header, make_step, obstacles_rows,
                             step_from_result, trajectory_from_records)
 
@@ -35,15 +36,6 @@ class RunResult:
     trajectory: Trajectory
     wall_time_s: float
     log_path: Path | None = None
-
-
-def _config_dict(cfg: Any) -> Any:
-    """A config dataclass as plain YAML-able data (for the run log's header)."""
-    if dataclasses.is_dataclass(cfg):
-        return {f.name: _config_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
-    if isinstance(cfg, tuple):
-        return [_config_dict(v) for v in cfg]
-    return cfg
 
 
 def run_scenario(cfg: ScenarioConfig, progress: Progress | None = None,
@@ -65,7 +57,7 @@ def run_scenario(cfg: ScenarioConfig, progress: Progress | None = None,
                          boat_width_m=cfg.boat.width_m, goal=goal,
                          obstacles=obstacles_rows(obstacles.centres, obstacles.radii, obstacles.velocities),
                          source="usvlink sim", name=cfg.name, influence_m=cfg.gains.influence_m,
-                         scenario=_config_dict(cfg))
+                         scenario=config_data(cfg))
     start = make_step(i=0, t_s=0.0, positions=state.positions, headings=state.headings, speeds=state.speeds,
                       slots=np.vstack([state.positions[:1], state.positions[1:]]), forces=None,
                       reference=["goal"] + ["slot"] * (n - 1), repelled=[False] * n,
@@ -161,16 +153,15 @@ class _ProgressLine:
         sys.stderr.write(f"\r{self.label}: iteration {i}/{total}, {text}\x1b[K")
         sys.stderr.flush()
 
+    def show(self, text: str) -> None:
+        if self.enabled:
+            sys.stderr.write(f"\r{self.label}: {text}\x1b[K")
+            sys.stderr.flush()
+
     def done(self, text: str) -> None:
         if self.enabled:
             sys.stderr.write(f"\r{self.label}: {text}\x1b[K\n")
             sys.stderr.flush()
-
-
-def _summary(m: dict) -> str:
-    return (f"planner {m['planner']}: {m['iterations']} iterations, leader at goal at "
-            f"{m['leader_at_goal_iteration']}, all in slot from {m['all_in_slot_iteration']}, "
-            f"contacts {m['contacts']}, stalled {m['stalled']}")
 
 
 def _run_one(cfg: ScenarioConfig, out: Path, label: str, quiet: bool, figures: bool) -> RunResult:
@@ -180,9 +171,16 @@ def _run_one(cfg: ScenarioConfig, out: Path, label: str, quiet: bool, figures: b
     result = run_scenario(cfg, progress=bar, log_path=out / LOG_NAME)
     write_metrics(result.metrics, out)
     if figures:
-        write_figures(result.trajectory, out, result.metrics)
-    bar.done(_summary(result.metrics))
+        write_figures(result.trajectory, out, result.metrics, progress=bar.show)
+    bar.done(f"{result.metrics['iterations']} iterations in {result.wall_time_s:.1f} s"
+             + (", figures drawn" if figures else ""))
     return result
+
+
+def _summary(result: RunResult) -> str:
+    from usvlink.report import summary_lines
+
+    return "\n".join(summary_lines(result.metrics, result.trajectory))
 
 
 def main(args: argparse.Namespace) -> int:
@@ -203,7 +201,7 @@ def main(args: argparse.Namespace) -> int:
     figures = not args.no_figures
     if not variants:
         result = _run_one(cfg, out, "sim", args.quiet, figures)
-        print(json.dumps(result.metrics, indent=2))
+        print(_summary(result))
         print(f"wrote {out}/metrics.json, {out}/{LOG_NAME}" + (", figures" if figures else ""), file=sys.stderr)
         return 0
     results = []
@@ -216,6 +214,6 @@ def main(args: argparse.Namespace) -> int:
     summary = {label: r.metrics for label, r in results}
     (out / "compare.json").write_text(json.dumps(summary, indent=2) + "\n")
     for label, r in results:
-        print(f"{label}: {_summary(r.metrics)}")
+        print(f"{label}:\n  " + _summary(r).replace("\n", "\n  "))
     print(f"wrote {out}/compare.json" + (f", {out}/compare_slot_errors.png" if figures else ""), file=sys.stderr)
     return 0
