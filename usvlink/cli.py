@@ -199,9 +199,10 @@ def main(argv: list[str] | None = None) -> int:
 
             args.config = resolve_config_arg(args.config, args.command)
         func = getattr(importlib.import_module(module_name), func_name)
-        with tempfile.TemporaryDirectory(prefix="usvlink-") as scratch:
-            if args.command == "fleet":
-                _fleet_preflight(args, Path(scratch))
+        if args.command != "fleet":
+            return int(func(args) or 0)
+        with tempfile.TemporaryDirectory(prefix="usvlink-fleet-") as scratch:
+            _fleet_preflight(args, Path(scratch))
             return int(func(args) or 0)
     except ConfigError as e:
         print(f"usvlink {args.command}: config error: {e}", file=sys.stderr)
