@@ -166,3 +166,11 @@ def test_resolve_config_arg_unit(tmp_path, monkeypatch, capsys):
     assert bundled.resolve_config_arg("configs/fleet.yaml", "fleet") == str(bundled.path_of("fleet"))
     assert "using the bundled config fleet" in capsys.readouterr().err
     assert bundled.resolve_config_arg("/no/such/fleet.yaml", "fleet") == "/no/such/fleet.yaml"
+
+
+def test_a_bare_name_beside_its_copied_out_file_takes_that_file(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    bundled.init("fleet", ".")                          # `usvlink config init fleet .`, then edited
+    assert bundled.resolve_config_arg("fleet", "emulate") == "fleet.yaml"
+    assert "using fleet.yaml" in capsys.readouterr().err
+    assert bundled.resolve_config_arg("configs/fleet", "emulate") == str(bundled.path_of("fleet"))

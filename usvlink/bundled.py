@@ -60,10 +60,15 @@ def resolve_config_arg(text: str, command: str) -> str:
     (``fleet``, ``fleet.yaml``, ``configs/fleet.yaml``), the bundled file (said on stderr).
 
     Only a bare name or a name under ``configs/`` falls back: any other missing path is the
-    user's and stays an error."""
+    user's and stays an error. A bare ``fleet`` beside a ``fleet.yaml`` (say, one that `usvlink
+    config init fleet .` copied out and the user edited) is that file, not the bundled one."""
     p = Path(text)
     if p.exists() or p.parent not in (Path("."), Path("configs")):
         return text
+    own = p.with_name(p.name + SUFFIX)
+    if not p.name.endswith(SUFFIX) and own.is_file():
+        print(f"usvlink {command}: no file {text} here; using {own}", file=sys.stderr)
+        return str(own)
     stem = bundled_name(p.name)
     if stem is None:
         return text
