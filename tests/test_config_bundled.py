@@ -124,7 +124,11 @@ def test_schema_carries_ranges_enums_defaults_and_descriptions(schema):
 
 def test_check_keywords_cover_the_loaders_checks():
     assert check_keywords(c.in_range(0.5, 50)) == {"minimum": 0.5, "maximum": 50}
-    assert check_keywords(c.positive) == {"exclusiveMinimum": 0}
+    assert check_keywords(c.above(0, 20)) == {"exclusiveMinimum": 0, "maximum": 20}
+    assert check_keywords(c.entries(1, 254)) == {"minItems": 1, "maxItems": 254}
+    # every number field's range reaches the schema: a speed of 1e300 is refused by both
+    speed = config_schema("fleet")["$defs"]["LimitsConfig"]["properties"]["leader_speed_mps"]
+    assert not jsonschema.Draft202012Validator(speed).is_valid(1e300)
     # the schema's vessel-id pattern accepts and rejects what the loader's check does
     validator = jsonschema.Draft202012Validator(check_keywords(c._vessel_id) | {"type": "string"})
     for vid in ("usv0", "a-b_C", "x" * 32, "", "x" * 33, "usv 0", "usv/0", "üsv"):

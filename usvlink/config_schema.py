@@ -1,8 +1,8 @@
 """JSON Schema (draft 2020-12) of the config files, generated from the dataclasses in usvlink/config.py.
 
 Types, enums, required keys and defaults come from the type hints and field
-defaults; ranges from the fields' checks (``positive``, ``in_range(lo, hi)``,
-...); descriptions from the fields' ``doc`` and the classes' docstrings. Every
+defaults; ranges from the fields' checks (``Range``: ``above(lo, hi)``, ``in_range(lo, hi)``;
+``entries(lo, hi)``); descriptions from the fields' ``doc`` and the classes' docstrings. Every
 object is closed (``additionalProperties: false``), as the loader rejects
 unknown keys. The schema is what an editor can check as you type; the loader
 checks more (cross-field rules such as "give exactly one of shape or slots"),
@@ -22,11 +22,8 @@ DIALECT = "https://json-schema.org/draft/2020-12/schema"
 KINDS = {"fleet": c.FleetConfig, "scenario": c.ScenarioConfig}
 VESSEL_ID_PATTERN = "^[A-Za-z0-9_-]{1,32}$"   # config._vessel_id's rule
 
-# a field check -> its JSON Schema keywords (number checks for numbers, non_empty for arrays)
+# a field check -> its JSON Schema keywords (Range for numbers, entries for arrays)
 _CHECKS = {
-    c.positive: {"exclusiveMinimum": 0},
-    c.non_negative: {"minimum": 0},
-    c.non_empty: {"minItems": 1},
     c._vessel_id: {"pattern": VESSEL_ID_PATTERN},
 }
 
@@ -35,11 +32,13 @@ def check_keywords(check: Any) -> dict:
     """JSON Schema keywords for a field check; {} for a check the schema cannot say."""
     if check is None:
         return {}
+    if isinstance(check, c.Range):
+        return {"exclusiveMinimum" if check.lo_open else "minimum": check.lo, "maximum": check.hi}
     if check in _CHECKS:
         return dict(_CHECKS[check])
-    if getattr(check, "__qualname__", "") == "in_range.<locals>.check":
+    if getattr(check, "__qualname__", "") == "entries.<locals>.check":
         lo, hi = (inspect.getclosurevars(check).nonlocals[k] for k in ("lo", "hi"))
-        return {"minimum": lo, "maximum": hi}
+        return {"minItems": lo, "maxItems": hi}
     return {}
 
 
