@@ -23,7 +23,8 @@ from usvlink.geo import LocalFrame, enu_rad_to_hdg_cdeg, enu_to_compass_rad, wra
 from usvlink.mavlink.wire import mavlink
 
 from sim.faults import NO_FAULTS, ActiveFaults
-from sim.motion import STOP, Demand, HullState, drift_velocity, ground_velocity, loiter_demand, step, steer_to_point
+from sim.motion import STOP, Demand, HullState
+from sim.physics import make_hull_model
 from sim.params import ParamTable
 from sim.streams import LoopStreams, interval_ms_from_us
 
@@ -125,8 +126,8 @@ class Boat:
         spread = min(emu.boot_spread_s, emu.boot_delay_s) * loop_rng.random()
         boot_us = self.streams.tick_at_or_before(int(round((emu.boot_delay_s - spread) * 1e6)))
         self.boot_s = max(0, boot_us) / 1e6  # on a tick, never later than boot_delay_s
-        self.drift_en = drift_velocity(emu.drift)
         self.hull = HullState(setup.x_m, setup.y_m, setup.heading_rad)
+        self.model = make_hull_model(self.hull, emu, self.params)  # the physics; this class is the autopilot
         self.t = 0.0
         self.outbox: list = []
         self.faults: ActiveFaults = NO_FAULTS
@@ -196,9 +197,10 @@ class Boat:
         while self.t < now - 1e-9:
             h = min(0.05, now - self.t)
             self._events(self.t)
-            self.demand = self._control() if not self.faults.dead else STOP
+            demand = self._control() if not self.faults.dead else None
+            self.demand = STOP if demand is None else demand
             x0, y0 = self.hull.x_m, self.hull.y_m
-            step(self.hull, self.demand, self.emu.motion, self.drift_en, h)
+            self.model.step(demand, h)
             self.distance_m += math.hypot(self.hull.x_m - x0, self.hull.y_m - y0)
             self.t += h
         self.t = max(self.t, now)
@@ -393,8 +395,7 @@ class Boat:
 
     def stopping_point(self) -> tuple[float, float]:
         x, y = self.nav_xy()
-        v = self.hull.speed_mps
-        d = v * abs(v) / (2 * self.emu.motion.decel_mps2)
+        d = self.model.stopping_distance_m()
         return x + d * math.cos(self.hull.heading_rad), y + d * math.sin(self.hull.heading_rad)
 
     def _start_loiter(self) -> None:
@@ -404,35 +405,26 @@ class Boat:
     def cruise_speed(self) -> float:
         return self.guided_speed if self.guided_speed is not None else self.params["WP_SPEED"]
 
-    def _control(self) -> Demand:
-        d = self._ground_demand()
-        if d.speed_mps == 0.0 or d.heading_rad is None:
-            return d
-        # Rover's speed controller holds speed over ground (EKF velocity): the hull makes up for the drift
-        h = self.hull.heading_rad
-        along = self.drift_en[0] * math.cos(h) + self.drift_en[1] * math.sin(h)
-        return Demand(d.speed_mps - along, heading_rad=d.heading_rad)
-
-    def _ground_demand(self) -> Demand:
+    def _control(self) -> Demand | None:
+        """What the mode asks of the hull now; None: motors off (disarmed, MANUAL without RC, HOLD)."""
         if not self.armed or not self.booted or self.mode in (MANUAL, HOLD) or self.mode not in EMULATED_MODES:
-            return STOP  # MANUAL with no RC input is throttle 0; HOLD stops the motors
+            return None
         x, y = self.nav_xy()
-        h = self.hull.heading_rad
-        m = self.emu.motion
         p = self.params
+        model = self.model
         if self.mode == LOITER or (self.mode == GUIDED and self.guided_kind == "loiter") or \
                 (self.mode in (RTL, SMART_RTL) and self.rtl_arrived):
             if self.loiter_xy is None:
                 self.loiter_xy = self.stopping_point()
-            return loiter_demand(x, y, h, *self.loiter_xy, p["LOIT_RADIUS"], p["WP_SPEED"], m)
+            return model.loiter(x, y, *self.loiter_xy, p["LOIT_RADIUS"], p["WP_SPEED"])
         if self.mode in (RTL, SMART_RTL):
             hx, hy = self.home_xy or (x, y)
             if math.hypot(hx - x, hy - y) <= max(p["WP_RADIUS"], 0.1):
                 self.rtl_arrived = True
                 self.loiter_xy = (hx, hy)
                 self.text(M.MAV_SEVERITY_INFO, "Reached destination")
-                return loiter_demand(x, y, h, hx, hy, p["LOIT_RADIUS"], p["WP_SPEED"], m)
-            return steer_to_point(x, y, h, hx, hy, p["WP_SPEED"], m)
+                return model.loiter(x, y, hx, hy, p["LOIT_RADIUS"], p["WP_SPEED"])
+            return model.steer_to_point(x, y, hx, hy, p["WP_SPEED"])
         # GUIDED
         if self.guided_kind == "wp" and self.wp_xy is not None:
             tx, ty = self.wp_xy
@@ -442,12 +434,10 @@ class Boat:
                     self.wp_reported = True
                     self.outbox.append(M.MAVLink_mission_item_reached_message(0))
             if self.wp_reached:
-                return loiter_demand(x, y, h, tx, ty, p["LOIT_RADIUS"], self.cruise_speed(), m)
-            return steer_to_point(x, y, h, tx, ty, self.cruise_speed(), m)
+                return model.loiter(x, y, tx, ty, p["LOIT_RADIUS"], self.cruise_speed())
+            return model.steer_to_point(x, y, tx, ty, self.cruise_speed())
         if self.guided_kind == "heading":
-            # slow down while the bow swings round, as Rover's lateral-acceleration limit does
-            err = wrap_pi(self.att_heading - h)
-            return Demand(self.att_speed * max(0.2, math.cos(err)), heading_rad=self.att_heading)
+            return model.heading_and_speed(self.att_heading, self.att_speed)
         if self.guided_kind == "turn_rate":
             return Demand(self.att_speed, yaw_rate_rps=self.att_turn_rate)
         return STOP
@@ -884,7 +874,7 @@ class Boat:
             return M.MAVLink_global_position_int_message(self.time_boot_ms(), 0, 0, 0, 0, 0, 0, 0, hdg)
         x, y = self.reported_xy()
         lat, lon = self.frame.to_global(x, y)
-        ve, vn = ground_velocity(self.hull, self.drift_en)
+        ve, vn = self.model.ground_velocity()
         return M.MAVLink_global_position_int_message(self.time_boot_ms(), int(round(lat)), int(round(lon)), 0, 0,
                                                      _i16(vn * 100), _i16(ve * 100), 0, hdg)
 
@@ -893,7 +883,7 @@ class Boat:
             return None
         x, y = self.reported_xy()
         ox, oy = self.ekf_origin_xy
-        ve, vn = ground_velocity(self.hull, self.drift_en)
+        ve, vn = self.model.ground_velocity()
         return M.MAVLink_local_position_ned_message(self.time_boot_ms(), y - oy, x - ox, 0.0, vn, ve, 0.0)
 
     def _b_attitude(self):
@@ -901,7 +891,7 @@ class Boat:
         return M.MAVLink_attitude_message(self.time_boot_ms(), 0.0, 0.0, yaw, 0.0, 0.0, -self.hull.yaw_rate_rps)
 
     def _b_gps_raw(self):
-        ve, vn = ground_velocity(self.hull, self.drift_en)
+        ve, vn = self.model.ground_velocity()
         if not self.gps_fix:
             return M.MAVLink_gps_raw_int_message(int(self.t * 1e6), M.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535,
                                                  0, 65535, 0)
@@ -926,10 +916,10 @@ class Boat:
         return M.MAVLink_system_time_message(int(time.time() * 1e6), self.time_boot_ms())
 
     def _b_vfr_hud(self):
-        ve, vn = ground_velocity(self.hull, self.drift_en)
+        ve, vn = self.model.ground_velocity()
         gs = math.hypot(ve, vn)
         hdg = enu_rad_to_hdg_cdeg(self.hull.heading_rad) // 100
-        thr = int(min(100, abs(self.demand.speed_mps) / self.emu.motion.max_speed_mps * 100)) if self.armed else 0
+        thr = self.model.throttle_pct(self.demand if self.armed else None)
         return M.MAVLink_vfr_hud_message(abs(self.hull.speed_mps), gs, hdg, thr, 0.0, 0.0)
 
     def _b_nav_controller(self):
