@@ -97,6 +97,12 @@ def build(args) -> Emulator:
         if not (args.speedup > 0 and math.isfinite(args.speedup)):
             raise ConfigError("--speedup", f"must be > 0, got {args.speedup}")
         emu = dataclasses.replace(emu, speedup=float(args.speedup))
+    picks = {k: getattr(args, k, None) for k in ("model", "weather", "startup_timing")}
+    emu = dataclasses.replace(emu, **{k: v for k, v in picks.items() if v is not None})
+    try:
+        emu._validate("emulator")
+    except ConfigError as e:
+        raise ConfigError("--weather" if e.path == "emulator.weather" else e.path, e.problem) from None
     for url in args.output or []:
         try:
             fixed_output_address(url)

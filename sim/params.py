@@ -1,5 +1,8 @@
 """The parameters an emulated boat honours, under ArduRover 4.6 names and the newer aliases.
 
+Defaults are ArduRover's, but for what SITL's stock parameter files set for the SITL-faithful
+hulls (MODEL_DEFAULTS: ``emulator.model`` rudder or skid).
+
 One value per parameter; every name (old and new) reads and writes it, the
 way a client written for either firmware expects. PARAM_VALUE carries floats
 (integer parameters are cast, as ArduPilot does), with the MAV_PARAM_TYPE of
@@ -27,7 +30,10 @@ class ParamSpec:
     aliases: tuple[str, ...] = ()
     lo: float = -math.inf
     hi: float = math.inf
+    models: tuple[str, ...] = ()  # the emulator.model values whose boats have it; empty: every boat
 
+
+SITL_HULLS = ("rudder", "skid")  # the hulls that run ArduRover's controllers (sim/rover_control.py)
 
 PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("WP_SPEED", 2.0, REAL32, lo=0.0, hi=100.0),
@@ -50,22 +56,63 @@ PARAMS: tuple[ParamSpec, ...] = (
     # AP_Scheduler's LOOP_RATE: the main loop, on whose ticks telemetry goes out (sim/streams.py);
     # Rover's default 50 Hz, the documented 50..400; read at boot, as ArduPilot needs a reboot for it
     ParamSpec("SCHED_LOOP_RATE", 50, INT16, lo=50, hi=400),
+    # the controllers of the SITL-faithful hulls (sim/rover_control.py), ArduRover's own defaults; the
+    # kinematic boat has none of them. SITL's stock files change some (MODEL_DEFAULTS below).
+    ParamSpec("CRUISE_SPEED", 2.0, REAL32, lo=0.0, hi=100.0, models=SITL_HULLS),
+    ParamSpec("CRUISE_THROTTLE", 50, INT8, lo=0, hi=100, models=SITL_HULLS),
+    ParamSpec("ATC_STR_ANG_P", 2.0, REAL32, lo=1.0, hi=10.0, models=SITL_HULLS),
+    ParamSpec("ATC_STR_RAT_FF", 0.2, REAL32, lo=0.0, hi=3.0, models=SITL_HULLS),
+    ParamSpec("ATC_STR_RAT_P", 0.2, REAL32, lo=0.0, hi=2.0, models=SITL_HULLS),
+    ParamSpec("ATC_STR_RAT_I", 0.2, REAL32, lo=0.0, hi=2.0, models=SITL_HULLS),
+    ParamSpec("ATC_STR_RAT_IMAX", 1.0, REAL32, lo=0.0, hi=1.0, models=SITL_HULLS),
+    ParamSpec("ATC_STR_RAT_MAX", 120.0, REAL32, lo=0.0, hi=1000.0, models=SITL_HULLS),
+    ParamSpec("ATC_STR_ACC_MAX", 120.0, REAL32, lo=0.0, hi=1000.0, models=SITL_HULLS),
+    ParamSpec("ATC_STR_DEC_MAX", 0.0, REAL32, lo=0.0, hi=1000.0, models=SITL_HULLS),
+    ParamSpec("ATC_TURN_MAX_G", 0.6, REAL32, lo=0.1, hi=10.0, models=SITL_HULLS),
+    ParamSpec("ATC_SPEED_P", 0.2, REAL32, lo=0.0, hi=2.0, models=SITL_HULLS),
+    ParamSpec("ATC_SPEED_I", 0.2, REAL32, lo=0.0, hi=2.0, models=SITL_HULLS),
+    ParamSpec("ATC_SPEED_IMAX", 1.0, REAL32, lo=0.0, hi=1.0, models=SITL_HULLS),
+    ParamSpec("ATC_ACCEL_MAX", 1.0, REAL32, lo=0.0, hi=10.0, models=SITL_HULLS),
+    ParamSpec("ATC_DECEL_MAX", 0.0, REAL32, lo=0.0, hi=10.0, models=SITL_HULLS),
+    ParamSpec("ATC_BRAKE", 1, INT8, lo=0, hi=1, models=SITL_HULLS),
+    ParamSpec("ATC_STOP_SPEED", 0.1, REAL32, lo=0.0, hi=0.5, models=SITL_HULLS),
+    ParamSpec("MOT_SLEWRATE", 100, INT16, lo=0, hi=1000, models=SITL_HULLS),
+    ParamSpec("MOT_SPD_SCA_BASE", 1.0, REAL32, lo=0.0, hi=10.0, models=SITL_HULLS),
+    ParamSpec("MOT_THR_MAX", 100, INT8, lo=5, hi=100, models=SITL_HULLS),
+    ParamSpec("LOIT_TYPE", 0, INT8, lo=0, hi=2, models=SITL_HULLS),
+    ParamSpec("TURN_RADIUS", 0.9, REAL32, lo=0.0, hi=100.0, models=SITL_HULLS),
+    ParamSpec("WP_PIVOT_ANGLE", 60.0, REAL32, lo=0.0, hi=360.0, models=SITL_HULLS),
+    ParamSpec("WP_PIVOT_RATE", 60.0, REAL32, lo=0.0, hi=360.0, models=SITL_HULLS),
+    ParamSpec("LOIT_SPEED_GAIN", 0.5, REAL32, lo=0.0, hi=5.0, models=SITL_HULLS),
 )
+
+# What SITL's stock parameter files set (Tools/autotest/default_params): rover.parm + motorboat.parm for
+# the rudder boat (sim_vehicle.py -f motorboat), and rover-skid.parm on top for the skid boat.
+_ROVER_PARM = {"ATC_SPEED_P": 0.1, "ATC_STR_RAT_FF": 0.75, "CRUISE_SPEED": 5.0, "CRUISE_THROTTLE": 30,
+               "WP_RADIUS": 3.0, "WP_SPEED": 5.0}
+MODEL_DEFAULTS: dict[str, dict[str, float]] = {
+    "kinematic": {},
+    "rudder": _ROVER_PARM,
+    "skid": {**_ROVER_PARM, "ATC_STR_RAT_FF": 0.2, "CRUISE_SPEED": 3.0, "CRUISE_THROTTLE": 75, "WP_SPEED": 3.0},
+}
 
 
 class ParamTable:
     """Values by canonical name; ``names`` lists every name (aliases too) in index order."""
 
-    def __init__(self, overrides: dict | None = None, path: str = "emulator.params"):
+    def __init__(self, overrides: dict | None = None, path: str = "emulator.params", model: str = "kinematic"):
         self._spec: dict[str, ParamSpec] = {}
         self._canonical: dict[str, str] = {}
         self.names: list[str] = []
-        for spec in PARAMS:
+        specs = [spec for spec in PARAMS if not spec.models or model in spec.models]
+        for spec in specs:
             for n in (spec.name, *spec.aliases):
                 self._canonical[n] = spec.name
                 self.names.append(n)
             self._spec[spec.name] = spec
-        self._values = {s.name: float(s.default) for s in PARAMS}
+        self._values = {s.name: float(s.default) for s in specs}
+        for name, value in MODEL_DEFAULTS[model].items():
+            self._values[name] = float(value)
         for name, value in (overrides or {}).items():
             if name not in self._canonical:
                 raise ConfigError(f"{path}.{name}", f"not a parameter the emulator honours (known: {', '.join(self.names)})")

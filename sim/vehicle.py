@@ -92,6 +92,32 @@ AUTOPILOT_CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CA
                           | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
 
 
+@dataclass(frozen=True)
+class StartupTimeline:
+    """When a boat gets through its start-up, in seconds: boot after power-up, the rest after boot."""
+
+    boot_s: float
+    gps_fix_s: float       # "GPS 1: detected u-blox"; GPS_RAW_INT has a fix
+    origin_s: float        # EKF origin and home: lat/lon reported, position modes allowed disarmed
+    arm_ready_s: float     # the pre-arm checks pass (before: "Arm: Gyros inconsistent")
+    ekf_gps_s: float       # "EKF3 IMU0 is using GPS"
+    guided_ready_s: float  # armed, a position mode is refused ("Flight mode change failed") until then
+
+
+# ArduRover V4.7.0-dev SITL as recorded (tests/data/sitl/*_startup.jsonl.gz, both models alike): first
+# heartbeat 0.80 s after start, the GPS at 9.70 s, lat/lon at 9.95 s, the arm accepted at 23.04-23.09 s,
+# the EKF using GPS at 42.1 s and GUIDED accepted (armed) at 43.27-43.35 s (its EKF failsafe cleared 43.07 s)
+SITL_STARTUP = StartupTimeline(boot_s=0.80, gps_fix_s=8.90, origin_s=9.15, arm_ready_s=22.24, ekf_gps_s=41.30,
+                               guided_ready_s=42.27)
+
+
+def startup_timeline(emu: EmulatorConfig) -> StartupTimeline:
+    if emu.startup_timing == "sitl":
+        return SITL_STARTUP
+    origin = emu.gps_fix_delay_s + emu.ekf_origin_delay_s
+    return StartupTimeline(emu.boot_delay_s, emu.gps_fix_delay_s, origin, origin, origin, origin)
+
+
 def mode_number(name_or_number) -> int | None:
     if isinstance(name_or_number, int):
         return name_or_number if name_or_number in MODE_NAMES else None
@@ -116,24 +142,28 @@ class Boat:
         self.sysid = setup.sysid
         self.frame = frame
         self.emu = emu
-        self.params = ParamTable(emu.params)
+        self.params = ParamTable(emu.params, model=emu.model)
         self.params.set("SYSID_THISMAV", setup.sysid)
         self.rng = random.Random(seed)
         # the boat's own main loop (sim/streams.py): its phase and boot from a stream of its own, so
         # the noise drawn from self.rng stays what it was
         loop_rng = random.Random(f"main-loop-{seed}")
         self.streams = LoopStreams(self.params["SCHED_LOOP_RATE"], loop_rng.randrange(1 << 30))
-        spread = min(emu.boot_spread_s, emu.boot_delay_s) * loop_rng.random()
-        boot_us = self.streams.tick_at_or_before(int(round((emu.boot_delay_s - spread) * 1e6)))
+        self.timeline = startup_timeline(emu)
+        boot_delay = self.timeline.boot_s
+        spread = min(emu.boot_spread_s, boot_delay) * loop_rng.random()
+        boot_us = self.streams.tick_at_or_before(int(round((boot_delay - spread) * 1e6)))
         self.boot_s = max(0, boot_us) / 1e6  # on a tick, never later than boot_delay_s
         self.hull = HullState(setup.x_m, setup.y_m, setup.heading_rad)
-        self.model = make_hull_model(self.hull, emu, self.params)  # the physics; this class is the autopilot
+        # the physics (sim/physics/); this class is the autopilot's MAVLink behaviour and modes
+        self.model = make_hull_model(self.hull, emu, self.params, armed=lambda: self.armed)
         self.t = 0.0
         self.outbox: list = []
         self.faults: ActiveFaults = NO_FAULTS
 
         self.booted = False
         self.gps_fix = False
+        self.ekf_using_gps = False
         self.ekf_origin_xy: tuple[float, float] | None = None
         self.home_xy: tuple[float, float] | None = None
         self.mode = MANUAL
@@ -220,23 +250,25 @@ class Boat:
         return int(round(self.t * 1e6))
 
     def _events(self, t: float) -> None:
-        e = self.emu
         if not self.booted and t >= self.boot_s:
             self.booted = True
             self.ekf_check_us = self._now_us()
             for m, iv in DEFAULT_INTERVAL_MS.items():  # the first of each goes out on the boot tick
                 if iv > 0:
                     self.streams.set_interval(m, iv, self._now_us(), send_first=True)
-        if not self.gps_fix and t >= self.boot_s + e.gps_fix_delay_s:
+        tl = self.timeline
+        if not self.gps_fix and t >= self.boot_s + tl.gps_fix_s:
             self.gps_fix = True
             self.text(M.MAV_SEVERITY_INFO, "GPS 1: detected u-blox")
-        if self.gps_fix and self.ekf_origin_xy is None and t >= self.boot_s + e.gps_fix_delay_s + e.ekf_origin_delay_s:
+        if self.gps_fix and self.ekf_origin_xy is None and t >= self.boot_s + tl.origin_s:
             self.ekf_origin_xy = self.nav_xy()
             self.home_xy = self.ekf_origin_xy
             self.text(M.MAV_SEVERITY_INFO, "EKF3 IMU0 origin set")
-            self.text(M.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
             if self.booted:
                 self.outbox.append(self._msg(M.MAVLINK_MSG_ID_HOME_POSITION))
+        if self.ekf_origin_xy is not None and not self.ekf_using_gps and t >= self.boot_s + tl.ekf_gps_s:
+            self.ekf_using_gps = True
+            self.text(M.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
         if not self.booted:
             return
         # GUIDED heading / turn-rate targets time out after GUID_TIMEOUT (mode_guided.cpp)
@@ -433,6 +465,9 @@ class Boat:
                 if not self.wp_reported:
                     self.wp_reported = True
                     self.outbox.append(M.MAVLink_mission_item_reached_message(0))
+            if self.wp_reached and model.rover_guided_wp:
+                self._start_loiter()  # ModeGuided: reached, it loiters where it can stop
+                return model.loiter(x, y, *self.loiter_xy, p["LOIT_RADIUS"], p["WP_SPEED"])
             if self.wp_reached:
                 return model.loiter(x, y, tx, ty, p["LOIT_RADIUS"], self.cruise_speed())
             return model.steer_to_point(x, y, tx, ty, self.cruise_speed())
@@ -471,7 +506,8 @@ class Boat:
             return False
         if mode == self.mode:
             return True
-        if mode in POSITION_MODES and self.armed and self.ekf_failsafe:
+        if mode in POSITION_MODES and self.armed and (self.ekf_failsafe or self.t < self.boot_s + self.timeline.guided_ready_s):
+            # (ekf_failsafe, or SITL's start-up: armed before the EKF used GPS, position modes are refused)
             # Mode::enter refuses a mode needing a position while failsafe.ekf; Rover::set_mode says so
             self.text(M.MAV_SEVERITY_WARNING, "Flight mode change failed")
             return False
@@ -502,6 +538,9 @@ class Boat:
                 return False
             if self.ekf_failsafe:  # AP_Arming_Rover::gps_checks (until the next EKF check clears it)
                 self.text(M.MAV_SEVERITY_CRITICAL, "Arm: EKF failsafe")
+                return False
+            if self.t < self.boot_s + self.timeline.arm_ready_s:  # what SITL says until its pre-arm checks pass
+                self.text(M.MAV_SEVERITY_CRITICAL, "Arm: Gyros inconsistent")
                 return False
         self.armed = True
         self.text(M.MAV_SEVERITY_INFO, "Throttle armed")
@@ -672,9 +711,12 @@ class Boat:
             self.counters["targets_ignored"] += 1
             return False
         self.counters["position_targets"] += 1
-        if self.guided_kind != "wp" or self.wp_xy != xy:
+        # Rover forgets it reached a target whenever one comes (the same again too); the kinematic boat
+        # only when it is a new one
+        if self.guided_kind != "wp" or self.wp_xy != xy or self.model.rover_guided_wp:
             self.wp_reached = False
             self.wp_reported = False
+        self.model.position_target(*self.nav_xy(), *xy)
         self.guided_kind = "wp"
         self.wp_xy = xy
         return True
@@ -888,7 +930,8 @@ class Boat:
 
     def _b_attitude(self):
         yaw = enu_to_compass_rad(self.hull.heading_rad)
-        return M.MAVLink_attitude_message(self.time_boot_ms(), 0.0, 0.0, yaw, 0.0, 0.0, -self.hull.yaw_rate_rps)
+        roll, pitch = self.model.roll_pitch()
+        return M.MAVLink_attitude_message(self.time_boot_ms(), roll, pitch, yaw, 0.0, 0.0, -self.hull.yaw_rate_rps)
 
     def _b_gps_raw(self):
         ve, vn = self.model.ground_velocity()

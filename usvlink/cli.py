@@ -58,6 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "write --home=-35.36,149.16 when LAT is negative")
     p.add_argument("--tcp", action="store_true", help="serve TCP instead of UDP")
     p.add_argument("--speedup", type=float, help="sim seconds per wall second (overrides the config)")
+    p.add_argument("--model", choices=("kinematic", "rudder", "skid"),
+                   help="boat physics (overrides emulator.model): rudder = SITL motorboat, skid = motorboat-skid")
+    p.add_argument("--weather", choices=("calm", "stock"), help="overrides emulator.weather (stock: SITL's motorboat.parm)")
+    p.add_argument("--startup-timing", choices=("fast", "sitl"), help="overrides emulator.startup_timing")
     p.add_argument("--out", help="folder for the contact log and exit summary")
     p.add_argument("--output", action="append", metavar="URL",
                    help="fixed output every boat also sends to, e.g. udpout:127.0.0.1:14550 (repeatable)")

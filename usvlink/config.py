@@ -551,8 +551,17 @@ class EmulatorConfig:
     boot_spread_s: float = checked(0.25, check=non_negative, doc="each boat boots up to this much before boot_delay_s (its own seeded share, on a tick of its main loop), as boats powered up together do not start in step")
     gps_fix_delay_s: float = checked(2.0, check=non_negative, doc="no GPS fix (lat = lon = 0) for this long after boot")
     ekf_origin_delay_s: float = checked(1.0, check=non_negative, doc="EKF origin (and home) set this long after the fix; a normal arm waits for it")
-    motion: MotionConfig = checked(default_factory=MotionConfig)
-    drift: DriftConfig = checked(default_factory=DriftConfig)
+    model: Literal["kinematic", "rudder", "skid"] = checked(
+        "kinematic", doc="boat physics (sim/physics/): kinematic turns on the spot and follows `motion` (the default); "
+                         "rudder is SITL's motorboat, skid SITL's motorboat-skid, under ArduRover's controllers")
+    weather: Literal["calm", "stock"] = checked(
+        "calm", doc="rudder and skid only: stock is SITL's motorboat.parm weather (3 m/s wind from 180 deg, which "
+                    "does not push SITL's motor boat, and waves, which roll and pitch it); calm: none")
+    startup_timing: Literal["fast", "sitl"] = checked(
+        "fast", doc="fast: the *_delay_s fields below; sitl: ArduRover SITL's measured start-up instead (lat/lon "
+                    "at 10 s, arm accepted at 23 s, GUIDED refused while armed until the EKF uses GPS at 42 s)")
+    motion: MotionConfig = checked(default_factory=MotionConfig, doc="kinematic model only")
+    drift: DriftConfig = checked(default_factory=DriftConfig, doc="kinematic model only")
     gps_noise_m: float = checked(0.0, check=non_negative, doc="std dev of the reported position noise")
     seed: int = checked(0, doc="random seed for noise and packet loss")
     params: Any = checked(None, doc="parameter overrides for every boat, e.g. {WP_SPEED: 1.5, FS_GCS_ENABLE: 1}")
@@ -564,6 +573,9 @@ class EmulatorConfig:
 
     def _validate(self, path: str) -> None:
         p = f"{path}." if path else ""
+        if self.weather != "calm" and self.model == "kinematic":
+            raise ConfigError(f"{p}weather", f"{self.weather!r} needs model rudder or skid (the kinematic boat drifts "
+                                            "by `drift` instead)")
         if self.params is not None:
             if not isinstance(self.params, dict):
                 raise ConfigError(f"{p}params", "expected a mapping of parameter name to number")

@@ -20,6 +20,7 @@ class KinematicHull:
     """Today's emulated boat. ``demand`` None is motors off (disarmed, HOLD, MANUAL): it slows to a stop."""
 
     kind = "kinematic"
+    rover_guided_wp = False  # a position target held to the point itself (see sim/vehicle.py _set_wp)
 
     def __init__(self, state: HullState, emu: EmulatorConfig, params):
         self.state = state
@@ -50,6 +51,9 @@ class KinematicHull:
 
     def roll_pitch(self) -> tuple[float, float]:
         return 0.0, 0.0
+
+    def position_target(self, x: float, y: float, tx: float, ty: float) -> None:
+        """A new GUIDED position target: nothing to set up."""
 
     def steer_to_point(self, x: float, y: float, tx: float, ty: float, cruise_mps: float) -> Demand:
         return steer_to_point(x, y, self.state.heading_rad, tx, ty, cruise_mps, self.motion)
