@@ -516,6 +516,7 @@ class Boat:
         if mode == GUIDED:
             self._start_loiter()  # ModeGuided::_enter: hold the stopping point
             self.wp_xy = None
+            self.model.guided_entered()
         elif mode == LOITER:
             self.loiter_xy = self.stopping_point()
         elif mode in (RTL, SMART_RTL):

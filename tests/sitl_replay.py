@@ -123,11 +123,14 @@ def traces(kind: str | None = None) -> list[Trace]:
     return out
 
 
-def emulator_config(trace: Trace, **overrides) -> EmulatorConfig:
-    known = {s.name for s in PARAMS}
+def emulator_config(trace: Trace, model: str | None = None) -> EmulatorConfig:
+    """The trace's model (or ``model``: kinematic for comparison, in calm weather), SITL's parameters."""
+    model = model or trace.model
+    known = {s.name for s in PARAMS if not s.models or model in s.models}
     params = {k: v for k, v in trace.meta["params"].items() if k in known}
-    return EmulatorConfig(model=trace.model, weather=trace.meta["weather"], boot_delay_s=0.0, boot_spread_s=0.0,
-                          gps_fix_delay_s=0.0, ekf_origin_delay_s=0.0, params=params, **overrides)
+    weather = trace.meta["weather"] if model != "kinematic" else "calm"
+    return EmulatorConfig(model=model, weather=weather, boot_delay_s=0.0, boot_spread_s=0.0,
+                          gps_fix_delay_s=0.0, ekf_origin_delay_s=0.0, params=params)
 
 
 def replay(trace: Trace, emu: EmulatorConfig | None = None) -> Run:

@@ -109,6 +109,7 @@ def test_fleet_config_boat_driven_into_an_obstacle_is_logged(tmp_path):
     ([], "--boats"),
     (["--boats", "1", "--home", "91,0"], "--home"),
     (["--boats", "1", "--speedup", "-1"], "--speedup"),
+    (["--boats", "1", "--weather", "stock"], "--weather"),  # stock weather needs a SITL-faithful model
 ])
 def test_bad_arguments_exit_2_with_one_line(args, field):
     r = subprocess.run([sys.executable, "-m", "usvlink.cli", "emulate", *args], cwd=REPO,
@@ -130,6 +131,49 @@ def test_fleet_with_serial_link_or_busy_port_is_a_config_error(tmp_path):
                            capture_output=True, text=True, timeout=30)
         assert r.returncode == 2 and field in r.stderr and "Traceback" not in r.stderr, r.stderr
     busy.close()
+
+
+def test_rudder_model_in_stock_weather_over_real_sockets(tmp_path):
+    """`usvlink emulate --model rudder --weather stock`: SITL's motorboat. A velocity target from rest
+    gets it to 2 m/s (overshooting a little, as SITL does), the waves roll and pitch it, and a heading
+    target at zero speed barely turns it (a rudder needs way on)."""
+    port = free_port()
+    proc = start("--boats", "1", "--base-port", str(port), "--speedup", "5", "--model", "rudder",
+                 "--weather", "stock", "--quiet", out=tmp_path)
+    try:
+        wait_for_boat(port)
+        c = GcsClient(port)
+        c.heartbeat()
+        c.wait("GLOBAL_POSITION_INT", lambda m: m.lat != 0, timeout=10)
+        for _ in range(20):
+            if c.arm_ack().result == M.MAV_RESULT_ACCEPTED:
+                break
+            time.sleep(0.1)
+        assert c.set_mode_ack(15).result == M.MAV_RESULT_ACCEPTED
+        assert c.set_interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10).result == M.MAV_RESULT_ACCEPTED
+        assert c.set_interval(M.MAVLINK_MSG_ID_ATTITUDE, 10).result == M.MAV_RESULT_ACCEPTED
+        t0 = t = c.wait("GLOBAL_POSITION_INT").time_boot_ms
+        speeds, tilt = [], 0.0
+        while t < t0 + 8000:  # east at 2 m/s, 10 Hz of vehicle time
+            c.velocity(0.0, 2.0)
+            m = c.wait("GLOBAL_POSITION_INT", timeout=2)
+            t = m.time_boot_ms
+            speeds.append(math.hypot(m.vx, m.vy) / 100)
+            tilt = max([tilt] + [max(abs(a.roll), abs(a.pitch)) for a in c.inbox if a.get_type() == "ATTITUDE"])
+        assert 2.05 < max(speeds) < 2.6 and abs(speeds[-1] - 2.0) < 0.1, speeds[::10]
+        assert tilt > math.radians(2), tilt
+        yaw0 = c.wait("ATTITUDE").yaw
+        t0 = t
+        while t < t0 + 12000:  # no targets for 6 s (it stops), then a heading 90 deg to port at zero speed
+            if t > t0 + 6000:
+                c.velocity(0.0, 0.0, mask=2559, yaw=yaw0 - math.pi / 2)
+            t = c.wait("GLOBAL_POSITION_INT", timeout=2).time_boot_ms
+        dyaw = c.wait("ATTITUDE").yaw - yaw0
+        assert abs(math.degrees(math.atan2(math.sin(dyaw), math.cos(dyaw)))) < 30, dyaw
+    finally:
+        stop(proc)
+    summary = json.loads((tmp_path / "emulator-summary.json").read_text())
+    assert summary["internal_errors"] == 0
 
 
 def test_done_when_pymavlink_drives_a_real_process_through_the_whole_story(tmp_path):
@@ -200,7 +244,8 @@ def test_done_when_pymavlink_drives_a_real_process_through_the_whole_story(tmp_p
 
 
 def test_the_emulator_never_imports_the_planner():
-    code = ("import sys, sim.cli, sim.runner, sim.vehicle, sim.mavlink_io, sim.faults, sim.motion, sim.params; "
+    code = ("import sys, sim.cli, sim.runner, sim.vehicle, sim.mavlink_io, sim.faults, sim.motion, sim.params, "
+            "sim.physics, sim.rover_control; "
             "print(sorted(m for m in sys.modules if m.startswith('usvlink')))")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=30)
     loaded = set(eval(r.stdout))

@@ -510,7 +510,7 @@ class MotionConfig:
     max_turn_rate_dps: float = checked(60.0, check=positive, doc="turn-rate limit")
     yaw_time_constant_s: float = checked(0.4, check=positive, doc="first-order lag of the yaw rate")
     heading_gain: float = checked(2.5, check=positive, doc="turn rate demanded per radian of heading error, 1/s "
-                                                          "(ArduRover's ATC_STR_ANG_P, 2.5 by default)")
+                                                          "(as ATC_STR_ANG_P; ArduRover's default is 2.0)")
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,9 @@ class KinematicHull:
     def roll_pitch(self) -> tuple[float, float]:
         return 0.0, 0.0
 
+    def guided_entered(self) -> None:
+        """Entering GUIDED: the kinematic boat keeps no navigation state."""
+
     def position_target(self, x: float, y: float, tx: float, ty: float) -> None:
         """A new GUIDED position target: nothing to set up."""
 

@@ -139,6 +139,12 @@ class MotorBoatHull:
         not a slow-down, bounds the turn)."""
         return Demand(speed_mps, heading_rad=heading_rad)
 
+    def guided_entered(self) -> None:
+        """ModeGuided::_enter -> AR_WPNav::init: the position controller and any pivot start afresh
+        (only then: a pivot otherwise stays on from one position target to the next)."""
+        self._nav.clear()
+        self._pivoting = False
+
     def position_target(self, x: float, y: float, tx: float, ty: float) -> None:
         """A GUIDED position target arrived (AR_WPNav::set_desired_location_expect_fast_update): a new
         destination restarts the shaped target from the boat; a skid boat checks whether to pivot."""
