@@ -506,8 +506,8 @@ class Boat:
             return False
         if mode == self.mode:
             return True
-        if mode in POSITION_MODES and self.armed and (self.ekf_failsafe or self.t < self.boot_s + self.timeline.guided_ready_s):
-            # (ekf_failsafe, or SITL's start-up: armed before the EKF used GPS, position modes are refused)
+        ekf_not_ready = self.t < self.boot_s + self.timeline.guided_ready_s  # SITL's start-up: EKF not on GPS yet
+        if mode in POSITION_MODES and self.armed and (self.ekf_failsafe or ekf_not_ready):
             # Mode::enter refuses a mode needing a position while failsafe.ekf; Rover::set_mode says so
             self.text(M.MAV_SEVERITY_WARNING, "Flight mode change failed")
             return False

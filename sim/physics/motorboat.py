@@ -44,10 +44,8 @@ VEL_P = 1.0                # AR_PosControl PSC_VEL_P: acceleration per m/s of ve
 
 @dataclass(frozen=True)
 class Weather:
-    """SITL's SIM_WIND_*, SIM_WAVE_* and SIM_TIDE_* (only what moves a motor boat: waves, tide)."""
+    """SITL's SIM_WAVE_* and SIM_TIDE_*: what of SITL's weather acts on a motor boat (its SIM_WIND_* does not)."""
 
-    wind_speed_mps: float = 0.0
-    wind_from_deg: float = 180.0
     waves: bool = False
     wave_amp_m: float = 0.5
     wave_length_m: float = 10.0
@@ -58,7 +56,7 @@ class Weather:
 
 
 CALM = Weather()
-STOCK = Weather(wind_speed_mps=3.0, waves=True)  # motorboat.parm
+STOCK = Weather(waves=True)  # motorboat.parm: SIM_WIND_SPD 3 (no force on a motor boat), SIM_WAVE_ENABLE 1
 WEATHER = {"calm": CALM, "stock": STOCK}
 
 
@@ -94,14 +92,12 @@ class MotorBoatHull:
         self._throttle_limited = False
         self._loiter_yaw: float | None = None
         self._loiter_last = -1.0
-        self._demand: Demand | None = None
         self._pivoting = False
         self._nav: dict = {}  # the position controller's shaped target (steer_to_point)
 
     # ------------------------------------------------------------ the model interface
 
     def step(self, demand: Demand | None, dt: float) -> None:
-        self._demand = demand
         while dt > 1e-9:
             if self.t >= self._tick_due - 1e-9:
                 self._autopilot_tick(demand)
