@@ -12,7 +12,7 @@ import math
 import pytest
 
 from sitl_replay import DATA, metrics, read_rows, replay, traces
-from usvlink.config import EmulatorConfig
+from usvlink.config import ConfigError, EmulatorConfig, load_dataclass
 from usvlink.geo import LocalFrame
 from usvlink.mavlink.wire import mavlink as M
 
@@ -151,3 +151,22 @@ def test_fast_startup_stays_the_default():
     boat.advance(4.0)
     assert boat.arm(force=False) and boat.set_mode(GUIDED)
     assert M.MAV_TYPE_SURFACE_BOAT == boat._b_heartbeat().type
+
+
+@pytest.mark.parametrize("emulator,path", [
+    ({"weather": "stock"}, "emulator.weather"),            # stock weather is SITL's, for the rudder and skid boats
+    ({"model": "sailboat"}, "emulator.model"),
+    ({"model": "rudder", "startup_timing": "slow"}, "emulator.startup_timing"),
+    ({"model": "rudder", "params": {"ATC_STR_ANG_P": 0.5}}, "emulator.params.ATC_STR_ANG_P"),  # out of range
+])
+def test_emulator_model_fields_are_checked(emulator, path):
+    with pytest.raises(ConfigError) as e:
+        emu = load_dataclass(EmulatorConfig, emulator, "emulator")
+        ParamTable(emu.params, model=emu.model)
+    assert e.value.path == path
+
+
+def test_kinematic_boat_has_none_of_the_controller_parameters():
+    assert "ATC_STR_RAT_FF" not in ParamTable() and "WP_PIVOT_ANGLE" not in ParamTable()
+    assert ParamTable(model="rudder")["ATC_STR_RAT_FF"] == 0.75 and ParamTable(model="skid")["ATC_STR_RAT_FF"] == 0.2
+    assert ParamTable(model="rudder")["WP_SPEED"] == 5.0 and ParamTable()["WP_SPEED"] == 2.0
