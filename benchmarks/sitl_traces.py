@@ -12,6 +12,8 @@ GUIDED accepted, every refusal and STATUSTEXT on the way), then records, under S
                   boat does after (boats loiter), 40 s of it
   heading_zero    heading-only targets (type_mask 2559) 90 deg to the right at speed 0 for 20 s, then none
   position        a position target 30 m off at 45 deg right of the bow, at 2 Hz for 60 s: drive there, hold
+  position_astern a position target 20 m off at 150 deg right of the bow, at 2 Hz for 45 s (a skid boat
+                  pivots first, if it can)
 
 Each trace starts at rest (under 0.1 m/s for 2 s, or after 30 s) in a fresh GUIDED (HOLD, then GUIDED).
 
@@ -306,7 +308,19 @@ def trace_position(b: Boat) -> None:
     b.every(0.5, 60.0, lambda: b.send_position(lat, lon))
 
 
-TRACES = {"step_turn_stop": trace_step_turn_stop, "heading_zero": trace_heading_zero, "position": trace_position}
+def trace_position_astern(b: Boat) -> None:
+    """A position target 20 m off, 150 deg to starboard (not dead astern, where the way to turn flips), of a
+    boat at rest (drifting a few cm/s): a skid boat must pivot."""
+    bearing = b.yaw() + math.radians(150)
+    lat0, lon0 = b.pos.lat, b.pos.lon
+    dn, de = 20.0 * math.cos(bearing), 20.0 * math.sin(bearing)
+    lat = int(round(lat0 + dn / 6378137.0 * 180 / math.pi * 1e7))
+    lon = int(round(lon0 + de / (6378137.0 * math.cos(math.radians(lat0 * 1e-7))) * 180 / math.pi * 1e7))
+    b.every(0.5, 45.0, lambda: b.send_position(lat, lon))
+
+
+TRACES = {"step_turn_stop": trace_step_turn_stop, "heading_zero": trace_heading_zero, "position": trace_position,
+          "position_astern": trace_position_astern}
 
 
 def write(path: Path, meta: dict, rows: list) -> None:

@@ -208,7 +208,23 @@ def metrics(trace: Trace, run: Run) -> dict:
         return _step_turn_stop(cmds, run)
     if kind == "heading_zero":
         return _heading_zero(cmds, run)
+    if kind == "position_astern":
+        return _position_astern(trace, cmds, run)
     return _position(trace, cmds, run)
+
+
+def _position_astern(trace: Trace, cmds, run: Run) -> dict:
+    """A target well astern: how soon the boat turned 90 deg, how far it turned and moved in the first
+    20 s (turned: at most 180), and whether it got there."""
+    m = _position(trace, cmds, run)
+    t_a = next(c["t"] for c in cmds if c["cmd"] == "position")
+    w = _window(run, t_a, t_a + 20.0)
+    i0 = (_window(run, -math.inf, t_a + 0.05) or [0])[-1]
+    t90 = _first(run, lambda i: abs(wrap_pi(run.yaw[i] - run.yaw[i0])) >= math.pi / 2, t_a)
+    m["turn_90_s"] = (t90 - t_a) if t90 is not None and t90 <= t_a + 20.0 else math.nan
+    m["turned_20s_deg"] = max(abs(math.degrees(wrap_pi(run.yaw[i] - run.yaw[i0]))) for i in w)
+    m["moved_20s_m"] = max(math.hypot(run.x[i] - run.x[i0], run.y[i] - run.y[i0]) for i in w)
+    return {k: m[k] for k in ("arrive_s", "turn_90_s", "turned_20s_deg", "moved_20s_m")}
 
 
 def _step_turn_stop(cmds, run: Run) -> dict:

@@ -22,7 +22,8 @@ from sim.physics import make_hull_model
 from sim.physics import rudder, skid
 from sim.vehicle import GUIDED, Boat, BoatSetup
 
-# metric: (absolute tolerance, relative tolerance); a difference within either passes
+# metric: (absolute tolerance, relative tolerance), or one such pair per model; a difference within either
+# passes. A figure SITL reports as never reached (NaN) must be never reached in the emulator too.
 TOLERANCES = {
     "step_turn_stop": {
         "rise_s": (0.2, 0.0), "peak_speed_mps": (0.0, 0.05), "cruise_speed_mps": (0.0, 0.02),
@@ -30,10 +31,19 @@ TOLERANCES = {
         "heading_err_deg": (0.5, 0.0), "timeout_after_last_s": (0.15, 0.0), "stop_s": (0.2, 0.0),
         "drift_m": (2.5, 0.0), "drift_speed_mps": (0.05, 0.0),
     },
-    "heading_zero": {"turned_deg": (5.0, 0.0), "moved_m": (1.0, 0.0), "timeout_after_last_s": (0.15, 0.0)},
+    # without way on a skid boat turns a little, how much depends on its drift
+    "heading_zero": {"turned_deg": {"rudder": (5.0, 0.0), "skid": (12.0, 0.0)}, "moved_m": (1.0, 0.0),
+                     "timeout_after_last_s": (0.15, 0.0)},
     "position": {"arrive_s": (1.5, 0.0), "peak_speed_mps": (0.0, 0.15), "hold_max_m": (2.5, 0.0)},
+    "position_astern": {"arrive_s": (1.0, 0.0), "turn_90_s": (0.5, 0.0),
+                        "turned_20s_deg": {"rudder": (30.0, 0.0), "skid": (5.0, 0.0)},
+                        "moved_20s_m": {"rudder": (5.0, 0.0), "skid": (1.0, 0.0)}},
 }
-SKID_TURNED_DEG = 12.0  # heading_zero: a skid boat turns a little without way on, how much depends on its drift
+
+
+def tolerance(kind: str, metric: str, model: str) -> tuple[float, float]:
+    t = TOLERANCES[kind][metric]
+    return t[model] if isinstance(t, dict) else t
 
 
 def _ids(ts):
@@ -63,17 +73,21 @@ def test_replay_matches_sitl_within_tolerances(trace):
     kind = trace.meta["trace"]
     sitl = metrics(trace, trace.sitl_run())
     emu = metrics(trace, replay(trace))
-    tol = dict(TOLERANCES[kind])
-    if kind == "heading_zero" and trace.model == "skid":
-        tol["turned_deg"] = (SKID_TURNED_DEG, 0.0)
     bad = []
-    for name, (abs_tol, rel_tol) in tol.items():
+    for name in TOLERANCES[kind]:
+        abs_tol, rel_tol = tolerance(kind, name, trace.model)
         s, e = sitl[name], emu[name]
-        assert math.isfinite(s), f"SITL's {name} is not a number: the trace lacks what the metric needs"
-        if not (math.isfinite(e) and abs(e - s) <= max(abs_tol, rel_tol * abs(s))):
+        if math.isnan(s):
+            if not math.isnan(e):
+                bad.append(f"{name}: SITL never got there, the emulator did ({e:.3f})")
+        elif not (math.isfinite(e) and abs(e - s) <= max(abs_tol, rel_tol * abs(s))):
             bad.append(f"{name}: sitl {s:.3f} emulator {e:.3f}")
     if kind == "heading_zero":  # neither gets to a heading 90 deg off without way on
         assert math.isnan(sitl["within_5deg_s"]) and math.isnan(emu["within_5deg_s"])
+    if kind == "position_astern" and trace.model == "skid":
+        # drifting astern at a few cm/s, the pivot turns it the wrong way (its yaw rate takes the sign of
+        # its speed): it ends stern-on to the target and never gets there, on SITL and here
+        assert math.isnan(sitl["arrive_s"]) and sitl["turned_20s_deg"] < 60
     assert not bad, "; ".join(bad)
 
 

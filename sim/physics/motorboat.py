@@ -39,7 +39,6 @@ HULL_DRAG_N_S2_M2 = 0.5    # hull_drag = speed^2 * 0.5
 WAVE_ANGLE_GAIN = 1.0      # SIM_Sailboat WAVE_ANGLE_GAIN: roll/pitch follow the wave slope at 1/s
 PIVOT_ACCURACY_DEG = 5.0   # AR_PIVOT_ANGLE_ACCURACY: a pivot ends within this of the bearing
 POS_P = 0.2                # AR_PosControl PSC_POS_P: target speed per metre behind the target
-VEL_P = 1.0                # AR_PosControl PSC_VEL_P: acceleration per m/s of velocity error
 
 
 @dataclass(frozen=True)
@@ -162,8 +161,9 @@ class MotorBoatHull:
         target point moves from the boat to the destination at ``cruise_mps`` within ATC_ACCEL_MAX, its
         acceleration slewed at that per second (WP_ACCEL, WP_JERK unset); the boat is asked for the
         target's velocity plus 0.2/s of its distance behind it; the speed is that velocity's forward part,
-        never under the least turning speed (sqrt(TURN_MAX_G g / 2 * TURN_RADIUS) for a rudder boat), the
-        turn rate its sideways error at 1/s over the speed. A skid boat pivots first if a target came
+        never under the least turning speed (sqrt(TURN_MAX_G g / 2 * TURN_RADIUS) for a rudder boat), and
+        the heading controller steers to that velocity's course (AR_PosControl turns by the lateral
+        acceleration; steering to the course matched the recorded arrivals better). A skid boat pivots first if a target came
         more than WP_PIVOT_ANGLE off its bow (until within 5 deg)."""
         nav = self._nav
         if "dest" not in nav or nav["dest"] != (tx, ty) or self.t - nav["last_t"] > 0.1:
@@ -207,10 +207,8 @@ class MotorBoatHull:
         turn_radius = 0.0 if self.drive.pivots else p["TURN_RADIUS"]
         turn_speed_min = math.sqrt(max(p["ATC_TURN_MAX_G"], 0.1) * 9.80665 * 0.5 * turn_radius)
         speed = fwd if r == 0.0 and vmag < 1e-3 else max(min(vmag, turn_speed_min), fwd)
-        ge, gn = self.ground_velocity()
-        lat = VEL_P * ((vx - ge) * -math.sin(h) + (vy - gn) * math.cos(h))
-        rate = lat / max(abs(speed), 1.0)
-        return Demand(speed, yaw_rate_rps=rate)
+        course = math.atan2(vy, vx) if vmag > 1e-3 else bearing
+        return Demand(speed, heading_rad=course)
 
     def loiter(self, x: float, y: float, cx: float, cy: float, radius_m: float, max_speed_mps: float) -> Demand:
         """ModeLoiter::update (a motor boat: no sail)."""
