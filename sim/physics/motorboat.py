@@ -39,6 +39,7 @@ HULL_DRAG_N_S2_M2 = 0.5    # hull_drag = speed^2 * 0.5
 WAVE_ANGLE_GAIN = 1.0      # SIM_Sailboat WAVE_ANGLE_GAIN: roll/pitch follow the wave slope at 1/s
 PIVOT_ACCURACY_DEG = 5.0   # AR_PIVOT_ANGLE_ACCURACY: a pivot ends within this of the bearing
 POS_P = 0.2                # AR_PosControl PSC_POS_P: target speed per metre behind the target
+SHAPE_P = 0.3              # the position target's approach, 1/s: fitted to tests/data/sitl/*_position*
 
 
 @dataclass(frozen=True)
@@ -157,14 +158,17 @@ class MotorBoatHull:
                 self._pivoting = True
 
     def steer_to_point(self, x: float, y: float, tx: float, ty: float, cruise_mps: float) -> Demand:
-        """AR_WPNav with its position controller (AR_PosControl), as GUIDED position targets use it: a
-        target point moves from the boat to the destination at ``cruise_mps`` within ATC_ACCEL_MAX, its
-        acceleration slewed at that per second (WP_ACCEL, WP_JERK unset); the boat is asked for the
-        target's velocity plus 0.2/s of its distance behind it; the speed is that velocity's forward part,
-        never under the least turning speed (sqrt(TURN_MAX_G g / 2 * TURN_RADIUS) for a rudder boat), and
-        the heading controller steers to that velocity's course (AR_PosControl turns by the lateral
-        acceleration; steering to the course matched the recorded arrivals better). A skid boat pivots first if a target came
-        more than WP_PIVOT_ANGLE off its bow (until within 5 deg)."""
+        """An approximation of AR_WPNav with its position controller (AR_PosControl), as GUIDED position
+        targets use it: a target point moves from the boat to the destination at up to ``cruise_mps``,
+        its speed a square-root controller of the distance left (SHAPE_P, within ATC_ACCEL_MAX), its
+        acceleration slewed at ATC_ACCEL_MAX per second (WP_ACCEL, WP_JERK unset); the boat is asked
+        for the target's velocity plus POS_P of its distance behind it; the speed is that velocity's
+        forward part, never under the least turning speed (sqrt(TURN_MAX_G g / 2 * TURN_RADIUS) for a
+        rudder boat), and the heading controller steers to that velocity's course (AR_PosControl turns
+        by the lateral acceleration; steering to the course matched the recorded arrivals better).
+        A skid boat pivots first if a target came more than WP_PIVOT_ANGLE off its bow (until within 5 deg)."""
+        if math.hypot(tx - x, ty - y) < 0.01:
+            return STOP  # on the point: no bearing to steer to (Rover has long called it reached)
         nav = self._nav
         if "dest" not in nav or nav["dest"] != (tx, ty) or self.t - nav["last_t"] > 0.1:
             self.position_target(x, y, tx, ty)
@@ -188,7 +192,7 @@ class MotorBoatHull:
         accel = p["ATC_ACCEL_MAX"] if p["ATC_ACCEL_MAX"] > 0 else 1.0
         jerk = accel
         r, sv, sa = nav["r"], nav["sv"], nav["sa"]
-        v_goal = min(cruise_mps, sqrt_controller(r, 0.3, accel))
+        v_goal = min(cruise_mps, sqrt_controller(r, SHAPE_P, accel))
         a_want = max(-accel, min(accel, (v_goal - sv) * jerk / accel))
         sa += max(-jerk * dt, min(jerk * dt, a_want - sa))
         sv = max(0.0, sv + sa * dt)
