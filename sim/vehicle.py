@@ -23,7 +23,8 @@ from usvlink.geo import LocalFrame, enu_rad_to_hdg_cdeg, enu_to_compass_rad, wra
 from usvlink.mavlink.wire import mavlink
 
 from sim.faults import NO_FAULTS, ActiveFaults
-from sim.motion import STOP, Demand, HullState, drift_velocity, ground_velocity, loiter_demand, step, steer_to_point
+from sim.motion import STOP, Demand, HullState
+from sim.physics import make_hull_model
 from sim.params import ParamTable
 from sim.streams import LoopStreams, interval_ms_from_us
 
@@ -91,6 +92,32 @@ AUTOPILOT_CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CA
                           | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
 
 
+@dataclass(frozen=True)
+class StartupTimeline:
+    """When a boat gets through its start-up, in seconds: boot after power-up, the rest after boot."""
+
+    boot_s: float
+    gps_fix_s: float       # "GPS 1: detected u-blox"; GPS_RAW_INT has a fix
+    origin_s: float        # EKF origin and home: lat/lon reported, position modes allowed disarmed
+    arm_ready_s: float     # the pre-arm checks pass (before: "Arm: Gyros inconsistent")
+    ekf_gps_s: float       # "EKF3 IMU0 is using GPS"
+    guided_ready_s: float  # armed, a position mode is refused ("Flight mode change failed") until then
+
+
+# ArduRover V4.7.0-dev SITL as recorded (tests/data/sitl/*_startup.jsonl.gz, both models alike): first
+# heartbeat 0.80 s after start, the GPS at 9.70 s, lat/lon at 9.95 s, the arm accepted at 23.04-23.09 s,
+# the EKF using GPS at 42.1 s and GUIDED accepted (armed) at 43.27-43.35 s (its EKF failsafe cleared 43.07 s)
+SITL_STARTUP = StartupTimeline(boot_s=0.80, gps_fix_s=8.90, origin_s=9.15, arm_ready_s=22.24, ekf_gps_s=41.30,
+                               guided_ready_s=42.27)
+
+
+def startup_timeline(emu: EmulatorConfig) -> StartupTimeline:
+    if emu.startup_timing == "sitl":
+        return SITL_STARTUP
+    origin = emu.gps_fix_delay_s + emu.ekf_origin_delay_s
+    return StartupTimeline(emu.boot_delay_s, emu.gps_fix_delay_s, origin, origin, origin, origin)
+
+
 def mode_number(name_or_number) -> int | None:
     if isinstance(name_or_number, int):
         return name_or_number if name_or_number in MODE_NAMES else None
@@ -115,24 +142,28 @@ class Boat:
         self.sysid = setup.sysid
         self.frame = frame
         self.emu = emu
-        self.params = ParamTable(emu.params)
+        self.params = ParamTable(emu.params, model=emu.model)
         self.params.set("SYSID_THISMAV", setup.sysid)
         self.rng = random.Random(seed)
         # the boat's own main loop (sim/streams.py): its phase and boot from a stream of its own, so
         # the noise drawn from self.rng stays what it was
         loop_rng = random.Random(f"main-loop-{seed}")
         self.streams = LoopStreams(self.params["SCHED_LOOP_RATE"], loop_rng.randrange(1 << 30))
-        spread = min(emu.boot_spread_s, emu.boot_delay_s) * loop_rng.random()
-        boot_us = self.streams.tick_at_or_before(int(round((emu.boot_delay_s - spread) * 1e6)))
+        self.timeline = startup_timeline(emu)
+        boot_delay = self.timeline.boot_s
+        spread = min(emu.boot_spread_s, boot_delay) * loop_rng.random()
+        boot_us = self.streams.tick_at_or_before(int(round((boot_delay - spread) * 1e6)))
         self.boot_s = max(0, boot_us) / 1e6  # on a tick, never later than boot_delay_s
-        self.drift_en = drift_velocity(emu.drift)
         self.hull = HullState(setup.x_m, setup.y_m, setup.heading_rad)
+        # the physics (sim/physics/); this class is the autopilot's MAVLink behaviour and modes
+        self.model = make_hull_model(self.hull, emu, self.params, armed=lambda: self.armed)
         self.t = 0.0
         self.outbox: list = []
         self.faults: ActiveFaults = NO_FAULTS
 
         self.booted = False
         self.gps_fix = False
+        self.ekf_using_gps = False
         self.ekf_origin_xy: tuple[float, float] | None = None
         self.home_xy: tuple[float, float] | None = None
         self.mode = MANUAL
@@ -196,9 +227,10 @@ class Boat:
         while self.t < now - 1e-9:
             h = min(0.05, now - self.t)
             self._events(self.t)
-            self.demand = self._control() if not self.faults.dead else STOP
+            demand = self._control() if not self.faults.dead else None
+            self.demand = STOP if demand is None else demand
             x0, y0 = self.hull.x_m, self.hull.y_m
-            step(self.hull, self.demand, self.emu.motion, self.drift_en, h)
+            self.model.step(demand, h)
             self.distance_m += math.hypot(self.hull.x_m - x0, self.hull.y_m - y0)
             self.t += h
         self.t = max(self.t, now)
@@ -218,23 +250,25 @@ class Boat:
         return int(round(self.t * 1e6))
 
     def _events(self, t: float) -> None:
-        e = self.emu
         if not self.booted and t >= self.boot_s:
             self.booted = True
             self.ekf_check_us = self._now_us()
             for m, iv in DEFAULT_INTERVAL_MS.items():  # the first of each goes out on the boot tick
                 if iv > 0:
                     self.streams.set_interval(m, iv, self._now_us(), send_first=True)
-        if not self.gps_fix and t >= self.boot_s + e.gps_fix_delay_s:
+        tl = self.timeline
+        if not self.gps_fix and t >= self.boot_s + tl.gps_fix_s:
             self.gps_fix = True
             self.text(M.MAV_SEVERITY_INFO, "GPS 1: detected u-blox")
-        if self.gps_fix and self.ekf_origin_xy is None and t >= self.boot_s + e.gps_fix_delay_s + e.ekf_origin_delay_s:
+        if self.gps_fix and self.ekf_origin_xy is None and t >= self.boot_s + tl.origin_s:
             self.ekf_origin_xy = self.nav_xy()
             self.home_xy = self.ekf_origin_xy
             self.text(M.MAV_SEVERITY_INFO, "EKF3 IMU0 origin set")
-            self.text(M.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
             if self.booted:
                 self.outbox.append(self._msg(M.MAVLINK_MSG_ID_HOME_POSITION))
+        if self.ekf_origin_xy is not None and not self.ekf_using_gps and t >= self.boot_s + tl.ekf_gps_s:
+            self.ekf_using_gps = True
+            self.text(M.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
         if not self.booted:
             return
         # GUIDED heading / turn-rate targets time out after GUID_TIMEOUT (mode_guided.cpp)
@@ -393,8 +427,7 @@ class Boat:
 
     def stopping_point(self) -> tuple[float, float]:
         x, y = self.nav_xy()
-        v = self.hull.speed_mps
-        d = v * abs(v) / (2 * self.emu.motion.decel_mps2)
+        d = self.model.stopping_distance_m()
         return x + d * math.cos(self.hull.heading_rad), y + d * math.sin(self.hull.heading_rad)
 
     def _start_loiter(self) -> None:
@@ -404,35 +437,26 @@ class Boat:
     def cruise_speed(self) -> float:
         return self.guided_speed if self.guided_speed is not None else self.params["WP_SPEED"]
 
-    def _control(self) -> Demand:
-        d = self._ground_demand()
-        if d.speed_mps == 0.0 or d.heading_rad is None:
-            return d
-        # Rover's speed controller holds speed over ground (EKF velocity): the hull makes up for the drift
-        h = self.hull.heading_rad
-        along = self.drift_en[0] * math.cos(h) + self.drift_en[1] * math.sin(h)
-        return Demand(d.speed_mps - along, heading_rad=d.heading_rad)
-
-    def _ground_demand(self) -> Demand:
+    def _control(self) -> Demand | None:
+        """What the mode asks of the hull now; None: motors off (disarmed, MANUAL without RC, HOLD)."""
         if not self.armed or not self.booted or self.mode in (MANUAL, HOLD) or self.mode not in EMULATED_MODES:
-            return STOP  # MANUAL with no RC input is throttle 0; HOLD stops the motors
+            return None
         x, y = self.nav_xy()
-        h = self.hull.heading_rad
-        m = self.emu.motion
         p = self.params
+        model = self.model
         if self.mode == LOITER or (self.mode == GUIDED and self.guided_kind == "loiter") or \
                 (self.mode in (RTL, SMART_RTL) and self.rtl_arrived):
             if self.loiter_xy is None:
                 self.loiter_xy = self.stopping_point()
-            return loiter_demand(x, y, h, *self.loiter_xy, p["LOIT_RADIUS"], p["WP_SPEED"], m)
+            return model.loiter(x, y, *self.loiter_xy, p["LOIT_RADIUS"], p["WP_SPEED"])
         if self.mode in (RTL, SMART_RTL):
             hx, hy = self.home_xy or (x, y)
             if math.hypot(hx - x, hy - y) <= max(p["WP_RADIUS"], 0.1):
                 self.rtl_arrived = True
                 self.loiter_xy = (hx, hy)
                 self.text(M.MAV_SEVERITY_INFO, "Reached destination")
-                return loiter_demand(x, y, h, hx, hy, p["LOIT_RADIUS"], p["WP_SPEED"], m)
-            return steer_to_point(x, y, h, hx, hy, p["WP_SPEED"], m)
+                return model.loiter(x, y, hx, hy, p["LOIT_RADIUS"], p["WP_SPEED"])
+            return model.steer_to_point(x, y, hx, hy, p["WP_SPEED"])
         # GUIDED
         if self.guided_kind == "wp" and self.wp_xy is not None:
             tx, ty = self.wp_xy
@@ -441,13 +465,14 @@ class Boat:
                 if not self.wp_reported:
                     self.wp_reported = True
                     self.outbox.append(M.MAVLink_mission_item_reached_message(0))
+            if self.wp_reached and model.rover_guided_wp:
+                self._start_loiter()  # ModeGuided: reached, it loiters where it can stop
+                return model.loiter(x, y, *self.loiter_xy, p["LOIT_RADIUS"], p["WP_SPEED"])
             if self.wp_reached:
-                return loiter_demand(x, y, h, tx, ty, p["LOIT_RADIUS"], self.cruise_speed(), m)
-            return steer_to_point(x, y, h, tx, ty, self.cruise_speed(), m)
+                return model.loiter(x, y, tx, ty, p["LOIT_RADIUS"], self.cruise_speed())
+            return model.steer_to_point(x, y, tx, ty, self.cruise_speed())
         if self.guided_kind == "heading":
-            # slow down while the bow swings round, as Rover's lateral-acceleration limit does
-            err = wrap_pi(self.att_heading - h)
-            return Demand(self.att_speed * max(0.2, math.cos(err)), heading_rad=self.att_heading)
+            return model.heading_and_speed(self.att_heading, self.att_speed)
         if self.guided_kind == "turn_rate":
             return Demand(self.att_speed, yaw_rate_rps=self.att_turn_rate)
         return STOP
@@ -481,7 +506,8 @@ class Boat:
             return False
         if mode == self.mode:
             return True
-        if mode in POSITION_MODES and self.armed and self.ekf_failsafe:
+        ekf_not_ready = self.t < self.boot_s + self.timeline.guided_ready_s  # SITL's start-up: EKF not on GPS yet
+        if mode in POSITION_MODES and self.armed and (self.ekf_failsafe or ekf_not_ready):
             # Mode::enter refuses a mode needing a position while failsafe.ekf; Rover::set_mode says so
             self.text(M.MAV_SEVERITY_WARNING, "Flight mode change failed")
             return False
@@ -490,6 +516,7 @@ class Boat:
         if mode == GUIDED:
             self._start_loiter()  # ModeGuided::_enter: hold the stopping point
             self.wp_xy = None
+            self.model.guided_entered()
         elif mode == LOITER:
             self.loiter_xy = self.stopping_point()
         elif mode in (RTL, SMART_RTL):
@@ -512,6 +539,9 @@ class Boat:
                 return False
             if self.ekf_failsafe:  # AP_Arming_Rover::gps_checks (until the next EKF check clears it)
                 self.text(M.MAV_SEVERITY_CRITICAL, "Arm: EKF failsafe")
+                return False
+            if self.t < self.boot_s + self.timeline.arm_ready_s:  # what SITL says until its pre-arm checks pass
+                self.text(M.MAV_SEVERITY_CRITICAL, "Arm: Gyros inconsistent")
                 return False
         self.armed = True
         self.text(M.MAV_SEVERITY_INFO, "Throttle armed")
@@ -682,9 +712,12 @@ class Boat:
             self.counters["targets_ignored"] += 1
             return False
         self.counters["position_targets"] += 1
-        if self.guided_kind != "wp" or self.wp_xy != xy:
+        # Rover forgets it reached a target whenever one comes (the same again too); the kinematic boat
+        # only when it is a new one
+        if self.guided_kind != "wp" or self.wp_xy != xy or self.model.rover_guided_wp:
             self.wp_reached = False
             self.wp_reported = False
+        self.model.position_target(*self.nav_xy(), *xy)
         self.guided_kind = "wp"
         self.wp_xy = xy
         return True
@@ -884,7 +917,7 @@ class Boat:
             return M.MAVLink_global_position_int_message(self.time_boot_ms(), 0, 0, 0, 0, 0, 0, 0, hdg)
         x, y = self.reported_xy()
         lat, lon = self.frame.to_global(x, y)
-        ve, vn = ground_velocity(self.hull, self.drift_en)
+        ve, vn = self.model.ground_velocity()
         return M.MAVLink_global_position_int_message(self.time_boot_ms(), int(round(lat)), int(round(lon)), 0, 0,
                                                      _i16(vn * 100), _i16(ve * 100), 0, hdg)
 
@@ -893,15 +926,16 @@ class Boat:
             return None
         x, y = self.reported_xy()
         ox, oy = self.ekf_origin_xy
-        ve, vn = ground_velocity(self.hull, self.drift_en)
+        ve, vn = self.model.ground_velocity()
         return M.MAVLink_local_position_ned_message(self.time_boot_ms(), y - oy, x - ox, 0.0, vn, ve, 0.0)
 
     def _b_attitude(self):
         yaw = enu_to_compass_rad(self.hull.heading_rad)
-        return M.MAVLink_attitude_message(self.time_boot_ms(), 0.0, 0.0, yaw, 0.0, 0.0, -self.hull.yaw_rate_rps)
+        roll, pitch = self.model.roll_pitch()
+        return M.MAVLink_attitude_message(self.time_boot_ms(), roll, pitch, yaw, 0.0, 0.0, -self.hull.yaw_rate_rps)
 
     def _b_gps_raw(self):
-        ve, vn = ground_velocity(self.hull, self.drift_en)
+        ve, vn = self.model.ground_velocity()
         if not self.gps_fix:
             return M.MAVLink_gps_raw_int_message(int(self.t * 1e6), M.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535,
                                                  0, 65535, 0)
@@ -926,10 +960,10 @@ class Boat:
         return M.MAVLink_system_time_message(int(time.time() * 1e6), self.time_boot_ms())
 
     def _b_vfr_hud(self):
-        ve, vn = ground_velocity(self.hull, self.drift_en)
+        ve, vn = self.model.ground_velocity()
         gs = math.hypot(ve, vn)
         hdg = enu_rad_to_hdg_cdeg(self.hull.heading_rad) // 100
-        thr = int(min(100, abs(self.demand.speed_mps) / self.emu.motion.max_speed_mps * 100)) if self.armed else 0
+        thr = self.model.throttle_pct(self.demand if self.armed else None)
         return M.MAVLink_vfr_hud_message(abs(self.hull.speed_mps), gs, hdg, thr, 0.0, 0.0)
 
     def _b_nav_controller(self):
