@@ -243,7 +243,12 @@ def run_once(side: str, name: str, data: dict, leader_pose, out: Path, args) -> 
         cfg = write_config(out, data, boats.links(n), poses)
     else:
         boats = EmulatedBoats(args.speedup, out)
-        cfg = write_config(out, data, boats.links(n), poses)
+        # the emulator's model of the SITL boat the scenario would run on, in SITL's weather
+        emu = dict(data, emulator={"model": "skid" if args.model == "motorboat-skid" else "rudder",
+                                   "weather": "stock"})
+        if args.emulator_model == "kinematic":
+            emu["emulator"] = {"model": "kinematic"}
+        cfg = write_config(out, emu, boats.links(n), poses)
     route_m = _route_length(data, leader_pose)
     max_vs = 3.0 * route_m / data["limits"]["leader_speed_mps"] + 240.0
     t0 = time.monotonic()
@@ -275,7 +280,7 @@ def run_once(side: str, name: str, data: dict, leader_pose, out: Path, args) -> 
     res = analyse(out / "run", data, leader_pose)
     res.update(side=side, scenario=name, exit_status=rc, wall_s=round(time.monotonic() - t0, 1),
                steering=data["boat"].get("steering"), safety=data.get("safety"),
-               model=args.model if side == "sitl" else "emulator", speedup=args.speedup)
+               model=args.model if side == "sitl" else f"emulator ({args.emulator_model})", speedup=args.speedup)
     (out / "result.json").write_text(json.dumps(res, indent=1))
     return res
 
@@ -413,6 +418,9 @@ def main() -> int:
     ap.add_argument("--safety", metavar="FIELD=V,...", default="",
                     help="override safety fields of every scenario, e.g. slot_time_constant_s=1.5")
     ap.add_argument("--defaults", help="an extra SITL parameter file (e.g. boat tuning for motorboat-skid)")
+    ap.add_argument("--emulator-model", choices=("sitl", "kinematic"), default="sitl",
+                    help="the emulator side's boats: the emulator's model of --model in stock weather, or its "
+                         "kinematic boat (turns on the spot)")
     ap.add_argument("--speedup", type=float, default=4.0)
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--first-instance", type=int, default=6, help="first SITL instance (TCP 5760 + 10 I)")
