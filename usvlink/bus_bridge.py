@@ -1,0 +1,78 @@
+"""Between the fleet bus (usvlink.bus) and the tick: peers as fleet members and bus obstacles in the
+local frame on the way in; our vessels and, with the leader, the formation on the way out.
+
+Imports nothing of Zenoh until it publishes (the bus is optional).
+"""
+from __future__ import annotations
+
+import math
+import time
+
+from usvlink.geo import compass_to_enu_rad, enu_to_compass_rad
+from usvlink.mavlink.link import carried_forward
+from usvlink.tick import ROW, UNKNOWN, FleetMember, rounded_pose
+
+
+def peer_member(m: FleetMember, snap, frame, now: float, speedup: float, timeout_s: float) -> None:
+    """A vessel another process drives, as its last bus record shows it: steered ("row", carried forward
+    to now, as our own vessels are: the peer ticks at its own phase), or an obstacle where it is."""
+    p = snap.peers.get(m.id) if snap is not None else None
+    if p is None or frame is None:
+        m.status = UNKNOWN
+        return
+    s = p.state
+    x, y = frame.to_local(s.lat_deg * 1e7, s.lon_deg * 1e7)
+    age = p.age_s(now) * speedup
+    recent = age <= timeout_s
+    steered = p.alive and recent and s.commanded and s.fresh
+    if steered:
+        x, y = carried_forward(x, y, s.ve_mps, s.vn_mps, age, timeout_s)
+    m.xy, m.heading, m.speed = rounded_pose(x, y, compass_to_enu_rad(math.radians(s.heading_deg)), s.speed_mps)
+    m.status = ROW if steered else "peer-" + ("gone" if not p.alive else "stale" if not recent else "not-steered")
+
+
+def add_bus_obstacles(snap, frame, now: float, known: set, centres: list, radii: list, velocities: list):
+    """Append the bus's live obstacles (local frame, moved on to now) to the lists; (news, keys): an event
+    text for each obstacle new since ``known`` or gone from it, and the keys live now."""
+    news = []
+    keys = {ao.key for ao in snap.obstacles}
+    for ao in snap.obstacles:
+        if ao.key not in known:
+            o = ao.obstacle
+            news.append(f"obstacle {o.source}/{o.id} from the bus: r {o.radius_m:g} m, ttl {o.ttl_s:g} s")
+    for k in known - keys:
+        news.append(f"obstacle {k[0]}/{k[1]} gone (expired or withdrawn)")
+    for ao in snap.obstacles:
+        x, y, rad, vx, vy = ao.to_local(frame, now)
+        centres.append((x, y))
+        radii.append(rad)
+        velocities.append((vx, vy))
+    return news, keys
+
+
+def publish(bus, frame, vessels, mission, leader: FleetMember, members: list, now: float) -> None:
+    """Our vessels (hands-off ones too, commanded: false: they stay in everyone's picture) and, with the
+    leader, the formation. ``vessels``: the shell's (member, rules, link) of each vessel we drive."""
+    from usvlink.bus import Formation, VesselState
+
+    for v in vessels:
+        m = v.member
+        if m.xy is None:
+            continue
+        t = v.link.telemetry
+        lat, lon = frame.to_global(*m.xy)
+        bus.publish_state(VesselState(
+            id=m.id, lat_deg=lat * 1e-7, lon_deg=lon * 1e-7,
+            heading_deg=math.degrees(enu_to_compass_rad(m.heading)) % 360.0,
+            speed_mps=min(m.speed, 100.0), vn_mps=max(-100.0, min(100.0, t.vy_mps)) if t else 0.0,
+            ve_mps=max(-100.0, min(100.0, t.vx_mps)) if t else 0.0, mode=v.link.mode_name[:32],
+            commanded=v.rules.steered and m.was_row,
+            fresh=v.link.is_fresh(now), stamp_unix=time.time()))
+    if leader.own and mission.formation_heading is not None:
+        g = frame.to_global(*mission.goal)
+        bus.publish_formation(Formation(
+            leader_id=leader.id, heading_deg=math.degrees(enu_to_compass_rad(mission.formation_heading)) % 360.0,
+            goal_index=mission.goal_index, goal_lat_deg=g[0] * 1e-7, goal_lon_deg=g[1] * 1e-7,
+            origin_lat_deg=frame.origin_lat_e7 * 1e-7, origin_lon_deg=frame.origin_lon_e7 * 1e-7,
+            leader_at_goal=mission.at_final_goal, phase=mission.phase[:32],
+            slots={m.id: m.index - 1 for m in members[1:]}, stamp_unix=time.time()))

@@ -1,0 +1,128 @@
+"""The mission: a pure state machine over goals, who leads, arrival, station keeping and the end.
+
+Phases: starting -> underway -> at-goal (station keeping at the final goal); leader-lost
+(the leader is not steered this tick: followers hold position where they are) and back;
+stalled (the planner gave up: the run ends, every vessel to HOLD, exit status 1); the
+shell's shutdown sets stopping. Waypoints are visited goal by goal.
+
+Who leads: the first configured vessel (``leader_own``: driven by this process, which
+then decides the goal and the planned formation heading; otherwise the leader's process
+does, through the bus's formation record: :meth:`Mission.follow`). Leader failover plugs
+in here.
+
+No clock: times are mission seconds (vessel seconds since the service started), given.
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import numpy as np
+
+from usvlink.planner.formation import world_slots
+
+STATION_SETTLED_MPS = 0.5  # at the goal a vessel this slow inside the arrival radius has settled at its station
+SETTLE_MIN_S = 3.0         # with position station keeping, settled no sooner than this after the arrival
+SETTLE_MODE_S = 2.0        # with LOITER or HOLD station keeping: settled this long after the arrival
+SETTLE_MAX_S = 60.0        # settled or not, --exit-at-goal stops this long after the arrival
+STALL_STOP_REASON = "planner stalled"
+
+
+class Mission:
+    """The mission's state; each method returns the events it caused (texts, usually none)."""
+
+    __slots__ = ("goals", "arrival_radius_m", "station_keeping", "slot_offsets", "leader_own", "goal_index",
+                 "phase", "at_final_goal", "at_goal_t_s", "formation_heading", "stop_reason", "exit_status")
+
+    def __init__(self, goals: list, *, arrival_radius_m: float, station_keeping: str, slot_offsets: np.ndarray,
+                 leader_own: bool = True):
+        self.goals = goals  # local frame, one or more (np.ndarray [x, y])
+        self.arrival_radius_m = arrival_radius_m
+        self.station_keeping = station_keeping  # position | loiter | hold
+        self.slot_offsets = slot_offsets
+        self.leader_own = leader_own
+        self.goal_index = 0
+        self.phase = "starting"
+        self.at_final_goal = False
+        self.at_goal_t_s: Optional[float] = None
+        self.formation_heading: Optional[float] = None  # ENU rad, the planned one
+        self.stop_reason: Optional[str] = None  # the mission ended the run (None: it goes on)
+        self.exit_status = 0
+
+    @property
+    def goal(self) -> np.ndarray:
+        return self.goals[self.goal_index]
+
+    def follow(self, goal_index: int, heading_rad: float, leader_at_goal: bool, t_s: float, members) -> list:
+        """The leader's process decided the goal and the planned formation heading (its bus record)."""
+        self.goal_index = min(goal_index, len(self.goals) - 1)
+        self.formation_heading = heading_rad
+        if leader_at_goal and goal_index >= len(self.goals) - 1 and not self.at_final_goal:
+            return [self.arrive(t_s, members)]
+        return []
+
+    def leader_lost(self) -> list:
+        """The leader is not steered this tick (stale, hands-off, its process gone)."""
+        if self.phase != "leader-lost":
+            self.phase = "leader-lost"
+            return ["leader lost: followers keep station where they are"]
+        return []
+
+    def formation_runs(self) -> list:
+        """The leader is steered: the formation is (again) under way. The caller clears the hold-here
+        stations on "leader back"."""
+        if self.phase in ("starting", "leader-lost"):
+            back = self.phase == "leader-lost"
+            self.phase = "underway"
+            if back:
+                return ["leader back: formation resumes"]
+        return []
+
+    def planned(self, stalled: bool, stall_reason: Optional[str]) -> list:
+        """The planner's verdict on this tick: a stall ends the run (said once)."""
+        if stalled and self.phase != "stalled":
+            self.phase = "stalled"
+            self.stop_reason = STALL_STOP_REASON
+            self.exit_status = 1
+            return [f"planner reports the leader stalled: {stall_reason}; the run ends, HOLD to every vessel"]
+        return []
+
+    def leader_moved(self, leader_xy, leader_at_goal: bool, t_s: float, members) -> list:
+        """After a formation step of our own leader: the next waypoint, or the arrival at the last."""
+        d = math.hypot(leader_xy[0] - float(self.goal[0]), leader_xy[1] - float(self.goal[1]))
+        if d <= self.arrival_radius_m or leader_at_goal:
+            if self.goal_index < len(self.goals) - 1:
+                self.goal_index += 1
+                return [f"waypoint {self.goal_index} of {len(self.goals)} reached; next goal"]
+            return [self.arrive(t_s, members)]
+        return []
+
+    def arrive(self, t_s: float, members) -> str:
+        """The leader at the final goal: every vessel's station (the leader's the goal, the others their
+        slots turned with the planned formation heading)."""
+        self.at_final_goal = True
+        self.at_goal_t_s = t_s
+        self.phase = "at-goal"
+        goal = self.goals[-1]
+        slots = world_slots(goal, self.formation_heading or 0.0, self.slot_offsets)
+        for m in members:
+            m.station_xy = tuple(goal) if m.index == 0 else tuple(slots[m.index - 1])
+        return f"leader at the goal: station keeping ({self.station_keeping})"
+
+    def settled(self, members, t_s: float) -> bool:
+        """Has the formation settled at its stations (``--exit-at-goal`` stops then)? With position
+        station keeping every active vessel of ours within the arrival radius of its station and slow."""
+        if not self.at_final_goal:
+            return False
+        waited = t_s - (self.at_goal_t_s or 0.0)
+        if waited > SETTLE_MAX_S:
+            return True
+        if self.station_keeping != "position":
+            return waited > SETTLE_MODE_S
+        for m in members:
+            if not m.own or m.phase != "active" or m.station_xy is None or m.xy is None:
+                continue
+            if math.dist(m.xy, m.station_xy) > self.arrival_radius_m \
+                    or abs(m.speed) > STATION_SETTLED_MPS:  # passing through its station is not there yet
+                return False
+        return waited > SETTLE_MIN_S

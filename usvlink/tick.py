@@ -1,0 +1,227 @@
+"""One control tick as a function: the fleet's rows, the planner's step, each vessel's command.
+
+Inputs alone: the fleet members as the shell observed them at the tick (position,
+heading and speed carried to now, whether each is steered, the vessel's clock), the
+obstacles from outside the fleet (the config's and the bus's), the mission and the
+planner's memory from the tick before. Out: a :class:`TickResult` with the commands
+(``("velocity", vx, vy)``, ``("heading", rad)`` led for the autopilot (usvlink/steering.py),
+``("position", x, y)`` at a station, ``("mode", "LOITER" | "HOLD")``), the planner's result
+and the mission's events. Nothing is sent here, nor read: a recorded run (its run.jsonl)
+replays through :func:`control_tick` to the same commands (tests/test_tick_replay.py).
+
+The planner is given numbers as the run log records them (micrometre, microradian), so
+the log holds exactly what it planned from.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import numpy as np
+
+from usvlink import planner as planner_pkg
+from usvlink.planner.model import FleetState, Obstacles, PlannerParams
+from usvlink.steering import led_heading
+
+LOG_DIGITS = 6            # the run log's precision (usvlink.record), which the planner's inputs are rounded to
+STATION_RESEND_S = 1.0    # vessel seconds between station-keeping position targets
+# a position target is driven to in a straight line (no avoidance): only this close to the station;
+# farther away the planner keeps steering the vessel there (LOIT_RADIUS 2 m plus a metre)
+STATION_NEAR_M = 3.0
+MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: it is told a heading instead
+ROW = "row"
+UNKNOWN = "unknown"       # neither steered nor an obstacle (no position, or a peer we have not heard of)
+
+
+@dataclass(frozen=True)
+class TickSetup:
+    """What every tick needs from the config."""
+
+    planner: str
+    params: PlannerParams
+    hull_radius_m: float             # a lost vessel is an obstacle this big
+    atc_str_ang_p: Optional[float]   # the boats' ATC_STR_ANG_P, for led headings (None: not led)
+    station_keeping: str             # position | loiter | hold
+
+
+@dataclass(eq=False, slots=True)  # one per configured vessel, leader first; compared by identity
+class FleetMember:
+    """One vessel as the tick sees it. The shell sets the inputs before each tick; the tick keeps the
+    station state."""
+
+    index: int
+    id: str
+    own: bool                      # driven by this process (else a peer's, known from the bus)
+    xy: Optional[tuple] = None     # local m, as of the tick (a lost vessel: where it last was)
+    heading: float = 0.0           # ENU rad, measured
+    speed: float = 0.0
+    status: str = UNKNOWN          # "row": steered this tick; else why it is an obstacle at xy
+    phase: str = "waiting"         # own: its VesselRules phase ("active": not yet in a station mode)
+    vessel_t_s: float = 0.0        # own: the vessel's clock at the tick
+    station_xy: Optional[tuple] = None
+    next_station_vt: float = -math.inf
+    was_row: bool = False
+
+
+class PlannerMemory:
+    """The planner's memory between ticks, valid for the same rows in the same order."""
+
+    __slots__ = ("memory", "row_ids")
+
+    def __init__(self):
+        self.memory = None
+        self.row_ids: Optional[tuple] = None
+
+
+@dataclass(slots=True)
+class TickResult:
+    rows: list          # the members in the planner step (leader first)
+    lost: list          # the members that are obstacles at their last position
+    obstacles: Obstacles
+    result: object      # the planner's StepResult, or None (no step this tick)
+    commands: dict      # member id -> command tuple
+    events: list        # the mission's, texts
+    planner_ms: Optional[float] = None
+
+
+def _r(x: float) -> float:
+    return round(float(x), LOG_DIGITS)
+
+
+def rounded_pose(x: float, y: float, heading: Optional[float], speed: float):
+    """A pose as the planner and the run log take it."""
+    return (_r(x), _r(y)), (None if heading is None else _r(heading)), _r(speed)
+
+
+def fleet_obstacles(setup: TickSetup, external: tuple, lost: list) -> Obstacles:
+    """The config's and the bus's obstacles (``external``: centres, radii, velocities as lists), then
+    every lost member as a hull-sized obstacle where it last was."""
+    c, r, vel = external
+    if lost:
+        c, r, vel = list(c), list(r), list(vel)
+        for m in lost:
+            c.append(m.xy)
+            r.append(setup.hull_radius_m)
+            vel.append((0.0, 0.0))
+    if not c:
+        return Obstacles.empty()
+    return Obstacles(np.round(np.array(c, float), LOG_DIGITS), np.round(np.array(r, float), LOG_DIGITS),
+                     np.round(np.array(vel, float), LOG_DIGITS))
+
+
+def planner_inputs(rows: list, formation_heading: Optional[float], memory: PlannerMemory) -> tuple:
+    positions = np.array([m.xy for m in rows], float)
+    # measured headings, not the planner's own from the last tick: a boat lags behind the course it
+    # is given, and a planner turning from where it thinks the boat points weaves it from side to
+    # side (and would check its next motion for contacts from the wrong heading)
+    headings = np.array([m.heading for m in rows], float)
+    speeds = np.array([m.speed for m in rows], float)
+    theta = formation_heading if formation_heading is not None else float(headings[0])
+    mem = memory.memory if tuple(m.id for m in rows) == memory.row_ids else None
+    slot_ids = np.array([m.index - 1 for m in rows[1:]], dtype=np.int64)
+    return FleetState(positions, headings, speeds, theta, mem), slot_ids
+
+
+def plan(setup: TickSetup, mission, memory: PlannerMemory, rows: list, obstacles: Obstacles,
+         timer: Optional[Callable[[], float]] = None):
+    """One planner step on the rows; (result, planner ms or None)."""
+    state, slot_ids = planner_inputs(rows, mission.formation_heading, memory)
+    mission.formation_heading = state.formation_heading
+    t0 = timer() if timer is not None else 0.0
+    result = planner_pkg.step(setup.planner, setup.params, state, mission.goal, obstacles, slot_ids)
+    ms = (timer() - t0) * 1000 if timer is not None else None
+    if mission.leader_own:
+        mission.formation_heading = float(result.state.formation_heading)
+    memory.memory = result.state.memory
+    memory.row_ids = tuple(m.id for m in rows)
+    return result, ms
+
+
+def steer(setup: TickSetup, m: FleetMember, result, k: int) -> tuple:
+    """Row k's planned motion: a velocity target, or, where the planner holds the boat still (turning on
+    the spot or stopped), a heading-only target, led so that the autopilot's heading controller turns
+    the boat as far as planned; a zero velocity would turn it north."""
+    vx, vy = (float(a) for a in result.velocities[k])
+    if math.hypot(vx, vy) >= MIN_VELOCITY_MPS:
+        return ("velocity", vx, vy)
+    return ("heading", led_heading(m.heading, float(result.state.headings[k]), float(result.wanted_headings[k]),
+                                   setup.atc_str_ang_p, setup.params.dt_s))
+
+
+def station_keep(setup: TickSetup, rows: list, commands: dict, hold_here: bool = False) -> None:
+    """Position targets at the stations (re-sent every STATION_RESEND_S of the vessel's clock), or the
+    station mode once."""
+    mode = "position" if hold_here else setup.station_keeping
+    for m in rows:
+        if not m.own or m.station_xy is None:
+            continue
+        if mode == "position":
+            if m.vessel_t_s >= m.next_station_vt:
+                m.next_station_vt = m.vessel_t_s + STATION_RESEND_S
+                commands[m.id] = ("position", float(m.station_xy[0]), float(m.station_xy[1]))
+        elif m.phase == "active":
+            commands[m.id] = ("mode", "LOITER" if mode == "loiter" else "HOLD")
+
+
+def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list, external: tuple, t_s: float,
+                 formation: Optional[tuple] = None, timer: Optional[Callable[[], float]] = None) -> TickResult:
+    """One control tick. ``formation``: (goal index, formation heading ENU rad, leader at goal) from the
+    leader's process when another process drives the leader; ``timer`` (perf_counter) times the
+    planner step when given."""
+    rows = [m for m in members if m.status == ROW]
+    lost = [m for m in members if m.status != ROW and m.status != UNKNOWN]
+    obstacles = fleet_obstacles(setup, external, lost)
+    commands: dict = {}
+    events: list = []
+    result = None
+    planner_ms = None
+    leader = members[0]
+    if formation is not None:
+        events += mission.follow(*formation, t_s, members)
+    if mission.at_final_goal:
+        far = []
+        if setup.station_keeping == "position" and rows and rows[0] is leader:
+            far = [m for m in rows if m.own and m.station_xy is not None and m.xy is not None
+                   and math.dist(m.xy, m.station_xy) > STATION_NEAR_M]
+        if far:  # still on its way to its station: the planner steers it round obstacles
+            result, planner_ms = plan(setup, mission, memory, rows, obstacles, timer)
+            events += mission.planned(bool(result.stalled), result.stall_reason)
+            for k, m in enumerate(rows):
+                if m in far:
+                    commands[m.id] = steer(setup, m, result, k)
+                    m.next_station_vt = -math.inf  # a position target as soon as it is near
+        station_keep(setup, [m for m in rows if m not in far], commands)
+    elif not rows or rows[0] is not leader:
+        events += mission.leader_lost()
+        for m in rows:
+            if m.own and m.station_xy is None:
+                m.station_xy = m.xy
+        station_keep(setup, rows, commands, hold_here=True)
+    else:
+        back = mission.formation_runs()
+        if back:
+            events += back
+            for m in rows:
+                m.station_xy = None
+        result, planner_ms = plan(setup, mission, memory, rows, obstacles, timer)
+        events += mission.planned(bool(result.stalled), result.stall_reason)
+        for k, m in enumerate(rows):
+            if m.own:
+                commands[m.id] = steer(setup, m, result, k)
+        if leader.own and mission.stop_reason is None:
+            events += mission.leader_moved(leader.xy, bool(result.leader_at_goal), t_s, members)
+    for m in members:
+        m.was_row = m.status == ROW
+    return TickResult(rows, lost, obstacles, result, commands, events, planner_ms)
+
+
+def warm_up(setup: TickSetup, mission, memory: PlannerMemory, members: list, external: tuple) -> None:
+    """One planner step on the fleet as it is, the result thrown away and nothing changed (the planner
+    is pure): the first real tick would otherwise pay for imports and cold caches (about 20 ms)."""
+    rows = [m for m in members if m.status == ROW]
+    if rows:
+        lost = [m for m in members if m.status != ROW and m.status != UNKNOWN]
+        state, slot_ids = planner_inputs(rows, mission.formation_heading, memory)
+        planner_pkg.step(setup.planner, setup.params, state, mission.goal, fleet_obstacles(setup, external, lost),
+                         slot_ids)
