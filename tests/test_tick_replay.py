@@ -6,6 +6,7 @@ tests/data/replay/: a run of three emulated boats round one obstacle to a goal 2
 led heading and station position targets in it."""
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import json
 import math
@@ -15,25 +16,22 @@ import numpy as np
 
 from usvlink.config import load_fleet
 from usvlink.geo import LocalFrame
-from usvlink.hull import hull_circumradius
 from usvlink.mission import Mission
 from usvlink.recorder import logged_command
-from usvlink.service import fleet_params, point_to_local
+from usvlink.fleet_picture import mission_goals
 from usvlink.tick import ROW, UNKNOWN, FleetMember, PlannerMemory, TickSetup, control_tick
 
 DATA = Path(__file__).resolve().parent / "data" / "replay"
 
 
 def setup_for(cfg, station_keeping=None) -> TickSetup:
-    return TickSetup(cfg.planner, fleet_params(cfg), hull_circumradius(cfg.boat.length_m, cfg.boat.width_m),
-                     cfg.steering.atc_str_ang_p, station_keeping or cfg.mission.station_keeping)
+    setup = TickSetup.from_config(cfg)
+    return setup if station_keeping is None else dataclasses.replace(setup, station_keeping=station_keeping)
 
 
-def mission_for(cfg, frame, leader_own=True) -> Mission:
-    m = cfg.mission
-    goals = [point_to_local(p, frame) for p in ((m.goal,) if m.goal is not None else m.waypoints)]
-    return Mission(goals, arrival_radius_m=m.arrival_radius_m, station_keeping=m.station_keeping,
-                   slot_offsets=fleet_params(cfg).slot_offsets, leader_own=leader_own)
+def mission_for(cfg, frame) -> Mission:
+    return Mission(mission_goals(cfg.mission, frame), arrival_radius_m=cfg.mission.arrival_radius_m,
+                   station_keeping=cfg.mission.station_keeping, slot_offsets=TickSetup.from_config(cfg).params.slot_offsets)
 
 
 def read_log(path: Path):

@@ -21,7 +21,9 @@ from typing import Callable, Optional
 import numpy as np
 
 from usvlink import planner as planner_pkg
+from usvlink.hull import hull_circumradius
 from usvlink.planner.model import FleetState, Obstacles, PlannerParams
+from usvlink.planner.params import params_from_fleet
 from usvlink.steering import led_heading
 
 LOG_DIGITS = 6            # the run log's precision (usvlink.record), which the planner's inputs are rounded to
@@ -43,6 +45,13 @@ class TickSetup:
     hull_radius_m: float             # a lost vessel is an obstacle this big
     atc_str_ang_p: Optional[float]   # the boats' ATC_STR_ANG_P, for led headings (None: not led)
     station_keeping: str             # position | loiter | hold
+
+    @classmethod
+    def from_config(cls, cfg) -> "TickSetup":
+        """From a FleetConfig: the planner's parameters at the control rate."""
+        return cls(cfg.planner, params_from_fleet(cfg, 1.0 / cfg.control_rate_hz),
+                   hull_circumradius(cfg.boat.length_m, cfg.boat.width_m), cfg.steering.atc_str_ang_p,
+                   cfg.mission.station_keeping)
 
 
 @dataclass(eq=False, slots=True)  # one per configured vessel, leader first; compared by identity

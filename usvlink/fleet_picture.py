@@ -1,0 +1,114 @@
+"""The fleet as the tick sees it, made by the shell at each tick: our vessels from their links and
+rules, peers from the bus, the config's and the bus's obstacles, all in the local frame (fixed by
+the config's origin, or the leader's first fix)."""
+from __future__ import annotations
+
+import math
+from typing import Callable, Optional
+
+import numpy as np
+
+from usvlink import bus_bridge
+from usvlink.config import FleetConfig, GeoPointConfig, MissionConfig
+from usvlink.geo import LocalFrame, compass_to_enu_rad
+from usvlink.tick import ROW, UNKNOWN, rounded_pose
+
+
+def point_to_local(p: GeoPointConfig, frame: LocalFrame) -> np.ndarray:
+    if p.x_m is not None:
+        return np.array([p.x_m, p.y_m], float)
+    return np.array(frame.to_local(p.lat_deg * 1e7, p.lon_deg * 1e7), float)
+
+
+def mission_goals(m: MissionConfig, frame: LocalFrame) -> list:
+    """The mission's goal, or its waypoints, in the local frame."""
+    return [point_to_local(p, frame) for p in ((m.goal,) if m.goal is not None else m.waypoints)]
+
+
+class FleetPicture:
+    """``members``: every configured vessel (usvlink.tick.FleetMember), leader first; ``own``: the
+    usvlink.links.Vessel of each we drive; ``event(now, text, vessel=None)`` says what changed."""
+
+    def __init__(self, cfg: FleetConfig, members: list, own: list, mission, speedup: float,
+                 event: Callable, frame: Optional[LocalFrame] = None):
+        self.cfg = cfg
+        self.members = members
+        self.leader = members[0]
+        self.own = own
+        self.mission = mission
+        self.speedup = speedup
+        self.event = event
+        self.frame = frame
+        self.static: Optional[tuple] = None  # the config's obstacles: (centres, radii) in the local frame
+        self._bus_obstacles: set = set()  # the keys of the bus's obstacles at the last look
+        if frame is not None:
+            self._frame_known()
+
+    def _frame_known(self) -> None:
+        self.mission.goals = mission_goals(self.cfg.mission, self.frame)
+        self.static = ([tuple(point_to_local(o, self.frame)) for o in self.cfg.obstacles],
+                       [o.radius_m for o in self.cfg.obstacles])
+
+    def ensure_frame(self, now: float, snap=None) -> bool:
+        """The local frame, once known: the config's origin, else the leader's first fix (ours, or the
+        origin its process publishes)."""
+        if self.frame is not None:
+            return True
+        lat = lon = None
+        lv = self.own[0] if self.leader.own else None
+        if lv is not None and lv.link.telemetry is not None and lv.link.has_gps_fix:
+            lat, lon = lv.link.telemetry.lat_e7, lv.link.telemetry.lon_e7
+        elif snap is not None and snap.formation is not None and snap.formation.origin_lat_deg is not None:
+            lat, lon = snap.formation.origin_lat_deg * 1e7, snap.formation.origin_lon_deg * 1e7
+        if lat is None:
+            return False
+        self.frame = LocalFrame(lat, lon)
+        for v in self.own:
+            v.link.relocalise(self.frame)
+        self._frame_known()
+        self.event(now, f"local origin at the leader's first fix {lat * 1e-7:.7f}, {lon * 1e-7:.7f}")
+        return True
+
+    def observe(self, now: float, snap) -> None:
+        """Every member as of now: our vessels from their links and rules, peers from the bus."""
+        timeout_s = self.cfg.mavlink.telemetry_timeout_s
+        for v in self.own:
+            link, m, rules = v.link, v.member, v.rules
+            fresh = link.is_fresh(now)
+            t = link.telemetry
+            if t is not None and t.x_m is not None:
+                # as it is now; a stale vessel stays an obstacle where it last was
+                x, y, heading = link.pose_now(now, carry=fresh)
+                xy, heading, speed = rounded_pose(x, y, heading, t.speed_mps)
+                m.xy, m.speed = xy, speed
+                if heading is not None:
+                    m.heading = heading
+            text = rules.on_tick(fresh, link.telemetry_age_s(now))
+            if text is not None:
+                self.event(now, text, v.id)
+            status = rules.status(fresh)
+            m.status = status if status == ROW or m.xy is not None else UNKNOWN
+            m.phase = rules.phase
+            m.vessel_t_s = link.vehicle_time_s(now)
+        for m in self.members:
+            if not m.own:
+                bus_bridge.peer_member(m, snap, self.frame, now, self.speedup, timeout_s)
+
+    def external_obstacles(self, now: float, snap) -> tuple:
+        """The config's obstacles and the bus's, as (centres, radii, velocities) lists."""
+        c, r = list(self.static[0]), list(self.static[1])
+        vel = [(0.0, 0.0)] * len(c)
+        if snap is not None:
+            news, self._bus_obstacles = bus_bridge.add_bus_obstacles(snap, self.frame, now, self._bus_obstacles,
+                                                                     c, r, vel)
+            for text in news:
+                self.event(now, text)
+        return c, r, vel
+
+    def formation(self, snap) -> Optional[tuple]:
+        """The leader's process's (goal index, formation heading, leader at goal), when another
+        process drives the leader."""
+        f = snap.formation if snap is not None else None
+        if self.leader.own or f is None or self.frame is None:
+            return None
+        return f.goal_index, compass_to_enu_rad(math.radians(f.heading_deg)), f.leader_at_goal
