@@ -3,17 +3,13 @@ back, settling for --exit-at-goal, and a stall that ends the run, said once; the
 the real service against scripted boats (exit 1, HOLD to every boat, the reason said once)."""
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
 
 import numpy as np
-import yaml
 
-from conftest import free_port_block
-from mavboat import ScriptedBoat
-from test_service_rules import MAV_CMD_DO_SET_MODE, HOLD, fleet_yaml
+from test_service_rules import HOLD, MAV_CMD_DO_SET_MODE, serve_two_boats_in_process
 from usvlink.mission import SETTLE_MAX_S, Mission
 from usvlink.tick import FleetMember
 
@@ -104,13 +100,8 @@ def test_the_leaders_process_decides_the_goal_and_heading():
 def test_a_stall_ends_the_service_run_with_hold_and_status_1_said_once(tmp_path, monkeypatch):
     """The planner reports a stall (here: its real result marked stalled from the 20th step): the
     service says so once, puts every boat in HOLD and exits 1 well before --max-duration-s."""
-    from usvlink import planner, service
+    from usvlink import planner
 
-    base = free_port_block(2)
-    data = yaml.safe_load(open(fleet_yaml(tmp_path, base)))
-    data["vessels"] = data["vessels"][:2]
-    cfg = tmp_path / "stall.yaml"
-    cfg.write_text(yaml.safe_dump(data))
     calls = {"n": 0}
     real_step = planner.step
 
@@ -120,15 +111,7 @@ def test_a_stall_ends_the_service_run_with_hold_and_status_1_said_once(tmp_path,
         return dataclasses.replace(r, stalled=True, stall_reason="leader: walled in") if calls["n"] >= 20 else r
 
     monkeypatch.setattr(planner, "step", stalling_step)
-    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0).start(), ScriptedBoat(base + 1, 2, 0, 4, refuse_arms=0).start()]
-    args = argparse.Namespace(config=str(cfg), vessels=None, out=str(tmp_path / "run"), speedup=1.0, quiet=True,
-                              exit_at_goal=False, max_duration_s=60.0, status_file=None,
-                              zenoh_listen=None, zenoh_connect=None)
-    try:
-        rc = service.main(args)
-    finally:
-        for b in boats:
-            b.stop()
+    rc, boats = serve_two_boats_in_process(tmp_path, 60.0)
     assert rc == 1 and calls["n"] == 20  # the run ended at the first stalled step
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["stop_reason"] == "planner stalled" and summary["vessel_s"] < 30

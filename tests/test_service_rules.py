@@ -230,17 +230,33 @@ def test_station_keeping_by_mode_at_the_goal(tmp_path, station_keeping, mode):
     assert all(v["phase"] == "station" for v in summary["links"].values())
 
 
-def test_fatal_error_still_puts_every_commanded_vessel_in_hold(tmp_path, monkeypatch, capsys):
-    """A crash inside the control loop (here: the planner raises) ends with HOLD to every boat, exit 1."""
+def serve_two_boats_in_process(tmp_path, max_duration_s: float) -> tuple:
+    """`usvlink.service.main` in this process (a test may patch the planner) on the rules config's first
+    two vessels, against scripted boats at (0, 0) and (0, 4); (exit status, the stopped boats)."""
     import argparse
 
-    from usvlink import planner, service
+    from usvlink import service
 
     base = free_port_block(2)
     data = yaml.safe_load(open(fleet_yaml(tmp_path, base)))
     data["vessels"] = data["vessels"][:2]
-    cfg = tmp_path / "crash.yaml"
+    cfg = tmp_path / "two.yaml"
     cfg.write_text(yaml.safe_dump(data))
+    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0).start(), ScriptedBoat(base + 1, 2, 0, 4, refuse_arms=0).start()]
+    args = argparse.Namespace(config=str(cfg), vessels=None, out=str(tmp_path / "run"), speedup=1.0, quiet=True,
+                              exit_at_goal=False, max_duration_s=max_duration_s, status_file=None,
+                              zenoh_listen=None, zenoh_connect=None)
+    try:
+        return service.main(args), boats
+    finally:
+        for b in boats:
+            b.stop()
+
+
+def test_fatal_error_still_puts_every_commanded_vessel_in_hold(tmp_path, monkeypatch, capsys):
+    """A crash inside the control loop (here: the planner raises) ends with HOLD to every boat, exit 1."""
+    from usvlink import planner
+
     calls = {"n": 0}
     real_step = planner.step
 
@@ -251,15 +267,7 @@ def test_fatal_error_still_puts_every_commanded_vessel_in_hold(tmp_path, monkeyp
         return real_step(*a, **kw)
 
     monkeypatch.setattr(planner, "step", failing_step)
-    boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=0).start(), ScriptedBoat(base + 1, 2, 0, 4, refuse_arms=0).start()]
-    args = argparse.Namespace(config=str(cfg), vessels=None, out=str(tmp_path / "run"), speedup=1.0, quiet=True,
-                              exit_at_goal=False, max_duration_s=30.0, status_file=None,
-                              zenoh_listen=None, zenoh_connect=None)
-    try:
-        rc = service.main(args)
-    finally:
-        for b in boats:
-            b.stop()
+    rc, boats = serve_two_boats_in_process(tmp_path, 30.0)
     assert rc == 1 and calls["n"] == 11
     assert "planner bug" in capsys.readouterr().err
     for b in boats:
