@@ -6,7 +6,6 @@ tests/data/replay/: a run of three emulated boats round one obstacle to a goal 2
 led heading and station position targets in it."""
 from __future__ import annotations
 
-import dataclasses
 import gzip
 import json
 import math
@@ -24,14 +23,10 @@ from usvlink.tick import ROW, UNKNOWN, FleetMember, PlannerMemory, TickSetup, co
 DATA = Path(__file__).resolve().parent / "data" / "replay"
 
 
-def setup_for(cfg, station_keeping=None) -> TickSetup:
-    setup = TickSetup.from_config(cfg)
-    return setup if station_keeping is None else dataclasses.replace(setup, station_keeping=station_keeping)
-
-
 def mission_for(cfg, frame) -> Mission:
     return Mission(mission_goals(cfg.mission, frame), arrival_radius_m=cfg.mission.arrival_radius_m,
-                   station_keeping=cfg.mission.station_keeping, slot_offsets=TickSetup.from_config(cfg).params.slot_offsets)
+                   station_keeping=cfg.mission.station_keeping,
+                   slot_offsets=TickSetup.from_config(cfg).params.slot_offsets)
 
 
 def read_log(path: Path):
@@ -44,7 +39,7 @@ def test_a_recorded_run_replays_through_the_tick_to_the_same_commands():
     cfg = load_fleet(DATA / "fleet.yaml")
     header, steps = read_log(DATA / "run.jsonl.gz")
     frame = LocalFrame.from_degrees(cfg.origin.lat_deg, cfg.origin.lon_deg)
-    setup, mission, memory = setup_for(cfg), mission_for(cfg, frame), PlannerMemory()
+    setup, mission, memory = TickSetup.from_config(cfg), mission_for(cfg, frame), PlannerMemory()
     members = [FleetMember(i, vid, vid in header["own_vessels"]) for i, vid in enumerate(header["vessels"])]
     obstacles = np.array(header["obstacles"], float).reshape(-1, 5)
     replayed = kinds = 0
@@ -78,12 +73,12 @@ def test_a_recorded_run_replays_through_the_tick_to_the_same_commands():
     assert seen == {"velocity", "heading", "position"}  # every kind of command in the run replayed
 
 
-def scene(cfg, station_keeping=None):
+def scene(cfg):
     frame = LocalFrame.from_degrees(cfg.origin.lat_deg, cfg.origin.lon_deg)
     members = [FleetMember(i, f"usv{i}", True, xy=xy, heading=math.pi / 4, status=ROW, phase="active",
                            vessel_t_s=10.0)
                for i, xy in enumerate([(0.0, 0.0), (-4.2, -4.2), (4.2, -4.2)])]
-    return setup_for(cfg, station_keeping), mission_for(cfg, frame), PlannerMemory(), members
+    return TickSetup.from_config(cfg), mission_for(cfg, frame), PlannerMemory(), members
 
 
 def no_obstacles() -> tuple:
@@ -135,7 +130,7 @@ def test_at_the_goal_a_far_follower_is_steered_and_a_near_one_gets_its_station()
 
 def test_loiter_station_keeping_puts_each_vessel_in_loiter_once():
     cfg = load_fleet(DATA / "fleet.yaml")
-    setup, mission, memory, members = scene(cfg, station_keeping="loiter")
+    setup, mission, memory, members = scene(cfg)
     mission.station_keeping = "loiter"
     mission.formation_heading = 0.0
     mission.arrive(5.0, members)

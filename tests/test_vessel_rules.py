@@ -144,7 +144,8 @@ def test_a_gcs_failsafe_is_ours_to_recover_an_obstacle_until_it_clears_then_guid
     assert r.on_heartbeat(replace(obs, vehicle_time_s=20.5)) == ()  # retried once a vessel second
     assert r.on_heartbeat(replace(obs, vehicle_time_s=21.0)) == [Decision("mode", GUIDED)]
     back = r.on_heartbeat(replace(obs, heartbeat_rx=108.0, custom_mode=GUIDED))
-    assert r.phase == "active" and events(back) == ["failsafe cleared: back in GUIDED (confirmed by heartbeat), rejoins"]
+    assert r.phase == "active"
+    assert events(back) == ["failsafe cleared: back in GUIDED (confirmed by heartbeat), rejoins"]
     assert r.confirmed_rx == 108.0
 
 
@@ -209,7 +210,8 @@ def test_hold_with_a_critical_heartbeat_and_no_text_and_no_link_loss_is_a_failsa
     r = active_rules()
     r.on_heartbeat(hb(105.0, HOLD, critical=True))
     assert r.phase == "hands-off"
-    assert r.hands_off_reason == "a failsafe of its own put it in HOLD (CRITICAL heartbeat; no failsafe STATUSTEXT received)"
+    assert r.hands_off_reason == ("a failsafe of its own put it in HOLD (CRITICAL heartbeat; "
+                                  "no failsafe STATUSTEXT received)")
     lost = active_rules()  # the same after a link loss: its text may have been lost with the link
     lost.on_tick(False, 2.0)
     lost.on_heartbeat(hb(105.0, HOLD, critical=True))

@@ -187,7 +187,8 @@ class FleetService:
         header = make_header(
             planner=self.cfg.planner, dt_s=self.period_vs, n_boats=len(self.members),
             boat_length_m=self.cfg.boat.length_m, boat_width_m=self.cfg.boat.width_m,
-            goal=self.mission.goals[-1], obstacles=obstacles_rows(np.array(c, float).reshape(-1, 2), np.array(r, float)),
+            goal=self.mission.goals[-1],
+            obstacles=obstacles_rows(np.array(c, float).reshape(-1, 2), np.array(r, float)),
             source="usvlink fleet", vessels=[m.id for m in self.members],
             own_vessels=[v.id for v in self.own], waypoints=[g.tolist() for g in self.mission.goals],
             origin=[self.frame.origin_lat_e7 * 1e-7, self.frame.origin_lon_e7 * 1e-7],

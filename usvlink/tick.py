@@ -44,14 +44,12 @@ class TickSetup:
     params: PlannerParams
     hull_radius_m: float             # a lost vessel is an obstacle this big
     atc_str_ang_p: Optional[float]   # the boats' ATC_STR_ANG_P, for led headings (None: not led)
-    station_keeping: str             # position | loiter | hold
 
     @classmethod
     def from_config(cls, cfg) -> "TickSetup":
         """From a FleetConfig: the planner's parameters at the control rate."""
         return cls(cfg.planner, params_from_fleet(cfg, 1.0 / cfg.control_rate_hz),
-                   hull_circumradius(cfg.boat.length_m, cfg.boat.width_m), cfg.steering.atc_str_ang_p,
-                   cfg.mission.station_keeping)
+                   hull_circumradius(cfg.boat.length_m, cfg.boat.width_m), cfg.steering.atc_str_ang_p)
 
 
 @dataclass(eq=False, slots=True)  # one per configured vessel, leader first; compared by identity
@@ -158,10 +156,9 @@ def steer(setup: TickSetup, m: FleetMember, result, k: int) -> tuple:
                                    setup.atc_str_ang_p, setup.params.dt_s))
 
 
-def station_keep(setup: TickSetup, rows: list, commands: dict, hold_here: bool = False) -> None:
-    """Position targets at the stations (re-sent every STATION_RESEND_S of the vessel's clock), or the
-    station mode once."""
-    mode = "position" if hold_here else setup.station_keeping
+def station_keep(mode: str, rows: list, commands: dict) -> None:
+    """Position targets at the stations (``mode`` "position": re-sent every STATION_RESEND_S of the
+    vessel's clock), or the station mode ("loiter", "hold") once."""
     for m in rows:
         if not m.own or m.station_xy is None:
             continue
@@ -190,7 +187,7 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
         events += mission.follow(*formation, t_s, members)
     if mission.at_final_goal:
         far = []
-        if setup.station_keeping == "position" and rows and rows[0] is leader:
+        if mission.station_keeping == "position" and rows and rows[0] is leader:
             far = [m for m in rows if m.own and m.station_xy is not None and m.xy is not None
                    and math.dist(m.xy, m.station_xy) > STATION_NEAR_M]
         if far:  # still on its way to its station: the planner steers it round obstacles
@@ -200,13 +197,13 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
                 if m in far:
                     commands[m.id] = steer(setup, m, result, k)
                     m.next_station_vt = -math.inf  # a position target as soon as it is near
-        station_keep(setup, [m for m in rows if m not in far], commands)
+        station_keep(mission.station_keeping, [m for m in rows if m not in far], commands)
     elif not rows or rows[0] is not leader:
         events += mission.leader_lost()
         for m in rows:
             if m.own and m.station_xy is None:
                 m.station_xy = m.xy
-        station_keep(setup, rows, commands, hold_here=True)
+        station_keep("position", rows, commands)  # where they are
     else:
         back = mission.formation_runs()
         if back:
