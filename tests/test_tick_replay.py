@@ -139,3 +139,21 @@ def test_loiter_station_keeping_puts_each_vessel_in_loiter_once():
     for m in members:
         m.phase = "station"  # what the rules make of it (VesselRules.to_station_mode)
     assert control_tick(setup, mission, memory, members, no_obstacles(), 6.1).commands == {}
+
+
+def test_a_tick_runs_when_every_steered_vessel_reported_or_at_the_deadline():
+    from usvlink.tick_trigger import TickTrigger
+
+    trig = TickTrigger(0.1)
+    a, b = object(), object()
+    trig.start(0.0, {a, b})
+    trig.arrived(a)
+    assert trig.due(0.05) is None  # b has not reported
+    trig.arrived(b)
+    assert trig.due(0.02) is None and trig.wake_by(1.0) == 0.025  # complete, too soon: wake when it may run
+    assert trig.due(0.025) == "telemetry"
+    trig.start(0.03, {a, b})
+    trig.arrived(a)
+    assert trig.due(0.179) is None and trig.due(0.181) == "deadline"  # 1.5 periods without b
+    trig.start(0.2, set())  # nothing steered: only the deadline
+    assert trig.due(0.349) is None and trig.due(0.351) == "deadline"
