@@ -92,7 +92,7 @@ def test_steered_vessels_get_velocity_targets_and_a_lost_one_is_an_obstacle_wher
     tr = control_tick(setup, mission, memory, members, no_obstacles(), 1.0)
     assert set(tr.commands) == {"usv0", "usv1"} and tr.commands["usv0"][0] == "velocity"
     assert [m.id for m in tr.rows] == ["usv0", "usv1"] and tr.lost == [members[2]]
-    assert np.allclose(tr.obstacles.centres, [(4.2, -4.2)]) and tr.obstacles.radii[0] == round(setup.hull_radius_m, 6)
+    assert np.allclose(tr.obstacles.centres, [(4.2, -4.2)]) and tr.obstacles.radii[0] == setup.hull_radius_m
     assert mission.phase == "underway" and memory.row_ids == ("usv0", "usv1")
 
 

@@ -10,7 +10,7 @@ import time
 
 from usvlink.geo import compass_to_enu_rad, enu_to_compass_rad
 from usvlink.mavlink.link import carried_forward
-from usvlink.tick import ROW, UNKNOWN, FleetMember, rounded_pose
+from usvlink.tick import ROW, UNKNOWN, FleetMember, rounded, rounded_pose
 
 
 def peer_member(m: FleetMember, snap, frame, now: float, speedup: float, timeout_s: float) -> None:
@@ -44,9 +44,9 @@ def add_bus_obstacles(snap, frame, now: float, known: set, centres: list, radii:
         news.append(f"obstacle {k[0]}/{k[1]} gone (expired or withdrawn)")
     for ao in snap.obstacles:
         x, y, rad, vx, vy = ao.to_local(frame, now)
-        centres.append((x, y))
-        radii.append(rad)
-        velocities.append((vx, vy))
+        centres.append((rounded(x), rounded(y)))
+        radii.append(rounded(rad))
+        velocities.append((rounded(vx), rounded(vy)))
     return news, keys
 
 

@@ -11,7 +11,7 @@ import numpy as np
 from usvlink import bus_bridge
 from usvlink.config import FleetConfig, GeoPointConfig, MissionConfig
 from usvlink.geo import LocalFrame, compass_to_enu_rad
-from usvlink.tick import ROW, UNKNOWN, rounded_pose
+from usvlink.tick import ROW, UNKNOWN, rounded, rounded_pose
 
 
 def point_to_local(p: GeoPointConfig, frame: LocalFrame) -> np.ndarray:
@@ -46,8 +46,8 @@ class FleetPicture:
 
     def _frame_known(self) -> None:
         self.mission.goals = mission_goals(self.cfg.mission, self.frame)
-        self.static = ([tuple(point_to_local(o, self.frame)) for o in self.cfg.obstacles],
-                       [o.radius_m for o in self.cfg.obstacles])
+        self.static = ([tuple(rounded(a) for a in point_to_local(o, self.frame)) for o in self.cfg.obstacles],
+                       [rounded(o.radius_m) for o in self.cfg.obstacles])
 
     def ensure_frame(self, now: float, snap=None) -> bool:
         """The local frame, once known: the config's origin, else the leader's first fix (ours, or the

@@ -49,7 +49,7 @@ class TickSetup:
     def from_config(cls, cfg) -> "TickSetup":
         """From a FleetConfig: the planner's parameters at the control rate."""
         return cls(cfg.planner, params_from_fleet(cfg, 1.0 / cfg.control_rate_hz),
-                   hull_circumradius(cfg.boat.length_m, cfg.boat.width_m), cfg.steering.atc_str_ang_p)
+                   rounded(hull_circumradius(cfg.boat.length_m, cfg.boat.width_m)), cfg.steering.atc_str_ang_p)
 
 
 @dataclass(eq=False, slots=True)  # one per configured vessel, leader first; compared by identity
@@ -92,18 +92,19 @@ class TickResult:
     planner_ms: Optional[float] = None
 
 
-def _r(x: float) -> float:
+def rounded(x: float) -> float:
+    """A number as the planner and the run log take it."""
     return round(float(x), LOG_DIGITS)
 
 
 def rounded_pose(x: float, y: float, heading: Optional[float], speed: float):
-    """A pose as the planner and the run log take it."""
-    return (_r(x), _r(y)), (None if heading is None else _r(heading)), _r(speed)
+    return (rounded(x), rounded(y)), (None if heading is None else rounded(heading)), rounded(speed)
 
 
 def fleet_obstacles(setup: TickSetup, external: tuple, lost: list) -> Obstacles:
-    """The config's and the bus's obstacles (``external``: centres, radii, velocities as lists), then
-    every lost member as a hull-sized obstacle where it last was."""
+    """The config's and the bus's obstacles (``external``: centres, radii, velocities as lists, rounded
+    with :func:`rounded` where they come from), then every lost member as a hull-sized obstacle where it
+    last was."""
     c, r, vel = external
     if lost:
         c, r, vel = list(c), list(r), list(vel)
@@ -113,8 +114,7 @@ def fleet_obstacles(setup: TickSetup, external: tuple, lost: list) -> Obstacles:
             vel.append((0.0, 0.0))
     if not c:
         return Obstacles.empty()
-    return Obstacles(np.round(np.array(c, float), LOG_DIGITS), np.round(np.array(r, float), LOG_DIGITS),
-                     np.round(np.array(vel, float), LOG_DIGITS))
+    return Obstacles(np.array(c, float), np.array(r, float), np.array(vel, float))
 
 
 def planner_inputs(rows: list, formation_heading: Optional[float], memory: PlannerMemory) -> tuple:
