@@ -90,7 +90,7 @@ class Recorder:
     def recorded_obstacles(self) -> Obstacles:
         return Obstacles.empty() if self._recorded_obstacles is None else self._recorded_obstacles
 
-    def step(self, *, i: int, t_s: float, members: list, mission, obstacles: Obstacles, result, commands: dict,
+    def step(self, *, i: int, t_s: float, members: list, mission, goal, obstacles: Obstacles, result, commands: dict,
              modes: dict, wall_unix: float, trigger: str, latency_ms, step_ms, final: bool = False,
              formation: Optional[tuple] = None) -> None:
         """One step line; ``final``: the shutdown's (no vessel steered or lost any more)."""
@@ -127,7 +127,6 @@ class Recorder:
         changed = prev is None or not all(np.array_equal(a, b) for a, b in (
             (prev.centres, obstacles.centres), (prev.radii, obstacles.radii), (prev.velocities, obstacles.velocities)))
         rows_now = obstacles_rows(obstacles.centres, obstacles.radii, obstacles.velocities) if changed else None
-        goal = mission.goal
         rec = make_step(
             i=i, t_s=t_s, positions=positions, headings=headings, speeds=speeds,
             slots=slots, forces=forces, reference=reference, repelled=repelled, in_slot=in_slot,

@@ -177,7 +177,7 @@ class FleetService:
             self.event(now, text)
         if self.bus is not None and self.frame is not None:
             bus_bridge.publish(self.bus, self.frame, self.own, self.mission, self.leader, self.members, now)
-        self._record(now, tr.obstacles, tr.result, tr.commands, formation,
+        self._record(now, tr.goal, tr.obstacles, tr.result, tr.commands, formation,
                      step_ms=round(step_ms, 3) if tr.result is not None else None)
 
     # ------------------------------------------------------------ recording
@@ -195,9 +195,9 @@ class FleetService:
             control_rate_hz=self.cfg.control_rate_hz, speedup=self.speedup, fleet=self.cfg.fleet)
         self.recorder.open_log(header)
 
-    def _record(self, now: float, obstacles, result, commands: dict, formation=None, step_ms=None,
+    def _record(self, now: float, goal, obstacles, result, commands: dict, formation=None, step_ms=None,
                 final: bool = False) -> None:
-        self.recorder.step(i=self.tick_i, t_s=self.vs(now), members=self.members, mission=self.mission,
+        self.recorder.step(i=self.tick_i, t_s=self.vs(now), members=self.members, mission=self.mission, goal=goal,
                            obstacles=obstacles, result=result, commands=commands,
                            modes={v.id: v.link.mode_name for v in self.own}, wall_unix=time.time(),
                            trigger=self._trigger, latency_ms=self._tick_latency_ms, step_ms=step_ms, final=final,
@@ -332,7 +332,7 @@ class FleetService:
             self.event(time.monotonic(), "HOLD not confirmed before the deadline", vid)
         if self.recorder.log is not None:
             # the last line keeps the obstacles as they were (the figures draw the scene of the last step)
-            self._record(time.monotonic(), self.recorder.recorded_obstacles, None, {}, final=True)
+            self._record(time.monotonic(), self.mission.goal, self.recorder.recorded_obstacles, None, {}, final=True)
             self.recorder.close_log({"wall_time_s": round(time.monotonic() - self.t0, 3),
                                      "stop_reason": self.stop_reason, "at_goal": self.mission.at_final_goal})
         self.write_summary()

@@ -89,6 +89,7 @@ class TickResult:
     result: object      # the planner's StepResult, or None (no step this tick)
     commands: dict      # member id -> command tuple
     events: list        # the mission's, texts
+    goal: np.ndarray    # the goal this tick steered to (the next one, if it was reached)
     planner_ms: Optional[float] = None
 
 
@@ -185,6 +186,7 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
     leader = members[0]
     if formation is not None:
         events += mission.follow(*formation, t_s, members)
+    goal = mission.goal
     if mission.at_final_goal:
         far = []
         if mission.station_keeping == "position" and rows and rows[0] is leader:
@@ -219,7 +221,7 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
             events += mission.leader_moved(leader.xy, bool(result.leader_at_goal), t_s, members)
     for m in members:
         m.was_row = m.status == ROW
-    return TickResult(rows, lost, obstacles, result, commands, events, planner_ms)
+    return TickResult(rows, lost, obstacles, result, commands, events, goal, planner_ms)
 
 
 def warm_up(setup: TickSetup, mission, memory: PlannerMemory, members: list, external: tuple) -> None:
