@@ -51,6 +51,8 @@ PROGRESS_EVERY_S = 1.0    # wall seconds between progress lines
 
 
 class FleetService:
+    """One `usvlink fleet` process: its vessels, the mission, and the loop that drives them."""
+
     def __init__(self, cfg: FleetConfig, *, own_ids: list[str], speedup: float = 1.0,
                  out_dir: Path, quiet: bool = False, exit_at_goal: bool = False,
                  max_duration_s: float | None = None, status_file: str | None = None):
