@@ -164,7 +164,6 @@ def test_fleet_with_a_taken_udpin_port_says_address_in_use(tmp_path):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:
         held.bind(("127.0.0.1", 0))
         port = held.getsockname()[1]
-        data["vessels"] = data["vessels"][:2]
         data["vessels"][1]["link"] = f"udpin:127.0.0.1:{port}"
         data["zenoh"]["enabled"] = False
         (tmp_path / "f.yaml").write_text(yaml.safe_dump(data))
