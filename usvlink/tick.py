@@ -31,7 +31,7 @@ STATION_RESEND_S = 1.0    # vessel seconds between station-keeping position targ
 # a position target is driven to in a straight line (no avoidance): only this close to the station;
 # farther away the planner keeps steering the vessel there (LOIT_RADIUS 2 m plus a metre)
 STATION_NEAR_M = 3.0
-MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: it is told a heading instead
+MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: a heading (skid) or its stopping point (rudder)
 ROW = "row"
 UNKNOWN = "unknown"       # neither steered nor an obstacle (no position, or a peer we have not heard of)
 
@@ -44,12 +44,14 @@ class TickSetup:
     params: PlannerParams
     hull_radius_m: float             # a lost vessel is an obstacle this big
     atc_str_ang_p: Optional[float]   # the boats' ATC_STR_ANG_P, for led headings (None: not led)
+    brake_decel_mps2: float = 1.0    # where a held rudder boat stops (the run-out the safety filter kept clear)
 
     @classmethod
     def from_config(cls, cfg) -> "TickSetup":
         """From a FleetConfig: the planner's parameters at the control rate."""
         return cls(cfg.planner, params_from_fleet(cfg, 1.0 / cfg.control_rate_hz),
-                   rounded(hull_circumradius(cfg.boat.length_m, cfg.boat.width_m)), cfg.steering.atc_str_ang_p)
+                   rounded(hull_circumradius(cfg.boat.length_m, cfg.boat.width_m)), cfg.steering.atc_str_ang_p,
+                   cfg.safety.brake_decel_mps2 or 1.0)
 
 
 @dataclass(eq=False, slots=True)  # one per configured vessel, leader first; compared by identity
@@ -68,6 +70,7 @@ class FleetMember:
     vessel_t_s: float = 0.0        # own: the vessel's clock at the tick
     station_xy: Optional[tuple] = None
     next_station_vt: float = -math.inf
+    hold_xy: Optional[tuple] = None  # a rudder boat the planner holds still: where it holds, until it moves
     was_row: bool = False
 
 
@@ -132,12 +135,13 @@ def planner_inputs(rows: list, formation_heading: Optional[float], memory: Plann
 
 
 def plan(setup: TickSetup, mission, memory: PlannerMemory, rows: list, obstacles: Obstacles,
-         timer: Optional[Callable[[], float]] = None):
-    """One planner step on the rows; (result, planner ms or None)."""
+         timer: Optional[Callable[[], float]] = None, stations: Optional[np.ndarray] = None):
+    """One planner step on the rows; (result, planner ms or None). ``stations``: at the goal, each row's
+    fixed station (the safe planner steers to them, not to slots round a leader that wanders)."""
     state, slot_ids = planner_inputs(rows, mission.formation_heading, memory)
     mission.formation_heading = state.formation_heading
     t0 = timer() if timer is not None else 0.0
-    result = planner_pkg.step(setup.planner, setup.params, state, mission.goal, obstacles, slot_ids)
+    result = planner_pkg.step(setup.planner, setup.params, state, mission.goal, obstacles, slot_ids, stations)
     ms = (timer() - t0) * 1000 if timer is not None else None
     if mission.leader_own:
         mission.formation_heading = float(result.state.formation_heading)
@@ -149,10 +153,28 @@ def plan(setup: TickSetup, mission, memory: PlannerMemory, rows: list, obstacles
 def steer(setup: TickSetup, m: FleetMember, result, k: int) -> tuple:
     """Row k's planned motion: a velocity target, or, where the planner holds the boat still (turning on
     the spot or stopped), a heading-only target, led so that the autopilot's heading controller turns
-    the boat as far as planned; a zero velocity would turn it north."""
+    the boat as far as planned; a zero velocity would turn it north.
+
+    A rudder boat (boat.steering: rudder) turns only under way, at its autopilot's pace: told the
+    planned course, ArduRover turned SITL's boat at 2 deg/s where 32 were planned, so its velocity
+    targets are led too; and held still it could not turn to a heading, nor does a zero speed hold it
+    (it coasts, and its loiter wanders): it holds the point where it stops straight ahead with a
+    position target, the same point until the planner moves it again."""
     vx, vy = (float(a) for a in result.velocities[k])
-    if math.hypot(vx, vy) >= MIN_VELOCITY_MPS:
+    speed = math.hypot(vx, vy)
+    rudder = setup.params.rudder
+    if speed >= MIN_VELOCITY_MPS:
+        m.hold_xy = None
+        if rudder:
+            course = led_heading(m.heading, math.atan2(vy, vx), float(result.wanted_headings[k]),
+                                 setup.atc_str_ang_p, setup.params.dt_s)
+            return ("velocity", speed * math.cos(course), speed * math.sin(course))
         return ("velocity", vx, vy)
+    if rudder:
+        if m.hold_xy is None:
+            run_out = m.speed * m.speed / (2.0 * setup.brake_decel_mps2)
+            m.hold_xy = (m.xy[0] + run_out * math.cos(m.heading), m.xy[1] + run_out * math.sin(m.heading))
+        return ("position", float(m.hold_xy[0]), float(m.hold_xy[1]))
     return ("heading", led_heading(m.heading, float(result.state.headings[k]), float(result.wanted_headings[k]),
                                    setup.atc_str_ang_p, setup.params.dt_s))
 
@@ -192,8 +214,9 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
         if mission.station_keeping == "position" and rows and rows[0] is leader:
             far = [m for m in rows if m.own and m.station_xy is not None and m.xy is not None
                    and math.dist(m.xy, m.station_xy) > STATION_NEAR_M]
-        if far:  # still on its way to its station: the planner steers it round obstacles
-            result, planner_ms = plan(setup, mission, memory, rows, obstacles, timer)
+        if far:  # still on its way to its station: the planner steers it round obstacles, to the station
+            stations = np.array([m.station_xy if m.station_xy is not None else m.xy for m in rows], float)
+            result, planner_ms = plan(setup, mission, memory, rows, obstacles, timer, stations)
             events += mission.planned(bool(result.stalled), result.stall_reason)
             for k, m in enumerate(rows):
                 if m in far:

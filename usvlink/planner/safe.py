@@ -68,6 +68,8 @@ class SafeSettings:
     grid_cell_m: float
     filter_on: bool
     brake_decel_mps2: float | None   # the filter also keeps each boat's braking run-out clear
+    formation_turn_rad: float | None  # rad/s: how fast the formation's heading may turn (None: the leader's)
+    slot_tau_s: float | None          # followers' feed-forward time constant (None: Eq 25 with dt)
 
 
 # settings() of the last few parameter sets: they are fixed for a run, so derive them once
@@ -115,7 +117,9 @@ def _derive_settings(params: PlannerParams) -> SafeSettings:
         horizon_s=s.prediction_horizon_s, window_steps=window, progress_m=s.stall_progress_m,
         give_up_steps=max(window, int(math.ceil(s.give_up_s / params.dt_s))),
         escape=s.escape == "subgoal", grid_cell_m=s.grid_cell_m, filter_on=s.safety_filter,
-        brake_decel_mps2=s.brake_decel_mps2)
+        brake_decel_mps2=s.brake_decel_mps2,
+        formation_turn_rad=None if s.formation_turn_rate_dps is None else math.radians(s.formation_turn_rate_dps),
+        slot_tau_s=s.slot_time_constant_s)
 
 
 @dataclass(frozen=True)
@@ -545,8 +549,11 @@ def slide_along(pos: np.ndarray, force: np.ndarray, room: Room, floor_m: float, 
 # ---------------------------------------------------------------- the step
 
 def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_head, self_index, speed_cap,
-             dist_for_speed, room: Room, room_floor: float, n_real=None, turn_sign=None, lane_index=None):
-    """Headings and speeds the APF asks for (before the filter), the forces, and the headings turned to."""
+             dist_for_speed, room: Room, room_floor: float, n_real=None, turn_sign=None, lane_index=None,
+             max_turn=None):
+    """Headings and speeds the APF asks for (before the filter), the forces, and the headings turned to;
+    ``max_turn``: a per-step turn limit below the boat's own (params.max_turn_rad)."""
+    max_turn = params.max_turn_rad if max_turn is None else max_turn
     rep, repelled, tang = hull_repulsion(params, st, pos, heads, targets, caps, others_pos, others_head, self_index,
                                          n_real, lane_index)
     att = capped_attraction(attraction(pos, targets, k_att), rep - tang, params.cap_weight, "when-repelled")  # Eqs 8, 17
@@ -554,23 +561,62 @@ def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_he
     clear = room.gaps(pos, room_floor) if len(pos) and len(room.reach) else None   # for both below
     steer = slide_along(pos, total, room, room_floor, speed_cap * params.dt_s, clear)
     want = desired_heading(steer, heads, "atan2")                               # Eqs 10-11, 19-20
-    turned = limit_turn(heads, want, params.max_turn_rad, "wrapped")            # Eqs 12-13, 21-22
-    if turn_sign is not None and turn_sign.any():
-        # DEPARTURE (turn hysteresis): a boat turning on the spot towards a heading more than 90 deg
-        # away keeps turning the way it started. Near obstacles the force's direction depends on the
-        # hull's own heading; without this it can flip each step and the boat dithers in place.
-        delta = wrap_angle(want - heads)
-        keep = (np.abs(delta) > 0.5 * math.pi) & (turn_sign != 0) & (np.sign(delta) != turn_sign)
-        turned = np.where(keep, wrap_angle(heads + turn_sign * params.max_turn_rad), turned)
-    err = wrap_angle(want - turned)
-    v = follower_speed(dist_for_speed, speed_cap, params.dt_s, "per-dt") * speed_factor(err, st)  # Eq 25 + slow-down
+    v_top = follower_speed(dist_for_speed, speed_cap, params.dt_s, "per-dt")    # Eq 25
+    if params.rudder:
+        turned, v = rudder_motion(params, st, heads, want, v_top, turn_sign, max_turn)
+    else:
+        turned = _hysteresis(heads, want, limit_turn(heads, want, max_turn, "wrapped"),  # Eqs 12-13, 21-22
+                             turn_sign, max_turn)
+        v = v_top * speed_factor(wrap_angle(want - turned), st)                 # Eq 25 + slow-down
     v = room_to_turn_cap(pos, turned, v, params.dt_s, room, room_floor, clear)
+    if params.rudder:  # slowed for room: it turns only as far as that speed lets it
+        turned = limit_turn(heads, turned, rudder_turn_limit(params, v, max_turn), "wrapped")
     return turned, v, att, rep, repelled, want
 
 
+def _hysteresis(heads: np.ndarray, want: np.ndarray, turned: np.ndarray, turn_sign, max_turn) -> np.ndarray:
+    """DEPARTURE (turn hysteresis): a boat turning towards a heading more than 90 deg away keeps
+    turning the way it started. Near obstacles the force's direction depends on the hull's own
+    heading; without this it can flip each step and the boat dithers in place (or, with a rudder,
+    swings its circle from side to side)."""
+    if turn_sign is None or not turn_sign.any():
+        return turned
+    delta = wrap_angle(want - heads)
+    keep = (np.abs(delta) > 0.5 * math.pi) & (turn_sign != 0) & (np.sign(delta) != turn_sign)
+    return np.where(keep, wrap_angle(heads + turn_sign * max_turn), turned)
+
+
+def rudder_turn_limit(params: PlannerParams, speeds: np.ndarray, max_turn: float | None = None) -> np.ndarray:
+    """A rudder boat's largest heading change in one step at ``speeds``: v dt / r (its turning circle),
+    at most omega_m dt (or ``max_turn``), none without way on."""
+    top = params.max_turn_rad if max_turn is None else max_turn
+    return np.minimum(top, np.abs(speeds) * params.dt_s / params.turn_radius_m)
+
+
+def rudder_motion(params: PlannerParams, st: SafeSettings, heads: np.ndarray, want: np.ndarray,
+                  v_top: np.ndarray, turn_sign, max_turn: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """DEPARTURE (rudder boats): the paper's boat, and the speed fall-off above (speed_factor), turn on
+    the spot; a boat with a rudder has no yaw rate without way on (ArduPilot's SITL motorboat,
+    SIM_Sailboat.cpp get_yaw_rate), so a boat held still to turn never turns and drifts instead (a
+    follower was stranded 102 m from its slot on SITL). Here a boat that must turn keeps at least
+    its steerage speed (unless its attractor is nearer than that in one step) and turns at most as
+    far as its turning circle allows at the speed it goes."""
+    # the speed fall-off judged on the turn it could make at full speed; then the turn at the speed taken
+    reach = limit_turn(heads, want, rudder_turn_limit(params, v_top, max_turn), "wrapped")
+    floor = np.minimum(params.steerage_speed_mps, v_top)
+    v = np.maximum(v_top * speed_factor(wrap_angle(want - reach), st), floor)
+    limit = rudder_turn_limit(params, v, max_turn)
+    turned = _hysteresis(heads, want, limit_turn(heads, want, limit, "wrapped"), turn_sign, limit)
+    return turned, v
+
+
 def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: Obstacles,
-         slot_ids: np.ndarray | None = None) -> StepResult:
-    """One step of the safe planner (same contract as usvlink.planner.paper.step)."""
+         slot_ids: np.ndarray | None = None, stations: np.ndarray | None = None) -> StepResult:
+    """One step of the safe planner (same contract as usvlink.planner.paper.step). ``stations`` (N, 2),
+    at the goal: each follower's fixed station, its attractor instead of a slot that moves with the
+    leader (row 0, the leader's, is the goal); the formation heading then stays as it is."""
+    if stations is not None:
+        stations = np.asarray(stations, float).reshape(-1, 2)
     st = settings(params)
     goal = np.asarray(goal, float)
     pos = state.positions
@@ -636,12 +682,28 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         # DEPARTURE (Eq 7): the leader is not repelled by its followers. They keep out of its way
         # (the leader's lane below) and the filter keeps the hulls apart; a leader pushed about by
         # followers packed round it in a pocket can be held in an equilibrium it never leaves.
-        h, v, a, r, rep0, want0 = _propose(params, st, pos[:1], np.array([theta]), target[None], params.k_goal, caps_apf,
-                                    np.zeros((0, 2)), np.zeros(0), None, params.leader_speed_mps,
-                                    np.array([d_goal0]),
-                                    Room.of_parts(1, obstacles.centres, scene.room_end, scene.room_reach,
-                                                  st.hull_radius_m, pos[1:], None),
-                                    room_floor, n_real=len(caps), turn_sign=turn_sign[:1])
+        lead_room = Room.of_parts(1, obstacles.centres, scene.room_end, scene.room_reach, st.hull_radius_m,
+                                  pos[1:], None)
+
+        def lead(h0, max_turn=None):
+            return _propose(params, st, pos[:1], np.array([h0]), target[None], params.k_goal, caps_apf,
+                            np.zeros((0, 2)), np.zeros(0), None, params.leader_speed_mps, np.array([d_goal0]),
+                            lead_room, room_floor, n_real=len(caps), turn_sign=turn_sign[:1], max_turn=max_turn)
+
+        if st.formation_turn_rad is None and stations is None:
+            h, v, a, r, rep0, want0 = lead(theta)           # Eq 13: the leader's heading is the formation's
+        else:
+            # with a formation heading of its own (below) the leader turns from where it points: in open
+            # water at the formation's rate, so that its followers keep up (a 90 deg corner of the L route
+            # cost 3-4.6 m of slot error with the leader turning at once); repelled, nearer its target than
+            # the formation's turning circle (held to that rate it would orbit it), or back to its station
+            # at the goal (no formation to keep), as fast as it can
+            circle_m = 2.0 * params.leader_speed_mps / st.formation_turn_rad if st.formation_turn_rad else 0.0
+            slow = st.formation_turn_rad * dt if (st.formation_turn_rad is not None and stations is None
+                                                  and float(np.hypot(*(target - pos[0]))) > circle_m) else None
+            h, v, a, r, rep0, want0 = lead(float(heads0[0]), slow)
+            if rep0[0] and slow is not None:
+                h, v, a, r, rep0, want0 = lead(float(heads0[0]))
         new_head[0], speeds[0], wanted[0] = h[0], v[0], want0[0]
         f_att[0], f_rep[0], repelled[0] = a[0], r[0], rep0[0]
     if st.filter_on:
@@ -651,6 +713,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                                obstacle_growth_m=filter_growth, obstacle_velocities=obstacles.velocities,
                                hard_margin_m=st.hard_margin_m, soft_margin_m=st.margin_m,
                                max_turn_rad=params.max_turn_rad, brake_decel_mps2=st.brake_decel_mps2,
+                               turn_radius_m=params.turn_radius_m,
                                current_speeds=state.speeds, max_speeds=max_speeds)
         prop_h = heads0.copy()
         prop_v = np.zeros(n)
@@ -659,14 +722,23 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         if fr.headings[0] != new_head[0]:  # the filter chose another motion: that is where it turns
             wanted[0] = fr.headings[0]
         new_head[0], speeds[0] = fr.headings[0], fr.speeds[0]
-    theta = float(new_head[0]) if d_goal0 > tol else theta
+    theta0 = theta
+    if d_goal0 > tol and stations is None:
+        theta = float(new_head[0])
+        if st.formation_turn_rad is not None:
+            # DEPARTURE (formation turn rate): the slots swing round the leader as fast as the formation
+            # heading turns; with the leader's heading (Eq 13) a 90 deg corner moves a slot 6 m away by
+            # several metres within a second, more than a real follower can make up (7-10 m slot errors
+            # on SITL). The formation's heading follows the leader's at a rate its followers can keep.
+            theta = float(limit_turn(theta0, theta, st.formation_turn_rad * dt, "wrapped"))
     lead_new = advance(pos[:1], new_head[:1], speeds[:1], dt)[0]                # Eq 14
 
     # ---- followers: Eqs 15-26, with the slot as the attractor even when repelled
     slots = np.empty((n, 2))
     slots[0] = lead_new
     if n > 1:
-        slots[1:] = world_slots(lead_new, theta, offsets)                       # Eq 15
+        # Eq 15; at the goal the stations stay where they were set, whatever the leader does
+        slots[1:] = world_slots(lead_new, theta, offsets) if stations is None else stations[1:]
         rows = np.arange(1, n)
         pf = pos[rows]
         d_slot = planar_norm(slots[rows] - pf)
@@ -690,7 +762,18 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                 caps_f = Capsules(np.concatenate([caps_apf.a, lane.a]), np.concatenate([caps_apf.b, lane.b]),
                                   np.concatenate([caps_apf.r, lane.r]))
                 lane_index = len(caps_apf)
-        targets = push_out(slots[rows], caps_f, inflate)
+        aims = slots[rows]
+        if st.slot_tau_s is not None:
+            # DEPARTURE (feed forward): Eq 25 aims to land on the slot within one step, so a follower in its
+            # slot is told to stop, falls behind, is told full speed, overshoots: at 10 Hz a real boat, whose
+            # speed lags its command by about a second, surges round its slot (1.7 m RMS on SITL). Here a
+            # follower aims at where its slot will be one time constant ahead: its velocity is the slot's
+            # own (the leader's step and the formation's turn) plus its error over that time.
+            # where the slots are at the step's start
+            slots_now = world_slots(pos[0], theta0, offsets) if stations is None else stations[1:]
+            slot_v = (slots[rows] - slots_now) / dt
+            aims = slots_now + slot_v * st.slot_tau_s
+        targets = push_out(aims, caps_f, inflate)
         # DEPARTURE (Eq 24, the reference of a repelled follower): a follower whose slot is blocked
         # (inside an obstacle grown by hull and margin, or out of sight behind one) follows the
         # leader's track instead, to the point of it about as far behind the leader as its slot is,
@@ -719,12 +802,16 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         others = np.concatenate([lead_new[None], pos[1:]])                      # ERRATA 12
         others_h = np.concatenate([new_head[:1], heads0[1:]])
         d_ref = planar_norm(targets - pf)
+        if st.slot_tau_s is not None:  # Eq 25 with the time constant for dt: v = min(v_m, |aim - p| / tau)
+            d_ref = np.where(reference[rows] == "slot", d_ref * (dt / st.slot_tau_s), d_ref)
         h, v, a, r, rep_f, want_f = _propose(params, st, pf, heads0[rows], targets, params.k_slot, caps_f, others, others_h,
                                      rows, params.follower_max_speed_mps, d_ref,
                                      Room.of_parts(n - 1, obstacles.centres, scene.room_end, scene.room_reach, st.hull_radius_m,
                                                    others, rows), room_floor,
                                      n_real=len(caps), turn_sign=turn_sign[rows], lane_index=lane_index)
         settled = d_slot <= params.slot_tolerance_m                             # Algorithm 1 line 9
+        if st.slot_tau_s is not None:  # in a slot that moves, a follower moves with it
+            settled &= planar_norm(slot_v) * dt <= params.slot_tolerance_m
         new_head[rows] = np.where(settled, heads0[rows], h)
         wanted[rows] = np.where(settled, heads0[rows], want_f)
         speeds[rows] = np.where(settled, 0.0, v)
