@@ -15,8 +15,6 @@ boat: {length_m: 1.0, width_m: 0.8}
 safety:
   brake_decel_mps2: 1.0     # real boats cannot stop at once (ArduRover ATC_DECEL_MAX is about 1 m/s/s)
   prediction_horizon_s: 30  # how far ahead a moving obstacle's sweep repels (120 s suits 0.1 m/s scenario boats)
-  slot_time_constant_s: 1.5     # followers carry their slot's motion and correct their error over 1.5 s (feed forward)
-  formation_turn_rate_dps: 5    # the slots swing no faster than followers can keep up: (2.0 - 1.5) m/s / 6 m
 vessels:                  # leader first; the service sends first (udpout), each boat answers every client
   - {id: usv0, link: "udpout:127.0.0.1:14551", sysid: 1}
   - {id: usv1, link: "udpout:127.0.0.1:14552", sysid: 2}
