@@ -26,11 +26,11 @@ SITL user on the machine has.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -47,6 +47,7 @@ from usvlink.geo import LocalFrame, enu_to_compass_rad  # noqa: E402
 from usvlink.hull import hull_obstacle_clearance  # noqa: E402
 from usvlink.planner.formation import world_slots  # noqa: E402
 from usvlink.planner.params import params_from_fleet  # noqa: E402
+from usvlink.ports import free_ports  # noqa: E402
 from usvlink.record import read_run_log  # noqa: E402
 from usvlink.report import boat_clearances  # noqa: E402
 
@@ -118,10 +119,10 @@ def start_poses(data: dict, leader_pose: tuple[float, float, float], path: Path)
 
 def write_config(out: Path, data: dict, links: list[str], poses=None) -> Path:
     data = json.loads(json.dumps(data))
-    for v, link in zip(data["vessels"], links):
+    for i, (v, link) in enumerate(zip(data["vessels"], links)):
         v["link"] = link
         if poses is not None:
-            px, py, ph = poses[data["vessels"].index(v)]
+            px, py, ph = poses[i]
             v["start"] = {"x_m": round(px, 3), "y_m": round(py, 3), "heading_deg": round(ph, 3)}
     out.mkdir(parents=True, exist_ok=True)
     p = out / "fleet.yaml"
@@ -185,7 +186,7 @@ class EmulatedBoats:
 
     @staticmethod
     def links(n: int) -> list[str]:
-        return [f"udpout:127.0.0.1:{_free_udp()}" for _ in range(n)]
+        return [f"udpout:127.0.0.1:{port}" for port in free_ports(n)]
 
     def start_process(self, cfg: Path) -> None:
         self.proc = subprocess.Popen(PY + ["emulate", "--config", str(cfg), "--quiet", "--speedup", f"{self.speedup:g}",
@@ -210,12 +211,6 @@ def _alive(pid: int) -> bool:
         return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return False
-
-
-def _free_udp() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _wait_port(port: int, timeout: float) -> None:
@@ -280,7 +275,7 @@ def run_once(side: str, name: str, data: dict, leader_pose, out: Path, args) -> 
         boats.stop()
         if sys.stderr.isatty():
             print("\r\033[K", end="", file=sys.stderr)
-    res = analyse(out / "run", data, leader_pose)
+    res = analyse(out / "run", data)
     res.update(side=side, scenario=name, exit_status=rc, wall_s=round(time.monotonic() - t0, 1),
                steering=data["boat"].get("steering"), safety=data.get("safety"),
                model=args.model if side == "sitl" else f"emulator ({args.emulator_model})", speedup=args.speedup)
@@ -308,7 +303,7 @@ def _progress(name: str, side: str, status: Path, wall: float) -> None:
 
 # ---------------------------------------------------------------- analysis
 
-def analyse(run: Path, data: dict, leader_pose) -> dict:
+def analyse(run: Path, data: dict) -> dict:
     summary = {}
     try:
         summary = json.loads((run / "summary.json").read_text())
@@ -337,8 +332,7 @@ def analyse(run: Path, data: dict, leader_pose) -> dict:
         obs_c = oc.min(axis=1).reshape(pos.shape[0], pos.shape[1])
     else:
         obs_c = np.full(pos.shape[:2], np.inf)
-    traj_ok = type(traj)(**{**traj.__dict__, "positions": pos, "headings": head})
-    boat_c = boat_clearances(traj_ok)
+    boat_c = boat_clearances(dataclasses.replace(traj, positions=pos, headings=head))
     contact = (obs_c.min(axis=1) <= 0) | (boat_c <= 0)
     arrive = np.flatnonzero(traj.leader_at_goal[ok])
     t_arrive = float(t[arrive[0]]) if len(arrive) else None
@@ -361,11 +355,11 @@ def analyse(run: Path, data: dict, leader_pose) -> dict:
         res["rms_slot_error_m"] = [round(float(v), 2) for v in np.sqrt(np.nanmean(err[under_way] ** 2, axis=0))]
     res["final_station_error_m"] = [round(float(v), 2) for v in err[-1]]
     if data["fleet"] == "lroute":
-        res["lroute"] = lroute_figures(t, pos, err, data, leader_pose)
+        res["lroute"] = lroute_figures(t, pos, err, data)
     return res
 
 
-def lroute_figures(t, pos, err, data, leader_pose) -> list[dict]:
+def lroute_figures(t, pos, err, data) -> list[dict]:
     """Per follower: straight-leg RMS (first leg from 20 s after the start until the leader is 10 m
     from the corner, second leg from 30 s after the corner until 10 m from the end), the worst error
     from 10 m before the corner to 30 s after it, and the time after the corner until the error is

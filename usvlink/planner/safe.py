@@ -27,7 +27,7 @@ from usvlink.planner.formation import world_slots
 from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult, in_slot_flags
 from usvlink.planner.neighbours import pairs_within
 from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
-from usvlink.planner.safety import SAMPLE_TOLERANCE_M, motion_filter
+from usvlink.planner.safety import SAMPLE_TOLERANCE_M, motion_filter, rudder_turn_limit
 from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, first_in_sight, grid_path,
                                    line_of_sight, lookahead_point, path_to_go, push_out, stall_kind, update_progress)
 
@@ -570,7 +570,8 @@ def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_he
         v = v_top * speed_factor(wrap_angle(want - turned), st)                 # Eq 25 + slow-down
     v = room_to_turn_cap(pos, turned, v, params.dt_s, room, room_floor, clear)
     if params.rudder:  # slowed for room: it turns only as far as that speed lets it
-        turned = limit_turn(heads, turned, rudder_turn_limit(params, v, max_turn), "wrapped")
+        turned = limit_turn(heads, turned, rudder_turn_limit(v, max_turn, params.dt_s, params.turn_radius_m),
+                            "wrapped")
     return turned, v, att, rep, repelled, want
 
 
@@ -586,15 +587,8 @@ def _hysteresis(heads: np.ndarray, want: np.ndarray, turned: np.ndarray, turn_si
     return np.where(keep, wrap_angle(heads + turn_sign * max_turn), turned)
 
 
-def rudder_turn_limit(params: PlannerParams, speeds: np.ndarray, max_turn: float | None = None) -> np.ndarray:
-    """A rudder boat's largest heading change in one step at ``speeds``: v dt / r (its turning circle),
-    at most omega_m dt (or ``max_turn``), none without way on."""
-    top = params.max_turn_rad if max_turn is None else max_turn
-    return np.minimum(top, np.abs(speeds) * params.dt_s / params.turn_radius_m)
-
-
 def rudder_motion(params: PlannerParams, st: SafeSettings, heads: np.ndarray, want: np.ndarray,
-                  v_top: np.ndarray, turn_sign, max_turn: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  v_top: np.ndarray, turn_sign, max_turn: float) -> tuple[np.ndarray, np.ndarray]:
     """DEPARTURE (rudder boats): the paper's boat, and the speed fall-off above (speed_factor), turn on
     the spot; a boat with a rudder has no yaw rate without way on (ArduPilot's SITL motorboat,
     SIM_Sailboat.cpp get_yaw_rate), so a boat held still to turn never turns and drifts instead (a
@@ -602,10 +596,11 @@ def rudder_motion(params: PlannerParams, st: SafeSettings, heads: np.ndarray, wa
     its steerage speed (unless its attractor is nearer than that in one step) and turns at most as
     far as its turning circle allows at the speed it goes."""
     # the speed fall-off judged on the turn it could make at full speed; then the turn at the speed taken
-    reach = limit_turn(heads, want, rudder_turn_limit(params, v_top, max_turn), "wrapped")
+    reach = limit_turn(heads, want, rudder_turn_limit(v_top, max_turn, params.dt_s, params.turn_radius_m),
+                       "wrapped")
     floor = np.minimum(params.steerage_speed_mps, v_top)
     v = np.maximum(v_top * speed_factor(wrap_angle(want - reach), st), floor)
-    limit = rudder_turn_limit(params, v, max_turn)
+    limit = rudder_turn_limit(v, max_turn, params.dt_s, params.turn_radius_m)
     turned = _hysteresis(heads, want, limit_turn(heads, want, limit, "wrapped"), turn_sign, limit)
     return turned, v
 
@@ -698,9 +693,11 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             # cost 3-4.6 m of slot error with the leader turning at once); repelled, nearer its target than
             # the formation's turning circle (held to that rate it would orbit it), or back to its station
             # at the goal (no formation to keep), as fast as it can
-            circle_m = 2.0 * params.leader_speed_mps / st.formation_turn_rad if st.formation_turn_rad else 0.0
-            slow = st.formation_turn_rad * dt if (st.formation_turn_rad is not None and stations is None
-                                                  and float(np.hypot(*(target - pos[0]))) > circle_m) else None
+            slow = None
+            if st.formation_turn_rad is not None and stations is None:
+                circle_m = 2.0 * params.leader_speed_mps / st.formation_turn_rad
+                if float(np.hypot(*(target - pos[0]))) > circle_m:
+                    slow = st.formation_turn_rad * dt
             h, v, a, r, rep0, want0 = lead(float(heads0[0]), slow)
             if rep0[0] and slow is not None:
                 h, v, a, r, rep0, want0 = lead(float(heads0[0]))

@@ -102,6 +102,12 @@ def _candidates(h0: float, h1: float, v: float, max_turn_rad: float) -> tuple[np
             np.array([v] + [v * f for f in SLOW_FRACTIONS] + [0.0, 0.0, 0.0]))
 
 
+def rudder_turn_limit(speeds, max_turn_rad: float, dt_s: float, turn_radius_m: float):
+    """A rudder boat's largest heading change in one step at ``speeds``: v dt / r (its turning circle),
+    at most ``max_turn_rad``, none without way on."""
+    return np.minimum(max_turn_rad, np.abs(speeds) * dt_s / turn_radius_m)
+
+
 def _rudder_candidates(h0: float, h1: float, v: float, max_turn_rad: float, dt_s: float,
                        turn_radius_m: float) -> tuple[np.ndarray, np.ndarray]:
     """A rudder boat's candidates: the proposal, slower (SLOW_FRACTIONS), each turning only as far as its
@@ -109,8 +115,8 @@ def _rudder_candidates(h0: float, h1: float, v: float, max_turn_rad: float, dt_s
     of _candidates that do (stop after the turn, turn the other way) are not among them."""
     w = wrap_angle1(h1 - h0)
     speeds = [v] + [v * f for f in SLOW_FRACTIONS]
-    heads = [h1] + [wrap_angle1(h0 + max(-lim, min(lim, w)))
-                    for lim in (min(max_turn_rad, abs(s) * dt_s / turn_radius_m) for s in speeds[1:])]
+    limits = rudder_turn_limit(np.array(speeds[1:]), max_turn_rad, dt_s, turn_radius_m).tolist()
+    heads = [h1] + [wrap_angle1(h0 + max(-lim, min(lim, w))) for lim in limits]
     return np.array(heads + [h0]), np.array(speeds + [0.0])
 
 
@@ -457,7 +463,7 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
                     turns = np.repeat(max_turn_rad * np.array(EVASIVE_TURNS), 3)
                     speeds_e = np.tile([vmax[i], 0.5 * vmax[i], 0.0], len(EVASIVE_TURNS))
                     if turn_radius_m > 0:  # a rudder turns only as far as the speed lets it
-                        lim = np.minimum(max_turn_rad, speeds_e * dt_s / turn_radius_m)
+                        lim = rudder_turn_limit(speeds_e, max_turn_rad, dt_s, turn_radius_m)
                         turns = np.minimum(np.maximum(turns, -lim), lim)
                     eh = np.concatenate([cand_h, wrap_angle(h0[i] + turns)])
                     ev = np.concatenate([cand_v, speeds_e])
