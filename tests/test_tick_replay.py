@@ -24,9 +24,7 @@ DATA = Path(__file__).resolve().parent / "data" / "replay"
 
 
 def mission_for(cfg, frame) -> Mission:
-    return Mission(mission_goals(cfg.mission, frame), arrival_radius_m=cfg.mission.arrival_radius_m,
-                   station_keeping=cfg.mission.station_keeping,
-                   slot_offsets=TickSetup.from_config(cfg).params.slot_offsets)
+    return Mission.for_fleet(cfg, mission_goals(cfg.mission, frame), TickSetup.from_config(cfg).params.slot_offsets)
 
 
 def read_log(path: Path):

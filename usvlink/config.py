@@ -478,6 +478,10 @@ class BoatConfig:
                                        "SITL motorboat: 0.9 m)")
     steerage_speed_mps: float = checked(0.5, check=SPEED_MPS,
                                         doc="rudder: the least speed a boat that must turn keeps, so that it can")
+    hold_radius_m: float = checked(2.5, check=above(0, 100),
+                                   doc="how far a boat held at a position target may wander from it (ArduRover "
+                                       "holds inside LOIT_RADIUS, 2 m by default, and coasts on a little): "
+                                       "stations at the goal keep such discs apart and off obstacles")
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,8 @@ from typing import Optional
 
 import numpy as np
 
-from usvlink.planner.formation import world_slots
+from usvlink.hull import hull_circumradius
+from usvlink.planner.formation import resolve_stations
 
 STATION_SETTLED_MPS = 0.5  # at the goal a vessel this slow inside the arrival radius has settled at its station
 SETTLE_MIN_S = 3.0         # with position station keeping, settled no sooner than this after the arrival
@@ -31,15 +32,19 @@ STALL_STOP_REASON = "planner stalled"
 class Mission:
     """The mission's state; each method returns the events it caused (texts, usually none)."""
 
-    __slots__ = ("goals", "arrival_radius_m", "station_keeping", "slot_offsets", "leader_own", "goal_index",
-                 "phase", "at_final_goal", "at_goal_t_s", "formation_heading", "stop_reason", "exit_status")
+    __slots__ = ("goals", "arrival_radius_m", "station_keeping", "slot_offsets", "station_spacing_m",
+                 "station_clearance_m", "leader_own", "goal_index", "phase", "at_final_goal", "at_goal_t_s",
+                 "formation_heading", "stop_reason", "exit_status")
 
     def __init__(self, goals: list, *, arrival_radius_m: float, station_keeping: str, slot_offsets: np.ndarray,
-                 leader_own: bool = True):
+                 station_spacing_m: float = 0.0, station_clearance_m: float = 0.0, leader_own: bool = True):
         self.goals = goals  # local frame, one or more (np.ndarray [x, y])
         self.arrival_radius_m = arrival_radius_m
         self.station_keeping = station_keeping  # position | loiter | hold
         self.slot_offsets = slot_offsets
+        # stations at the goal: at least this far apart, and this far from every obstacle's edge
+        self.station_spacing_m = station_spacing_m
+        self.station_clearance_m = station_clearance_m
         self.leader_own = leader_own
         self.goal_index = 0
         self.phase = "starting"
@@ -49,16 +54,26 @@ class Mission:
         self.stop_reason: Optional[str] = None  # the mission ended the run (None: it goes on)
         self.exit_status = 0
 
+    @classmethod
+    def for_fleet(cls, cfg, goals: list, slot_offsets: np.ndarray, leader_own: bool = True) -> "Mission":
+        """The mission of a FleetConfig: room at the stations for each held boat's hull anywhere in its
+        hold disc (boat.hold_radius_m), two such discs the soft margin apart, and as far off obstacles."""
+        reach = hull_circumradius(cfg.boat.length_m, cfg.boat.width_m) + cfg.boat.hold_radius_m
+        return cls(goals, arrival_radius_m=cfg.mission.arrival_radius_m, station_keeping=cfg.mission.station_keeping,
+                   slot_offsets=slot_offsets, station_spacing_m=2.0 * reach + cfg.safety.margin_m,
+                   station_clearance_m=reach + cfg.safety.margin_m, leader_own=leader_own)
+
     @property
     def goal(self) -> np.ndarray:
         return self.goals[self.goal_index]
 
-    def follow(self, goal_index: int, heading_rad: float, leader_at_goal: bool, t_s: float, members) -> list:
+    def follow(self, goal_index: int, heading_rad: float, leader_at_goal: bool, t_s: float, members,
+               obstacles=None) -> list:
         """The leader's process decided the goal and the planned formation heading (its bus record)."""
         self.goal_index = min(goal_index, len(self.goals) - 1)
         self.formation_heading = heading_rad
         if leader_at_goal and goal_index >= len(self.goals) - 1 and not self.at_final_goal:
-            return [self.arrive(t_s, members)]
+            return self.arrive(t_s, members, obstacles)
         return []
 
     def leader_lost(self) -> list:
@@ -87,27 +102,39 @@ class Mission:
             return [f"planner reports the leader stalled: {stall_reason}; the run ends, HOLD to every vessel"]
         return []
 
-    def leader_moved(self, leader_xy, leader_at_goal: bool, t_s: float, members) -> list:
+    def leader_moved(self, leader_xy, leader_at_goal: bool, t_s: float, members, obstacles=None) -> list:
         """After a formation step of our own leader: the next waypoint, or the arrival at the last."""
         d = math.hypot(leader_xy[0] - float(self.goal[0]), leader_xy[1] - float(self.goal[1]))
         if d <= self.arrival_radius_m or leader_at_goal:
             if self.goal_index < len(self.goals) - 1:
                 self.goal_index += 1
                 return [f"waypoint {self.goal_index} of {len(self.goals)} reached; next goal"]
-            return [self.arrive(t_s, members)]
+            return self.arrive(t_s, members, obstacles)
         return []
 
-    def arrive(self, t_s: float, members) -> str:
-        """The leader at the final goal: every vessel's station (the leader's the goal, the others their
-        slots turned with the planned formation heading)."""
+    def arrive(self, t_s: float, members, obstacles=None) -> list:
+        """The leader at the final goal: every vessel's station, fixed from now on (the leader's the goal,
+        the others their slots turned with the planned formation heading), spread where held boats
+        would not keep their distance from each other or from the ``obstacles`` (planner Obstacles, or
+        None) at the slots themselves."""
         self.at_final_goal = True
         self.at_goal_t_s = t_s
         self.phase = "at-goal"
         goal = self.goals[-1]
-        slots = world_slots(goal, self.formation_heading or 0.0, self.slot_offsets)
+        centres = np.zeros((0, 2)) if obstacles is None else obstacles.centres
+        radii = np.zeros(0) if obstacles is None else obstacles.radii
+        st = resolve_stations(goal, self.formation_heading or 0.0, self.slot_offsets, spacing_m=self.station_spacing_m,
+                              obstacle_centres=centres, obstacle_radii=radii, clearance_m=self.station_clearance_m)
         for m in members:
-            m.station_xy = tuple(goal) if m.index == 0 else tuple(slots[m.index - 1])
-        return f"leader at the goal: station keeping ({self.station_keeping})"
+            m.station_xy = tuple(float(a) for a in st.points[m.index])
+        events = [f"leader at the goal: station keeping ({self.station_keeping})"]
+        if st.spread > 1.0 + 1e-9:
+            events.append(f"stations spread {st.spread:.2f}x about the goal: held boats keep "
+                          f"{self.station_spacing_m:.1f} m apart")
+        if not st.kept:
+            events.append(f"stations too tight round the goal: not every one is {self.station_spacing_m:.1f} m "
+                          f"from the others and {self.station_clearance_m:.1f} m from obstacles")
+        return events
 
     def settled(self, members, t_s: float) -> bool:
         """Has the formation settled at its stations (``--exit-at-goal`` stops then)? With position

@@ -92,8 +92,9 @@ class Recorder:
 
     def step(self, *, i: int, t_s: float, members: list, mission, goal, obstacles: Obstacles, result, commands: dict,
              modes: dict, wall_unix: float, trigger: str, latency_ms, step_ms, final: bool = False,
-             formation: Optional[tuple] = None) -> None:
-        """One step line; ``final``: the shutdown's (no vessel steered or lost any more)."""
+             formation: Optional[tuple] = None, planned: Optional[list] = None) -> None:
+        """One step line; ``final``: the shutdown's (no vessel steered or lost any more); ``planned``: the
+        members the planner's ``result`` has rows for, in order."""
         if self.log is None:
             return
         n = len(members)
@@ -114,7 +115,7 @@ class Recorder:
                 slots[m.index] = m.station_xy
         leader_at_goal = at_goal
         if result is not None:
-            for k, m in enumerate(m for m in members if m.status == "row"):
+            for k, m in enumerate(planned if planned is not None else [m for m in members if m.status == "row"]):
                 slots[m.index] = result.slots[k]
                 for name in forces:
                     forces[name][m.index] = result.forces[name][k]

@@ -65,9 +65,7 @@ class FleetService:
         frame = LocalFrame.from_degrees(cfg.origin.lat_deg, cfg.origin.lon_deg) if cfg.origin is not None else None
         self.members = [FleetMember(i, v.id, v.id in own_ids) for i, v in enumerate(cfg.vessels)]
         self.leader = self.members[0]
-        self.mission = Mission([], arrival_radius_m=cfg.mission.arrival_radius_m,
-                               station_keeping=cfg.mission.station_keeping, slot_offsets=self.setup.params.slot_offsets,
-                               leader_own=self.leader.own)
+        self.mission = Mission.for_fleet(cfg, [], self.setup.params.slot_offsets, leader_own=self.leader.own)
         self.memory = PlannerMemory()
         self.recorder = Recorder(out_dir, quiet=quiet, status_file=status_file)
         self.stop_reason: Optional[str] = None
@@ -180,7 +178,7 @@ class FleetService:
         if self.bus is not None and self.frame is not None:
             bus_bridge.publish(self.bus, self.frame, self.own, self.mission, self.leader, self.members, now)
         self._record(now, tr.goal, tr.obstacles, tr.result, tr.commands, formation,
-                     step_ms=round(step_ms, 3) if tr.result is not None else None)
+                     step_ms=round(step_ms, 3) if tr.result is not None else None, planned=tr.planned)
 
     # ------------------------------------------------------------ recording
 
@@ -198,12 +196,12 @@ class FleetService:
         self.recorder.open_log(header)
 
     def _record(self, now: float, goal, obstacles, result, commands: dict, formation=None, step_ms=None,
-                final: bool = False) -> None:
+                final: bool = False, planned: Optional[list] = None) -> None:
         self.recorder.step(i=self.tick_i, t_s=self.vs(now), members=self.members, mission=self.mission, goal=goal,
                            obstacles=obstacles, result=result, commands=commands,
                            modes={v.id: v.link.mode_name for v in self.own}, wall_unix=time.time(),
                            trigger=self._trigger, latency_ms=self._tick_latency_ms, step_ms=step_ms, final=final,
-                           formation=formation)
+                           formation=formation, planned=planned)
 
     def _progress(self, now: float, force: bool = False) -> None:
         if not force and now - self._last_progress < PROGRESS_EVERY_S:

@@ -28,9 +28,8 @@ from usvlink.steering import led_heading
 
 LOG_DIGITS = 6            # the run log's precision (usvlink.record), which the planner's inputs are rounded to
 STATION_RESEND_S = 1.0    # vessel seconds between station-keeping position targets
-# a position target is driven to in a straight line (no avoidance): only this close to the station;
-# farther away the planner keeps steering the vessel there (LOIT_RADIUS 2 m plus a metre)
-STATION_NEAR_M = 3.0
+# a vessel holding at its station that has wandered this much beyond its hold disc is steered back to it
+HOLD_RELEASE_M = 0.5
 MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: a heading (skid) or its stopping point (rudder)
 ROW = "row"
 UNKNOWN = "unknown"       # neither steered nor an obstacle (no position, or a peer we have not heard of)
@@ -45,13 +44,18 @@ class TickSetup:
     hull_radius_m: float             # a lost vessel is an obstacle this big
     atc_str_ang_p: Optional[float]   # the boats' ATC_STR_ANG_P, for led headings (None: not led)
     brake_decel_mps2: float = 1.0    # where a held rudder boat stops (the run-out the safety filter kept clear)
+    hold_radius_m: float = 0.0       # a vessel held at its station wanders this far from it (boat.hold_radius_m)
 
     @classmethod
     def from_config(cls, cfg) -> "TickSetup":
         """From a FleetConfig: the planner's parameters at the control rate."""
         return cls(cfg.planner, params_from_fleet(cfg, 1.0 / cfg.control_rate_hz),
                    rounded(hull_circumradius(cfg.boat.length_m, cfg.boat.width_m)), cfg.steering.atc_str_ang_p,
-                   cfg.safety.brake_decel_mps2 or 1.0)
+                   cfg.safety.brake_decel_mps2 or 1.0, cfg.boat.hold_radius_m)
+
+    def run_out_m(self, speed: float) -> float:
+        """How far a boat at ``speed`` goes on before it stops."""
+        return speed * speed / (2.0 * self.brake_decel_mps2)
 
 
 @dataclass(eq=False, slots=True)  # one per configured vessel, leader first; compared by identity
@@ -71,6 +75,7 @@ class FleetMember:
     station_xy: Optional[tuple] = None
     next_station_vt: float = -math.inf
     hold_xy: Optional[tuple] = None  # a rudder boat the planner holds still: where it holds, until it moves
+    holding: bool = False          # own, at the goal: held at its station by position targets (not planned)
     was_row: bool = False
 
 
@@ -86,7 +91,8 @@ class PlannerMemory:
 
 @dataclass(slots=True)
 class TickResult:
-    rows: list          # the members in the planner step (leader first)
+    rows: list          # the steered members (leader first)
+    planned: list       # the members in the planner step, in its rows' order (at the goal: those not holding)
     lost: list          # the members that are obstacles at their last position
     obstacles: Obstacles
     result: object      # the planner's StepResult, or None (no step this tick)
@@ -135,13 +141,16 @@ def planner_inputs(rows: list, formation_heading: Optional[float], memory: Plann
 
 
 def plan(setup: TickSetup, mission, memory: PlannerMemory, rows: list, obstacles: Obstacles,
-         timer: Optional[Callable[[], float]] = None, stations: Optional[np.ndarray] = None):
+         timer: Optional[Callable[[], float]] = None, stations: Optional[np.ndarray] = None,
+         goal: Optional[np.ndarray] = None):
     """One planner step on the rows; (result, planner ms or None). ``stations``: at the goal, each row's
-    fixed station (the safe planner steers to them, not to slots round a leader that wanders)."""
+    fixed station (the safe planner steers to them, not to slots round a leader that wanders), and
+    ``goal`` the first row's (the mission's goal when not given)."""
     state, slot_ids = planner_inputs(rows, mission.formation_heading, memory)
     mission.formation_heading = state.formation_heading
     t0 = timer() if timer is not None else 0.0
-    result = planner_pkg.step(setup.planner, setup.params, state, mission.goal, obstacles, slot_ids, stations)
+    result = planner_pkg.step(setup.planner, setup.params, state, mission.goal if goal is None else goal, obstacles,
+                              slot_ids, stations)
     ms = (timer() - t0) * 1000 if timer is not None else None
     if mission.leader_own:
         mission.formation_heading = float(result.state.formation_heading)
@@ -172,7 +181,7 @@ def steer(setup: TickSetup, m: FleetMember, result, k: int) -> tuple:
         return ("velocity", vx, vy)
     if rudder:
         if m.hold_xy is None:
-            run_out = m.speed * m.speed / (2.0 * setup.brake_decel_mps2)
+            run_out = setup.run_out_m(m.speed)
             m.hold_xy = (m.xy[0] + run_out * math.cos(m.heading), m.xy[1] + run_out * math.sin(m.heading))
         return ("position", float(m.hold_xy[0]), float(m.hold_xy[1]))
     return ("heading", led_heading(m.heading, float(result.state.headings[k]), float(result.wanted_headings[k]),
@@ -193,6 +202,36 @@ def station_keep(mode: str, rows: list, commands: dict) -> None:
             commands[m.id] = ("mode", "LOITER" if mode == "loiter" else "HOLD")
 
 
+def holds_at_station(setup: TickSetup, m: FleetMember) -> bool:
+    """At the goal: is the vessel held at its station (by position targets) rather than steered there?
+
+    A held vessel drives to its station in a straight line, with no avoidance, and then wanders inside
+    its hold disc (boat.hold_radius_m round the station; the stations keep such discs apart and off
+    obstacles): so it is handed over only where its run-out ends inside that disc, and steered again by
+    the planner once it has wandered HOLD_RELEASE_M beyond it. A peer (another process's vessel) counts
+    as held whenever it is inside its disc."""
+    d = math.dist(m.xy, m.station_xy)
+    if not m.own:
+        return d <= setup.hold_radius_m
+    if m.holding:
+        m.holding = d <= setup.hold_radius_m + HOLD_RELEASE_M
+    elif d + setup.run_out_m(m.speed) <= setup.hold_radius_m:
+        m.holding = True
+        m.hold_xy = None
+        m.next_station_vt = -math.inf  # its first position target now
+    return m.holding
+
+
+def hold_discs(setup: TickSetup, obstacles: Obstacles, held: list) -> Obstacles:
+    """The obstacles, and every held vessel's hold disc (its hull round anywhere in its disc)."""
+    if not held:
+        return obstacles
+    c = np.array([m.station_xy for m in held], float)
+    r = np.full(len(held), setup.hull_radius_m + setup.hold_radius_m)
+    return Obstacles(np.concatenate([obstacles.centres.reshape(-1, 2), c]), np.concatenate([obstacles.radii, r]),
+                     np.concatenate([obstacles.velocities.reshape(-1, 2), np.zeros((len(held), 2))]))
+
+
 def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list, external: tuple, t_s: float,
                  formation: Optional[tuple] = None, timer: Optional[Callable[[], float]] = None) -> TickResult:
     """One control tick. ``formation``: (goal index, formation heading ENU rad, leader at goal) from the
@@ -205,24 +244,29 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
     events: list = []
     result = None
     planner_ms = None
+    planned: list = []
     leader = members[0]
     if formation is not None:
-        events += mission.follow(*formation, t_s, members)
+        events += mission.follow(*formation, t_s, members, obstacles)
     goal = mission.goal
     if mission.at_final_goal:
-        far = []
-        if mission.station_keeping == "position" and rows and rows[0] is leader:
-            far = [m for m in rows if m.own and m.station_xy is not None and m.xy is not None
-                   and math.dist(m.xy, m.station_xy) > STATION_NEAR_M]
-        if far:  # still on its way to its station: the planner steers it round obstacles, to the station
-            stations = np.array([m.station_xy if m.station_xy is not None else m.xy for m in rows], float)
-            result, planner_ms = plan(setup, mission, memory, rows, obstacles, timer, stations)
-            events += mission.planned(bool(result.stalled), result.stall_reason)
-            for k, m in enumerate(rows):
-                if m in far:
-                    commands[m.id] = steer(setup, m, result, k)
-                    m.next_station_vt = -math.inf  # a position target as soon as it is near
-        station_keep(mission.station_keeping, [m for m in rows if m not in far], commands)
+        if mission.station_keeping == "position":
+            placed = [m for m in rows if m.station_xy is not None]
+            held = [m for m in placed if holds_at_station(setup, m)]
+            planned = [m for m in placed if m not in held]
+            if planned:
+                # the rest are steered to their stations round obstacles and the held vessels' discs: the
+                # first of them plans as the leader does, its station its goal
+                stations = np.array([m.station_xy for m in planned], float)
+                result, planner_ms = plan(setup, mission, memory, planned, hold_discs(setup, obstacles, held),
+                                          timer, stations, goal=stations[0])
+                events += mission.planned(bool(result.stalled), result.stall_reason)
+                for k, m in enumerate(planned):
+                    if m.own:
+                        commands[m.id] = steer(setup, m, result, k)
+            station_keep("position", held, commands)
+        else:
+            station_keep(mission.station_keeping, rows, commands)
     elif not rows or rows[0] is not leader:
         events += mission.leader_lost()
         for m in rows:
@@ -235,16 +279,17 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
             events += back
             for m in rows:
                 m.station_xy = None
+        planned = rows
         result, planner_ms = plan(setup, mission, memory, rows, obstacles, timer)
         events += mission.planned(bool(result.stalled), result.stall_reason)
         for k, m in enumerate(rows):
             if m.own:
                 commands[m.id] = steer(setup, m, result, k)
         if leader.own and mission.stop_reason is None:
-            events += mission.leader_moved(leader.xy, bool(result.leader_at_goal), t_s, members)
+            events += mission.leader_moved(leader.xy, bool(result.leader_at_goal), t_s, members, obstacles)
     for m in members:
         m.was_row = m.status == ROW
-    return TickResult(rows, lost, obstacles, result, commands, events, goal, planner_ms)
+    return TickResult(rows, planned, lost, obstacles, result, commands, events, goal, planner_ms)
 
 
 def warm_up(setup: TickSetup, mission, memory: PlannerMemory, members: list, external: tuple) -> None:

@@ -132,3 +132,67 @@ def tightest_slot_pair(offsets: np.ndarray, length_m: float, width_m: float) -> 
     gaps = rect_rect_clearance(pos[i], np.zeros(len(i)), pos[j], np.zeros(len(j)), length_m, width_m)
     k = int(np.argmin(gaps))
     return SlotPair(int(i[k]), int(j[k]), float(centre[i[k], j[k]]), float(gaps[k]))
+
+
+# ---------------------------------------------------------------- stations at the goal
+
+@dataclass(frozen=True)
+class Stations:
+    """Where each boat holds at the goal: row 0 the leader's, then follower k's at row k."""
+
+    points: np.ndarray   # (K+1, 2) local m
+    spread: float        # how much the formation was grown about the goal to keep the stations apart
+    kept: bool           # every spacing and clearance kept (False: the water round the goal is too tight)
+
+
+def resolve_stations(goal: np.ndarray, formation_heading: float, offsets: np.ndarray, *, spacing_m: float,
+                     obstacle_centres: np.ndarray, obstacle_radii: np.ndarray, clearance_m: float,
+                     search_rings: int = 16, ring_points: int = 48) -> Stations:
+    """The stations at the goal: the slots round it at the formation heading (Eq 15), then spread so
+    that any two are at least ``spacing_m`` apart and each is at least ``clearance_m`` from every
+    obstacle's edge.
+
+    A boat held at a station wanders inside a disc round it (ArduRover's loiter dead band and its
+    coasting), so the slots, which fit hulls standing exactly on them, are not enough: the caller asks
+    for room for two such discs plus the margin. First the whole formation is grown about the goal
+    until its nearest stations are far enough apart (its shape kept); then, leader first, a station
+    too near an obstacle or a station already placed moves to the nearest point that is not, searched
+    on rings round it (``search_rings`` of them, spacing_m / 8 apart: at most twice the spacing away, so
+    that a station does not leap over an obstacle out of a pocket). Where none is found the station stays
+    and ``kept`` says so."""
+    goal = np.asarray(goal, float)
+    pts = np.vstack([goal[None], world_slots(goal, formation_heading, np.asarray(offsets, float).reshape(-1, 2))])
+    n = len(pts)
+    centres = np.asarray(obstacle_centres, float).reshape(-1, 2)
+    keep_out = np.asarray(obstacle_radii, float).reshape(-1) + clearance_m
+    spread = 1.0
+    if n > 1:
+        nearest = float(planar_norm(pts[:, None, :] - pts[None, :, :])[np.triu_indices(n, 1)].min())
+        if 0.0 < nearest < spacing_m:
+            spread = spacing_m / nearest
+            pts = goal + (pts - goal) * spread
+
+    def free(q: np.ndarray, placed: np.ndarray) -> np.ndarray:
+        ok = np.ones(len(q), bool)
+        if len(centres):
+            ok &= (planar_norm(q[:, None, :] - centres[None]) >= keep_out[None] - 1e-9).all(axis=1)
+        if len(placed):
+            ok &= (planar_norm(q[:, None, :] - placed[None]) >= spacing_m - 1e-9).all(axis=1)
+        return ok
+
+    step_m = spacing_m / 8.0
+    angles = formation_heading + np.linspace(0.0, 2.0 * math.pi, ring_points, endpoint=False)
+    ring = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+    kept = True
+    for k in range(n):
+        if free(pts[k:k + 1], pts[:k])[0]:
+            continue
+        for j in range(1, search_rings + 1):
+            q = pts[k] + ring * (j * step_m)
+            ok = free(q, pts[:k])
+            if ok.any():
+                pts[k] = q[int(np.argmax(ok))]
+                break
+        else:
+            kept = False
+    return Stations(pts, spread, kept)
