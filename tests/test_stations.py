@@ -85,7 +85,7 @@ def test_stations_said_kept_keep_every_spacing_and_clearance(offsets, obstacles,
 def test_the_fleets_mission_asks_room_for_two_hold_discs_and_the_soft_margin():
     cfg = load_fleet(DATA / "fleet.yaml")
     m = Mission.for_fleet(cfg, [np.zeros(2)], np.zeros((2, 2)))
-    reach = hull_circumradius(cfg.boat.length_m, cfg.boat.width_m) + cfg.boat.hold_radius_m
+    reach = hull_circumradius(cfg.boat.length_m, cfg.boat.width_m) + cfg.boat.hold_wander_m
     assert math.isclose(m.station_spacing_m, 2 * reach + cfg.safety.margin_m)
     assert math.isclose(m.station_clearance_m, reach + cfg.safety.margin_m)
 
@@ -118,7 +118,7 @@ def at_the_goal(cfg, positions):
 
 def test_a_vessel_is_held_only_once_its_run_out_ends_inside_its_hold_disc():
     cfg = load_fleet(DATA / "fleet.yaml")
-    r = cfg.boat.hold_radius_m
+    r = cfg.boat.hold_wander_m
     setup, mission, memory, members = at_the_goal(cfg, [lambda s: s, lambda s: (s[0] - (r - 0.3), s[1]),
                                                          lambda s: (s[0] - (r - 0.3), s[1])])
     members[2].speed = 1.5  # 1.1 m of run-out: it would coast out of its disc

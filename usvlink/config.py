@@ -464,6 +464,10 @@ class GainsConfig:
     cap_weight: float = checked(1.0, check=above(0, 100), doc="attractive-force weighting a (Eq 8, 17)")
 
 
+HOLD_RADIUS_RUDDER_M = 4.0
+HOLD_RADIUS_SKID_M = 1.5
+
+
 @dataclass(frozen=True)
 class BoatConfig:
     """The hull and how the boat steers, as the planner models it (usvlink/planner/safe.py)."""
@@ -478,10 +482,18 @@ class BoatConfig:
                                        "SITL motorboat: 0.9 m)")
     steerage_speed_mps: float = checked(0.5, check=SPEED_MPS,
                                         doc="rudder: the least speed a boat that must turn keeps, so that it can")
-    hold_radius_m: float = checked(2.5, check=above(0, 100),
-                                   doc="how far a boat held at a position target may wander from it (ArduRover "
-                                       "holds inside LOIT_RADIUS, 2 m by default, and coasts on a little): "
-                                       "stations at the goal keep such discs apart and off obstacles")
+    hold_radius_m: Optional[float] = checked(
+        None, check=above(0, 100),
+        doc="how far a boat held at a position target wanders from it; stations at the goal keep such discs "
+            "apart and off obstacles. Unset: by steering kind, 4.0 m for rudder (SITL motorboat: 2.7-3.8 m "
+            "in the 10 s after it arrives, circling at 0.2-1.3 m/s), 1.5 m for skid (SITL: 1.1-1.2 m)")
+
+    @property
+    def hold_wander_m(self) -> float:
+        """The hold radius in force (hold_radius_m, or its steering kind's default)."""
+        if self.hold_radius_m is not None:
+            return self.hold_radius_m
+        return HOLD_RADIUS_RUDDER_M if self.steering == "rudder" else HOLD_RADIUS_SKID_M
 
 
 @dataclass(frozen=True)

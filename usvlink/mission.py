@@ -58,7 +58,7 @@ class Mission:
     def for_fleet(cls, cfg, goals: list, slot_offsets: np.ndarray, leader_own: bool = True) -> "Mission":
         """The mission of a FleetConfig: room at the stations for each held boat's hull anywhere in its
         hold disc (boat.hold_radius_m), two such discs the soft margin apart, and as far off obstacles."""
-        reach = hull_circumradius(cfg.boat.length_m, cfg.boat.width_m) + cfg.boat.hold_radius_m
+        reach = hull_circumradius(cfg.boat.length_m, cfg.boat.width_m) + cfg.boat.hold_wander_m
         return cls(goals, arrival_radius_m=cfg.mission.arrival_radius_m, station_keeping=cfg.mission.station_keeping,
                    slot_offsets=slot_offsets, station_spacing_m=2.0 * reach + cfg.safety.margin_m,
                    station_clearance_m=reach + cfg.safety.margin_m, leader_own=leader_own)

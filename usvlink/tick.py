@@ -15,7 +15,7 @@ the log holds exactly what it planned from.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 import numpy as np
@@ -24,6 +24,7 @@ from usvlink import planner as planner_pkg
 from usvlink.hull import hull_circumradius
 from usvlink.planner.model import FleetState, Obstacles, PlannerParams
 from usvlink.planner.params import params_from_fleet
+from usvlink import tracking
 from usvlink.steering import led_heading
 
 LOG_DIGITS = 6            # the run log's precision (usvlink.record), which the planner's inputs are rounded to
@@ -51,7 +52,7 @@ class TickSetup:
         """From a FleetConfig: the planner's parameters at the control rate."""
         return cls(cfg.planner, params_from_fleet(cfg, 1.0 / cfg.control_rate_hz),
                    rounded(hull_circumradius(cfg.boat.length_m, cfg.boat.width_m)), cfg.steering.atc_str_ang_p,
-                   cfg.safety.brake_decel_mps2 or 1.0, cfg.boat.hold_radius_m)
+                   cfg.safety.brake_decel_mps2 or 1.0, cfg.boat.hold_wander_m)
 
     def run_out_m(self, speed: float) -> float:
         """How far a boat at ``speed`` goes on before it stops."""
@@ -76,6 +77,7 @@ class FleetMember:
     next_station_vt: float = -math.inf
     hold_xy: Optional[tuple] = None  # a rudder boat the planner holds still: where it holds, until it moves
     holding: bool = False          # own, at the goal: held at its station by position targets (not planned)
+    tracking: tracking.Tracking = field(default_factory=tracking.Tracking)  # own: does it follow its targets?
     was_row: bool = False
 
 
@@ -111,17 +113,21 @@ def rounded_pose(x: float, y: float, heading: Optional[float], speed: float):
     return (rounded(x), rounded(y)), (None if heading is None else rounded(heading)), rounded(speed)
 
 
-def fleet_obstacles(setup: TickSetup, external: tuple, lost: list) -> Obstacles:
+def fleet_obstacles(setup: TickSetup, external: tuple, lost: list, adrift: tuple = ()) -> Obstacles:
     """The config's and the bus's obstacles (``external``: centres, radii, velocities as lists, rounded
     with :func:`rounded` where they come from), then every lost member as a hull-sized obstacle where it
-    last was."""
+    last was, then every member not following its targets (``adrift``) as one moving as it was seen to."""
     c, r, vel = external
-    if lost:
+    if lost or adrift:
         c, r, vel = list(c), list(r), list(vel)
         for m in lost:
             c.append(m.xy)
             r.append(setup.hull_radius_m)
             vel.append((0.0, 0.0))
+        for m in adrift:
+            c.append(m.xy)
+            r.append(setup.hull_radius_m)
+            vel.append((rounded(m.speed * math.cos(m.heading)), rounded(m.speed * math.sin(m.heading))))
     if not c:
         return Obstacles.empty()
     return Obstacles(np.array(c, float), np.array(r, float), np.array(vel, float))
@@ -180,10 +186,7 @@ def steer(setup: TickSetup, m: FleetMember, result, k: int) -> tuple:
             return ("velocity", speed * math.cos(course), speed * math.sin(course))
         return ("velocity", vx, vy)
     if rudder:
-        if m.hold_xy is None:
-            run_out = setup.run_out_m(m.speed)
-            m.hold_xy = (m.xy[0] + run_out * math.cos(m.heading), m.xy[1] + run_out * math.sin(m.heading))
-        return ("position", float(m.hold_xy[0]), float(m.hold_xy[1]))
+        return hold_at_stopping_point(setup, m)
     return ("heading", led_heading(m.heading, float(result.state.headings[k]), float(result.wanted_headings[k]),
                                    setup.atc_str_ang_p, setup.params.dt_s))
 
@@ -237,11 +240,12 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
     """One control tick. ``formation``: (goal index, formation heading ENU rad, leader at goal) from the
     leader's process when another process drives the leader; ``timer`` (perf_counter) times the
     planner step when given."""
-    rows = [m for m in members if m.status == ROW]
+    events: list = judge_tracking(members)
+    adrift = [m for m in members if m.own and m.status == ROW and not m.tracking.following]
+    rows = [m for m in members if m.status == ROW and m not in adrift]
     lost = [m for m in members if m.status != ROW and m.status != UNKNOWN]
-    obstacles = fleet_obstacles(setup, external, lost)
-    commands: dict = {}
-    events: list = []
+    obstacles = fleet_obstacles(setup, external, lost, adrift)
+    commands: dict = {m.id: hold_at_stopping_point(setup, m) for m in adrift}
     result = None
     planner_ms = None
     planned: list = []
@@ -289,7 +293,33 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
             events += mission.leader_moved(leader.xy, bool(result.leader_at_goal), t_s, members, obstacles)
     for m in members:
         m.was_row = m.status == ROW
+        if m.own:
+            tracking.sent(m.tracking, commands.get(m.id))
     return TickResult(rows, planned, lost, obstacles, result, commands, events, goal, planner_ms)
+
+
+def judge_tracking(members: list) -> list:
+    """Each own steered vessel's motion against the target it was sent (usvlink.tracking); the events."""
+    events = []
+    for m in members:
+        if not m.own:
+            continue
+        if m.status != ROW:
+            m.tracking = tracking.Tracking()  # judged afresh once it is steered again
+            continue
+        said = tracking.observe(m.tracking, m.id, m.vessel_t_s, m.speed, m.heading)
+        if said is not None:
+            events.append(said)
+            m.hold_xy = None  # held from where it is now / planned afresh
+    return events
+
+
+def hold_at_stopping_point(setup: TickSetup, m: FleetMember) -> tuple:
+    """A position target where the vessel stops straight ahead, the same point until it is planned again."""
+    if m.hold_xy is None:
+        run_out = setup.run_out_m(m.speed)
+        m.hold_xy = (m.xy[0] + run_out * math.cos(m.heading), m.xy[1] + run_out * math.sin(m.heading))
+    return ("position", float(m.hold_xy[0]), float(m.hold_xy[1]))
 
 
 def warm_up(setup: TickSetup, mission, memory: PlannerMemory, members: list, external: tuple) -> None:
