@@ -11,6 +11,8 @@ GUIDED accepted, every refusal and STATUSTEXT on the way), then records, under S
                   for 15 s, then none: Rover's "target not received last 3secs, stopping" and what the
                   boat does after (boats loiter), 40 s of it
   heading_zero    heading-only targets (type_mask 2559) 90 deg to the right at speed 0 for 20 s, then none
+  creep_hold      10 s at 1 m/s, then 40 s of velocity targets of 1 cm/s along the heading
+  position_hold   10 s at 1 m/s, then 40 s of a position target where the hold began
   position        a position target 30 m off at 45 deg right of the bow, at 2 Hz for 60 s: drive there, hold
   position_astern a position target 20 m off at 150 deg right of the bow, at 2 Hz for 45 s (a skid boat
                   pivots first, if it can)
@@ -319,8 +321,29 @@ def trace_position_astern(b: Boat) -> None:
     b.every(0.5, 45.0, lambda: b.send_position(lat, lon))
 
 
+def _under_way_then(b: Boat, hold) -> None:
+    """10 s at 1 m/s on the boat's heading, then ``hold(heading, lat, lon)`` streamed at 5 Hz for 40 s: how
+    two ways of holding a rudder boat still (usvlink/tick.py) stop it and keep it there."""
+    h0 = b.yaw()
+    b.every(0.2, 10.0, lambda: b.send_velocity(1.0 * math.cos(h0), 1.0 * math.sin(h0)))
+    lat, lon, h = b.pos.lat, b.pos.lon, b.yaw()
+    b.every(0.2, 40.0, lambda: hold(h, lat, lon))
+
+
+def trace_creep_hold(b: Boat) -> None:
+    """Held by a velocity target of 1 cm/s along its heading (no turn asked, ArduRover's speed controller
+    brakes it and holds it at about zero speed)."""
+    _under_way_then(b, lambda h, lat, lon: b.send_velocity(0.01 * math.cos(h), 0.01 * math.sin(h)))
+
+
+def trace_position_hold(b: Boat) -> None:
+    """Held by a position target where it was when the hold began (it drives back to it and loiters)."""
+    _under_way_then(b, lambda h, lat, lon: b.send_position(lat, lon))
+
+
 TRACES = {"step_turn_stop": trace_step_turn_stop, "heading_zero": trace_heading_zero, "position": trace_position,
-          "position_astern": trace_position_astern}
+          "position_astern": trace_position_astern, "creep_hold": trace_creep_hold,
+          "position_hold": trace_position_hold}
 
 
 def write(path: Path, meta: dict, rows: list) -> None:

@@ -72,6 +72,9 @@ def test_rudder_filter_candidates_turn_only_as_far_as_their_speed_allows():
         assert vs[-1] == 0.0 and hs[-1] == h0            # the fallback: stop straight ahead
         for h, s in zip(hs[1:], vs[1:]):
             assert _turn_ok(h0, h, s, p)
+        lim = min(p.max_turn_rad, v * DT / p.turn_radius_m)  # the way out: the hardest turn both ways at speed
+        turns = {round(float(wrap_angle(h - h0)), 9) for h, s in zip(hs, vs) if s == v}
+        assert {round(lim, 9), round(-lim, 9)} <= turns
 
 
 def test_the_rudder_filter_stops_straight_ahead_before_an_obstacle_rather_than_pivot():
@@ -129,3 +132,35 @@ def test_the_formation_heading_turns_no_faster_than_configured():
         last = theta
         state = FleetState(r.state.positions, r.state.headings, np.hypot(*r.velocities.T), theta, r.state.memory)
     assert abs(float(wrap_angle(last - math.pi / 2))) < math.radians(5.0)   # it got round all the same
+
+
+
+
+def test_the_rudder_filter_keeps_room_to_turn_where_there_is_some():
+    """Whatever a rudder boat is asked to do, from a pose where its turning circle clears the obstacles by
+    the hard margin it ends the step at one where it still does (SITL's demo once held a rudder follower
+    beside an obstacle with its bow past the edge: it could neither turn, with no way on, nor go ahead).
+    Poses drawn where that room is tight (0.05-0.4 m): the filter without the rule lost it in 21 of 400."""
+    from usvlink.hull import hull_circumradius
+    from usvlink.planner.safety import turning_room
+    centres, radii = np.array([[4.0, 0.0], [-1.0, 5.0]]), np.array([2.0, 1.5])
+    rad = hull_circumradius(1.0, 0.8)
+    rng = np.random.default_rng(1)
+    tried = 0
+    while tried < 400:
+        x, y = rng.uniform(-3, 3, 2)
+        h0 = float(rng.uniform(-math.pi, math.pi))
+        pos = np.array([[x, y]])
+        if not 0.05 <= turning_room(pos[0], h0, 0.9, rad, centres, radii) <= 0.4:
+            continue
+        tried += 1
+        want, v, v_now = float(rng.uniform(-math.pi, math.pi)), float(rng.uniform(0, 2)), float(rng.uniform(0, 2))
+        kw = dict(dt_s=DT, length_m=1.0, width_m=0.8, obstacle_centres=centres, obstacle_radii=radii,
+                  obstacle_velocities=np.zeros((2, 2)), hard_margin_m=0.05, soft_margin_m=0.3,
+                  max_turn_rad=math.radians(7.5), max_speeds=np.array([2.0]), brake_decel_mps2=1.0,
+                  current_speeds=np.array([v_now]))
+        turn = min(math.radians(7.5), v * DT / 0.9)
+        h1 = h0 + max(-turn, min(turn, float(wrap_angle(want - h0))))
+        r = motion_filter(pos, np.array([h0]), turn_radius_m=0.9, **kw)(np.array([h1]), np.array([v]))
+        end = pos[0] + r.speeds[0] * DT * np.array([math.cos(r.headings[0]), math.sin(r.headings[0])])
+        assert turning_room(end, r.headings[0], 0.9, rad, centres, radii) >= 0.05 - 1e-9, (x, y, h0, want, v)

@@ -111,13 +111,36 @@ def rudder_turn_limit(speeds, max_turn_rad: float, dt_s: float, turn_radius_m: f
 def _rudder_candidates(h0: float, h1: float, v: float, max_turn_rad: float, dt_s: float,
                        turn_radius_m: float) -> tuple[np.ndarray, np.ndarray]:
     """A rudder boat's candidates: the proposal, slower (SLOW_FRACTIONS), each turning only as far as its
-    speed allows (v dt / r), then stopped without turning. It cannot turn on the spot, so the candidates
-    of _candidates that do (stop after the turn, turn the other way) are not among them."""
+    speed allows (v dt / r), then, under way, the hardest turn at the proposed speed to the side the
+    proposal turns and to the other (a rudder boat's way out: keep steerage and turn away), then stopped
+    without turning. It cannot turn on the spot, so the candidates of _candidates that do (stop after the
+    turn, turn the other way) are not among them."""
     w = wrap_angle1(h1 - h0)
     speeds = [v] + [v * f for f in SLOW_FRACTIONS]
-    limits = rudder_turn_limit(np.array(speeds[1:]), max_turn_rad, dt_s, turn_radius_m).tolist()
-    heads = [h1] + [wrap_angle1(h0 + max(-lim, min(lim, w))) for lim in limits]
+    limits = rudder_turn_limit(np.array(speeds), max_turn_rad, dt_s, turn_radius_m).tolist()
+    heads = [h1] + [wrap_angle1(h0 + max(-lim, min(lim, w))) for lim in limits[1:]]
+    if v > 0:
+        way = 1.0 if w >= 0 else -1.0
+        heads += [wrap_angle1(h0 + way * limits[0]), wrap_angle1(h0 - way * limits[0])]
+        speeds += [v, v]
     return np.array(heads + [h0]), np.array(speeds + [0.0])
+
+
+def turning_room(pos: np.ndarray, heading: np.ndarray, turn_radius_m: float, hull_radius_m: float,
+                 obstacle_centres: np.ndarray, obstacle_radii: np.ndarray) -> np.ndarray:
+    """A rudder boat's room to turn: at each pose (..., 2) / (...), the clearance to the obstacles (M,) of
+    its hull going round its tighter turning circle, the better of port and starboard: the distance from
+    the circle's centre to each obstacle's edge, less the circle and the hull's circumradius, the least
+    over obstacles. Where it is >= 0 the boat can circle there for ever, whatever else it cannot do."""
+    nx, ny = -np.sin(heading) * turn_radius_m, np.cos(heading) * turn_radius_m
+    best = None
+    for side in (1.0, -1.0):
+        cx = pos[..., 0] + side * nx
+        cy = pos[..., 1] + side * ny
+        d = np.hypot(cx[..., None] - obstacle_centres[:, 0], cy[..., None] - obstacle_centres[:, 1]) - obstacle_radii
+        c = np.minimum.reduce(d, axis=-1) - turn_radius_m - hull_radius_m
+        best = c if best is None else np.maximum(best, c)
+    return best
 
 
 def path_samples(p0: np.ndarray, h0: np.ndarray, h1: np.ndarray, v: np.ndarray, dt_s: float,
@@ -242,6 +265,8 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
         k_ro = max(2, int(math.ceil(longest / RUNOUT_SPACING_M)) + 1)
     if len(radii):
         gap_obs = planar_norm(pos[:, None, :] - centres[None, :, :]) - radii[None, :] - growth[None, :] - rad
+        if turn_radius_m > 0:
+            gap_obs = gap_obs - 2.0 * turn_radius_m   # a rudder boat's turning circles reach that much further
         if brake_decel_mps2:
             near_obs = gap_obs <= reach[:, None] + longest + obs_speed[None, :] + soft + 1e-9
         else:
@@ -276,6 +301,7 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
     obs_rg = [(r, max(g, 0.0)) for r, g in zip(radii.tolist(), growth.tolist())]
     slack = SAMPLE_TOLERANCE_M + RUNOUT_SPACING_M + 0.5 * float(np.maximum.reduce(obs_speed, initial=0.0)) / (n_samples - 1) + 1e-6
     near_any = (near_obs.any(axis=1) | near_boat.any(axis=1)).tolist()
+    obs_path_end = centres + ovel * dt_s
 
     def decide(new_headings: np.ndarray, speeds: np.ndarray, *, order: np.ndarray | None = None,
                committed: np.ndarray | None = None, quick_accept: bool = True) -> FilterResult:
@@ -336,6 +362,11 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
                     worst = min(worst, segment_distance_1(*mine, *obs_sweeps[j]) - r - g - rad)
                 for j in jb.tolist():
                     worst = min(worst, segment_distance_1(*mine, *sweeps[j]) - rad2)
+                if turn_radius_m > 0 and len(jo) and worst - slack >= soft:
+                    # and it ends the step with room to turn (its circle's clearance is exact, not sampled)
+                    end = pos[i] + abs(vi) * dt_s * np.array([math.cos(h1i), math.sin(h1i)])
+                    room = float(turning_room(end, np.array(h1i), turn_radius_m, rad, obs_path_end[jo], radii[jo]))
+                    worst = min(worst, room + slack)
                 if worst - slack >= soft:
                     sweeps[i] = mine
                     min_bound[i] = worst - slack
@@ -385,6 +416,16 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
                         c = rect_circle_clearance(cp[:, :, None, :], ch[:, :, None], length_m, width_m,
                                                   obs_path[None, :, jn, :], radii[None, None, jn])    # (C, S, m')
                         parts.append((c, _segment_bound(c, delta[:, :, need]), growth[jn], False))
+                if turn_radius_m > 0 and len(jo):
+                    # a rudder boat's room to turn (turning_room) at the step's end, kept where it is now:
+                    # circling is then a motion it can always take, and one that keeps it; without it, a boat
+                    # stopped with its bow past an obstacle's edge can neither turn (no way on) nor go ahead
+                    # (SITL's demo: held there, ArduRover's position hold wandered it in). The price: a rudder
+                    # boat does not enter a gap that leaves it no turning circle clear.
+                    now = turning_room(pos[i], h0[i], turn_radius_m, rad, centres[jo], radii[jo])
+                    end = turning_room(cp[:, -1], ch[:, -1], turn_radius_m, rad, obs_path[-1][jo], radii[jo])
+                    room = np.stack([np.full(len(end), now), end], axis=1)[:, :, None]         # (C, 2, 1)
+                    parts.append((room, end[:, None, None], np.zeros(1), True))
                 if len(jb):
                     other_pos = path_pos[None, jb].transpose(0, 2, 1, 3)                           # (1, S, k, 2)
                     delta = cm[:, :, None] + moves[jb].T[None, :, :]
