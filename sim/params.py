@@ -53,6 +53,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("SYSID_THISMAV", 1, INT16, aliases=("MAV_SYSID",), lo=1, hi=255),
     ParamSpec("SYSID_MYGCS", 255, INT16, aliases=("MAV_GCS_SYSID",), lo=1, hi=255),
     ParamSpec("ARMING_CHECK", 1, INT32),
+    # what drives the boat: 26 ground steering and 70 throttle (ArduRover's defaults: a rudder boat), or
+    # 73 / 74 throttle left / right (two thrusters, a skid boat); MODEL_DEFAULTS set them per hull
+    ParamSpec("SERVO1_FUNCTION", 26, INT16, lo=-1, hi=200),
+    ParamSpec("SERVO3_FUNCTION", 70, INT16, lo=-1, hi=200),
     # AP_Scheduler's LOOP_RATE: the main loop, on whose ticks telemetry goes out (sim/streams.py);
     # Rover's default 50 Hz, the documented 50..400; read at boot, as ArduPilot needs a reboot for it
     ParamSpec("SCHED_LOOP_RATE", 50, INT16, lo=50, hi=400),
@@ -90,10 +94,12 @@ PARAMS: tuple[ParamSpec, ...] = (
 # the rudder boat (sim_vehicle.py -f motorboat), and rover-skid.parm on top for the skid boat.
 _ROVER_PARM = {"ATC_SPEED_P": 0.1, "ATC_STR_RAT_FF": 0.75, "CRUISE_SPEED": 5.0, "CRUISE_THROTTLE": 30,
                "WP_RADIUS": 3.0, "WP_SPEED": 5.0}
+_SKID_SERVOS = {"SERVO1_FUNCTION": 73, "SERVO3_FUNCTION": 74}
 MODEL_DEFAULTS: dict[str, dict[str, float]] = {
-    "kinematic": {},
+    "kinematic": _SKID_SERVOS,  # the paper's boat turns on the spot
     "rudder": _ROVER_PARM,
-    "skid": {**_ROVER_PARM, "ATC_STR_RAT_FF": 0.2, "CRUISE_SPEED": 3.0, "CRUISE_THROTTLE": 75, "WP_SPEED": 3.0},
+    "skid": {**_ROVER_PARM, **_SKID_SERVOS, "ATC_STR_RAT_FF": 0.2, "CRUISE_SPEED": 3.0, "CRUISE_THROTTLE": 75,
+             "WP_SPEED": 3.0},
 }
 
 

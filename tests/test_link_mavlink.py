@@ -356,7 +356,8 @@ def test_tcpin_waits_for_a_client_and_takes_the_next_one_after_a_drop():
             link.send_heartbeat()
             c.settimeout(1)
             got = FrameParser(new_mav(1, 1)).parse_stream(c.recv(1000))
-            assert got and got[0].get_type() == "HEARTBEAT" and got[0].get_srcSystem() == 255
+            beats = [m for m in got if m.get_type() == "HEARTBEAT"]  # (beside the autopilot parameters asked)
+            assert beats and beats[0].get_srcSystem() == 255
             c.close()
             pump(link, 0.2)  # the peer closed: dropped, back to listening
             assert link.transport.fd == -1

@@ -33,7 +33,7 @@ from typing import Optional
 
 import numpy as np
 
-from usvlink import bus_bridge
+from usvlink import autopilot, bus_bridge
 from usvlink.config import ConfigError, FleetConfig, load_fleet
 from usvlink.fleet_picture import FleetPicture
 from usvlink.geo import LocalFrame
@@ -237,6 +237,11 @@ class FleetService:
 
     def _start(self, now: float, snap) -> None:
         """Every vessel active and the frame known: formation control starts."""
+        for v in self.own:  # the autopilot's own word on the boat, where it differs from the config's
+            params = v.link.autopilot_params
+            self.event(now, f"autopilot: {autopilot.summary(params)}", v.id)
+            for text in autopilot.disagreements(self.cfg, params):
+                self.event(now, f"autopilot and config disagree: {text}", v.id)
         self.event(now, "all vessels ready: formation control starts")
         self.picture.observe(now, snap)  # one planner step thrown away: the first real tick would otherwise
         warm_up(self.setup, self.mission, self.memory, self.members,  # pay for imports, cold caches (20 ms)

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional
 
+from usvlink.autopilot import PARAMS_ASKED
 from usvlink.config import MavlinkConfig, VesselConfig
 from usvlink.geo import LocalFrame, compass_to_enu_rad, enu_to_compass_rad, hdg_cdeg_to_enu_rad, ned_to_enu, wrap_pi
 from usvlink.mavlink.transport import Transport, open_transport
@@ -66,6 +67,7 @@ BATTERY_FAILSAFE_TEXT = re.compile(r"^Battery \d+ is (low|critical) ")
 # our heartbeats paused this long (vessel seconds) could have tripped a GCS failsafe: Rover's
 # FS_GCS_TIMEOUT can be as short as 2 s (older firmware: a fixed 2 s, then FS_TIMEOUT)
 HEARTBEAT_GAP_FOR_GCS_FAILSAFE_S = 2.0
+PARAM_ROUNDS = 3  # PARAM_REQUEST_READ rounds for the autopilot's own word on the boat
 
 MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 MAV_RESULT_IN_PROGRESS = getattr(mavlink, "MAV_RESULT_IN_PROGRESS", 5)
@@ -200,6 +202,10 @@ class VesselLink:
         # take_shortest_position_gap_s: how fast it streams, whatever the network or our pauses did to arrivals
         self._shortest_position_gap_s = math.inf
         self.listeners: list[Callable[[object, float], None]] = []  # called with every accepted message
+        # the autopilot's own word on the boat (usvlink.autopilot), asked once its heartbeat is heard
+        self.autopilot_params: dict[str, float] = {}
+        self._param_rounds = 0
+        self._param_next_ask = -math.inf
         if signing_key is not None:
             self.setup_signing(signing_key)
 
@@ -337,6 +343,11 @@ class VesselLink:
                 self.failsafe_cleared_rx = now
         elif t == "GPS_RAW_INT":
             self.gps_fix_type = m.fix_type
+        elif t == "PARAM_VALUE":
+            name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode("ascii", "replace")
+            name = name.rstrip("\x00")
+            if name in PARAMS_ASKED and math.isfinite(m.param_value):
+                self.autopilot_params[name] = float(f"{m.param_value:.7g}")  # a float32's digits: 0.9, not 0.8999999762
         elif t == "COMMAND_ACK":
             for p in self.pending:
                 if not p.done and p.command == m.command:
@@ -417,9 +428,24 @@ class VesselLink:
                     p.result = "timeout"
         self.pending = [p for p in self.pending if not p.done]
         self._next_interval_request(now)
+        self._ask_params(now)
         if self._tlog is not None and now - self._tlog_flushed > 1.0:
             self._tlog.flush()
             self._tlog_flushed = now
+
+    def _ask_params(self, now: float) -> None:
+        """PARAM_REQUEST_READ for what the autopilot has not answered yet (usvlink.autopilot.PARAMS_ASKED),
+        once its heartbeat is heard, in up to PARAM_ROUNDS rounds a command timeout apart (a parameter
+        this firmware lacks is never answered)."""
+        if self.heartbeat_rx is None or self._param_rounds >= PARAM_ROUNDS or now < self._param_next_ask:
+            return
+        missing = [n for n in PARAMS_ASKED if n not in self.autopilot_params]
+        if not missing:
+            return
+        self._param_rounds += 1
+        self._param_next_ask = now + self.cfg.command_timeout_s
+        for name in missing:
+            self.send(self.mav.param_request_read_encode(self.sysid, 1, name.encode("ascii"), -1))
 
     def next_deadline(self, now: float) -> float:
         """When poll() next has something to do (monotonic)."""
