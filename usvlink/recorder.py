@@ -111,8 +111,6 @@ class Recorder:
                 positions[m.index] = m.xy
                 headings[m.index] = m.heading
                 speeds[m.index] = m.speed
-            if m.station_xy is not None and at_goal:
-                slots[m.index] = m.station_xy
         leader_at_goal = at_goal
         if result is not None:
             for k, m in enumerate(planned if planned is not None else [m for m in members if m.status == "row"]):
@@ -123,6 +121,10 @@ class Recorder:
                 repelled[m.index] = bool(result.repelled[k])
                 in_slot[m.index] = bool(result.in_slot[k])
             leader_at_goal = leader_at_goal or bool(result.leader_at_goal)
+        if at_goal:  # every vessel's slot is its station (the planner's first row would have its own step there)
+            for m in members:
+                if m.station_xy is not None:
+                    slots[m.index] = m.station_xy
         # the log repeats the obstacle list only when it changes: compare the raw arrays, cheaply
         prev, self._recorded_obstacles = self._recorded_obstacles, obstacles
         changed = prev is None or not all(np.array_equal(a, b) for a, b in (
