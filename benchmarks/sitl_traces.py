@@ -47,7 +47,8 @@ sys.path.insert(0, str(REPO))
 from usvlink.mavlink.link import TYPE_MASK_HEADING, TYPE_MASK_POSITION, TYPE_MASK_VELOCITY  # noqa: E402
 from usvlink.mavlink.wire import mavlink as M, mavutil  # noqa: E402
 
-RUN_BOAT = Path(os.environ.get("SITL_SCRIPTS", REPO.parent.parent / "shared" / "sitl")) / "run_boat.sh"
+# the same scripts folder as benchmarks/sitl_fleet.py's (../shared/sitl beside the repository)
+RUN_BOAT = Path(os.environ.get("USVLINK_SITL_SCRIPTS", REPO.parent / "shared" / "sitl")) / "run_boat.sh"
 HOME = "-35.363261,149.165230,584,0"
 FRAME = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 STREAMS_HZ = {M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10, M.MAVLINK_MSG_ID_ATTITUDE: 10,

@@ -281,8 +281,8 @@ def test_fatal_error_still_puts_every_commanded_vessel_in_hold(tmp_path, monkeyp
 def test_a_follower_far_from_its_station_is_steered_there_not_sent_a_position_target(tmp_path):
     """ArduRover drives to a position target in a straight line, through anything: at the goal a
     follower still far from its station keeps getting the planner's velocity targets, and a position
-    target only once it can coast to a stop inside its hold disc (boat.hold_radius_m: 1.5 m for these
-    skid boats)."""
+    target only once it can coast to a stop half a metre inside its hold disc (boat.hold_radius_m: 1.5 m
+    for these skid boats)."""
     base = free_port_block(2)
     data = yaml.safe_load(open(fleet_yaml(tmp_path, base)))
     data["vessels"] = data["vessels"][:2]
@@ -299,10 +299,12 @@ def test_a_follower_far_from_its_station_is_steered_there_not_sent_a_position_ta
     held = next(k for k, s in enumerate(at_goal) if s["commands"].get("usv1", ["?"])[0] == "position")
     s = at_goal[held]
     run_out = s["speeds"][1] ** 2 / 2.0  # brake_decel_mps2 1
-    assert math.dist(s["positions"][1], s["slots"][1]) + run_out <= 1.5 + 1e-6  # it stops inside its disc
+    assert math.dist(s["positions"][1], s["slots"][1]) + run_out <= 1.0 + 1e-6  # it stops 0.5 m inside its disc
     assert not any(s["commands"].get("usv1", ["?"])[0] == "velocity" for s in at_goal[held:])  # and stays held
-    # the leader holds the goal (after the arrival tick, which was still steered)
-    assert all(s["commands"].get("usv0", ["position"])[0] == "position" for s in at_goal[1:])
+    # the leader is held at the goal too, once it has come to a stop inside its disc, and stays held
+    kinds = [s["commands"]["usv0"][0] for s in at_goal if "usv0" in s["commands"]]
+    first = kinds.index("position")
+    assert set(kinds[first:]) == {"position"}
     assert math.dist((boats[1].x, boats[1].y), at_goal[-1]["slots"][1]) < 3.0
 
 

@@ -14,7 +14,7 @@ from usvlink.config import load_fleet
 from usvlink.hull import hull_circumradius
 from usvlink.mission import Mission
 from usvlink.planner.formation import resolve_stations, world_slots
-from usvlink.tick import HOLD_RELEASE_M, ROW, FleetMember, PlannerMemory, TickSetup, control_tick
+from usvlink.tick import CREEP_MPS, HOLD_INSIDE_M, ROW, FleetMember, PlannerMemory, TickSetup, control_tick
 
 DATA = Path(__file__).resolve().parent / "data" / "replay"
 WEDGE = np.array([[-4.0, 4.0], [-4.0, -4.0], [-8.0, 8.0], [-8.0, -8.0]])
@@ -119,17 +119,20 @@ def at_the_goal(cfg, positions):
 def test_a_vessel_is_held_only_once_its_run_out_ends_inside_its_hold_disc():
     cfg = load_fleet(DATA / "fleet.yaml")
     r = cfg.boat.hold_wander_m
-    setup, mission, memory, members = at_the_goal(cfg, [lambda s: s, lambda s: (s[0] - (r - 0.3), s[1]),
-                                                         lambda s: (s[0] - (r - 0.3), s[1])])
-    members[2].speed = 1.5  # 1.1 m of run-out: it would coast out of its disc
+    setup, mission, memory, members = at_the_goal(cfg, [lambda s: s, lambda s: (s[0] - (r - HOLD_INSIDE_M - 0.1), s[1]),
+                                                         lambda s: (s[0] - (r - HOLD_INSIDE_M - 0.1), s[1])])
+    members[2].speed = 1.0  # 0.5 m of run-out: it would coast out of its disc
     tr = control_tick(setup, mission, memory, members, ([], [], []), 6.0)
     assert tr.commands["usv0"] == ("position", *members[0].station_xy)
     assert tr.commands["usv1"] == ("position", *members[1].station_xy)
     assert members[1].holding and not members[2].holding
     assert tr.planned == [members[2]] and tr.commands["usv2"][0] in ("velocity", "heading", "position")
     assert tr.commands["usv2"] != ("position", *members[2].station_xy)
-    # a held vessel that has wandered out of its disc is steered again
-    members[1].xy = (members[1].station_xy[0] + r + HOLD_RELEASE_M + 0.1, members[1].station_xy[1])
+    # a held vessel that has drifted about inside its disc stays held; out of it, it is steered again
+    members[1].xy = (members[1].station_xy[0] + r - 0.1, members[1].station_xy[1])
+    tr = control_tick(setup, mission, memory, members, ([], [], []), 6.05)
+    assert members[1].holding and members[1] not in tr.planned
+    members[1].xy = (members[1].station_xy[0] + r + 0.1, members[1].station_xy[1])
     tr = control_tick(setup, mission, memory, members, ([], [], []), 6.1)
     assert not members[1].holding and members[1] in tr.planned
 
@@ -164,3 +167,23 @@ def test_a_vessel_steered_to_its_station_keeps_out_of_the_held_vessels_discs():
         closest = min(closest, math.dist(members[2].xy, s1) - setup.hull_radius_m)
     assert members[2].holding, "never reached its station"
     assert closest >= disc - 0.05  # its circle never inside the held vessel's disc (less the sampling slack)
+
+
+def test_a_rudder_boat_is_held_by_creeping_on_along_its_heading_not_by_a_position_target():
+    """SITL's motorboat given a position target where it stands circles back to it (7.8 m out at up to
+    1.4 m/s); told to creep on at 1 cm/s along its heading it stops and stays (1.2 m of drift in 36 s)."""
+    import dataclasses
+    cfg = load_fleet(DATA / "fleet.yaml")
+    cfg = dataclasses.replace(cfg, boat=dataclasses.replace(cfg.boat, steering="rudder"))
+    assert cfg.boat.hold_wander_m == 2.0
+    setup, mission, memory, members = at_the_goal(cfg, [lambda s: s, lambda s: s, lambda s: (s[0] + 0.5, s[1])])
+    for m, h in zip(members, (0.3, 1.0, -2.0)):
+        m.heading = h
+    tr = control_tick(setup, mission, memory, members, ([], [], []), 6.0)
+    assert tr.planned == [] and all(m.holding for m in members)
+    for m in members:
+        kind, vx, vy = tr.commands[m.id]
+        assert kind == "velocity" and math.isclose(math.hypot(vx, vy), CREEP_MPS)
+        assert math.isclose(math.atan2(vy, vx), m.heading, abs_tol=1e-9)
+    # streamed every tick (a velocity target times out after GUID_TIMEOUT), not once a second
+    assert set(control_tick(setup, mission, memory, members, ([], [], []), 6.1).commands) == {"usv0", "usv1", "usv2"}

@@ -464,7 +464,7 @@ class GainsConfig:
     cap_weight: float = checked(1.0, check=above(0, 100), doc="attractive-force weighting a (Eq 8, 17)")
 
 
-HOLD_RADIUS_RUDDER_M = 4.0
+HOLD_RADIUS_RUDDER_M = 2.0
 HOLD_RADIUS_SKID_M = 1.5
 
 
@@ -484,9 +484,10 @@ class BoatConfig:
                                         doc="rudder: the least speed a boat that must turn keeps, so that it can")
     hold_radius_m: Optional[float] = checked(
         None, check=above(0, 100),
-        doc="how far a boat held at a position target wanders from it; stations at the goal keep such discs "
-            "apart and off obstacles. Unset: by steering kind, 4.0 m for rudder (SITL motorboat: 2.7-3.8 m "
-            "in the 10 s after it arrives, circling at 0.2-1.3 m/s), 1.5 m for skid (SITL: 1.1-1.2 m)")
+        doc="how far a boat held at its station wanders from it; stations at the goal keep such discs "
+            "apart and off obstacles. Unset: by steering kind, 2.0 m for rudder (held by creeping along its "
+            "heading: SITL's motorboat stopped within 0.34 m from 1 m/s and drifted 1.2 m in 36 s), 1.5 m "
+            "for skid (held by a position target at its station: SITL 1.1-1.2 m)")
 
     @property
     def hold_wander_m(self) -> float:

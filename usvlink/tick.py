@@ -29,8 +29,13 @@ from usvlink.steering import led_heading
 
 LOG_DIGITS = 6            # the run log's precision (usvlink.record), which the planner's inputs are rounded to
 STATION_RESEND_S = 1.0    # vessel seconds between station-keeping position targets
-# a vessel holding at its station that has wandered this much beyond its hold disc is steered back to it
-HOLD_RELEASE_M = 0.5
+# a vessel is held at its station once it stops this far inside its hold disc (and steered again once it
+# has drifted out of the disc): room for its drift meanwhile
+HOLD_INSIDE_M = 0.5
+# a rudder boat held still gets a velocity target this slow along its heading: ArduRover's speed controller
+# brakes it to a stop and keeps it there, asking no turn (SITL: stopped within 0.34 m from 1 m/s, then 1.2 m
+# of drift in 36 s; a position target where the hold began took it 7.8 m away, circling back at 1.4 m/s)
+CREEP_MPS = 0.01
 MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: a heading (skid) or its stopping point (rudder)
 ROW = "row"
 UNKNOWN = "unknown"       # neither steered nor an obstacle (no position, or a peer we have not heard of)
@@ -75,7 +80,7 @@ class FleetMember:
     vessel_t_s: float = 0.0        # own: the vessel's clock at the tick
     station_xy: Optional[tuple] = None
     next_station_vt: float = -math.inf
-    hold_xy: Optional[tuple] = None  # a rudder boat the planner holds still: where it holds, until it moves
+    hold_xy: Optional[tuple] = None  # a vessel not following its targets: where it is held, until planned again
     holding: bool = False          # own, at the goal: held at its station by position targets (not planned)
     tracking: tracking.Tracking = field(default_factory=tracking.Tracking)  # own: does it follow its targets?
     was_row: bool = False
@@ -172,32 +177,42 @@ def steer(setup: TickSetup, m: FleetMember, result, k: int) -> tuple:
 
     A rudder boat (boat.steering: rudder) turns only under way, at its autopilot's pace: told the
     planned course, ArduRover turned SITL's boat at 2 deg/s where 32 were planned, so its velocity
-    targets are led too; and held still it could not turn to a heading, nor does a zero speed hold it
-    (it coasts, and its loiter wanders): it holds the point where it stops straight ahead with a
-    position target, the same point until the planner moves it again."""
+    targets are led too; held still, it could not turn to a heading, and a position target makes it
+    circle back to the point (it cannot stop on it): it is told to creep on along its heading
+    (:func:`hold_command`), which stops it."""
     vx, vy = (float(a) for a in result.velocities[k])
     speed = math.hypot(vx, vy)
     rudder = setup.params.rudder
     if speed >= MIN_VELOCITY_MPS:
-        m.hold_xy = None
         if rudder:
             course = led_heading(m.heading, math.atan2(vy, vx), float(result.wanted_headings[k]),
                                  setup.atc_str_ang_p, setup.params.dt_s)
             return ("velocity", speed * math.cos(course), speed * math.sin(course))
         return ("velocity", vx, vy)
     if rudder:
-        return hold_at_stopping_point(setup, m)
+        return hold_command(setup, m)
     return ("heading", led_heading(m.heading, float(result.state.headings[k]), float(result.wanted_headings[k]),
                                    setup.atc_str_ang_p, setup.params.dt_s))
 
 
-def station_keep(mode: str, rows: list, commands: dict) -> None:
+def hold_command(setup: TickSetup, m: FleetMember) -> tuple:
+    """The command that holds a vessel still where it is, of its kind: a rudder boat creeps on along its
+    heading (CREEP_MPS; streamed, as every velocity target), a skid boat keeps its heading."""
+    if setup.params.rudder:
+        return ("velocity", CREEP_MPS * math.cos(m.heading), CREEP_MPS * math.sin(m.heading))
+    return ("heading", float(m.heading))
+
+
+def station_keep(mode: str, rows: list, commands: dict, setup: Optional[TickSetup] = None) -> None:
     """Position targets at the stations (``mode`` "position": re-sent every STATION_RESEND_S of the
-    vessel's clock), or the station mode ("loiter", "hold") once."""
+    vessel's clock; a rudder boat, given ``setup``, is held where it is instead, :func:`hold_command`),
+    or the station mode ("loiter", "hold") once."""
     for m in rows:
         if not m.own or m.station_xy is None:
             continue
-        if mode == "position":
+        if mode == "position" and setup is not None and setup.params.rudder:
+            commands[m.id] = hold_command(setup, m)
+        elif mode == "position":
             if m.vessel_t_s >= m.next_station_vt:
                 m.next_station_vt = m.vessel_t_s + STATION_RESEND_S
                 commands[m.id] = ("position", float(m.station_xy[0]), float(m.station_xy[1]))
@@ -206,21 +221,22 @@ def station_keep(mode: str, rows: list, commands: dict) -> None:
 
 
 def holds_at_station(setup: TickSetup, m: FleetMember) -> bool:
-    """At the goal: is the vessel held at its station (by position targets) rather than steered there?
+    """At the goal: is the vessel held at its station rather than steered there by the planner?
 
-    A held vessel drives to its station in a straight line, with no avoidance, and then wanders inside
-    its hold disc (boat.hold_radius_m round the station; the stations keep such discs apart and off
-    obstacles): so it is handed over only where its run-out ends inside that disc, and steered again by
-    the planner once it has wandered HOLD_RELEASE_M beyond it. A peer (another process's vessel) counts
-    as held whenever it is inside its disc."""
+    Held, it stays inside its hold disc (boat.hold_radius_m round the station; the stations keep such
+    discs apart and off obstacles): a skid boat by position targets at its station, which it drives to
+    in a straight line, with no avoidance, and holds within about a metre (SITL); a rudder boat by
+    stopping where it is (:func:`hold_command`), as a position target makes it circle. So it is held
+    only once its run-out ends HOLD_INSIDE_M inside that disc, and steered again by the planner once it
+    has drifted out of it. A peer (another process's vessel) counts as held whenever it is inside its
+    disc."""
     d = math.dist(m.xy, m.station_xy)
     if not m.own:
         return d <= setup.hold_radius_m
     if m.holding:
-        m.holding = d <= setup.hold_radius_m + HOLD_RELEASE_M
-    elif d + setup.run_out_m(m.speed) <= setup.hold_radius_m:
+        m.holding = d <= setup.hold_radius_m
+    elif d + setup.run_out_m(m.speed) <= setup.hold_radius_m - HOLD_INSIDE_M:
         m.holding = True
-        m.hold_xy = None
         m.next_station_vt = -math.inf  # its first position target now
     return m.holding
 
@@ -268,7 +284,7 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
                 for k, m in enumerate(planned):
                     if m.own:
                         commands[m.id] = steer(setup, m, result, k)
-            station_keep("position", held, commands)
+            station_keep("position", held, commands, setup)
         else:
             station_keep(mission.station_keeping, rows, commands)
     elif not rows or rows[0] is not leader:
