@@ -210,7 +210,25 @@ def metrics(trace: Trace, run: Run) -> dict:
         return _heading_zero(cmds, run)
     if kind == "position_astern":
         return _position_astern(trace, cmds, run)
+    if kind in ("creep_hold", "position_hold"):
+        return _hold(cmds, run)
     return _position(trace, cmds, run)
+
+
+def _hold(cmds, run: Run) -> dict:
+    """Under way at 1 m/s, then held (creeping on at 1 cm/s along the heading, or a position target where
+    the hold began): when and how far from there it first went under 0.1 m/s, and the farthest it was
+    from there over the hold's 40 s."""
+    t_hold = next(c["t"] for c in cmds if c["cmd"] != "velocity" or math.hypot(c["vn"], c["ve"]) < 0.5)
+    i0 = (_window(run, -math.inf, t_hold + 0.05) or [0])[-1]
+    w = _window(run, t_hold, t_hold + 40.0)
+    stop = next((i for i in w if run.speed(i) < 0.1), None)
+
+    def off(i: int) -> float:
+        return math.hypot(run.x[i] - run.x[i0], run.y[i] - run.y[i0])
+
+    return {"stop_s": math.nan if stop is None else run.t[stop] - t_hold,
+            "stop_m": math.nan if stop is None else off(stop), "held_far_m": max(off(i) for i in w)}
 
 
 def _position_astern(trace: Trace, cmds, run: Run) -> dict:

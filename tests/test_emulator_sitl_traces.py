@@ -35,6 +35,10 @@ TOLERANCES = {
     "heading_zero": {"turned_deg": {"rudder": (5.0, 0.0), "skid": (12.0, 0.0)}, "moved_m": (1.0, 0.0),
                      "timeout_after_last_s": (0.15, 0.0)},
     "position": {"arrive_s": (1.5, 0.0), "peak_speed_mps": (0.0, 0.15), "hold_max_m": (2.5, 0.0)},
+    # held still by creeping on at 1 cm/s (usvlink/tick.py hold_command): how soon and how far it stops, and
+    # how far it drifts over 40 s (the emulator's skid boat in calm water takes longer under 0.1 m/s)
+    "creep_hold": {"stop_s": {"rudder": (0.3, 0.0), "skid": (2.0, 0.0)}, "stop_m": (0.35, 0.0),
+                   "held_far_m": (1.0, 0.0)},
     "position_astern": {"arrive_s": (1.0, 0.0), "turn_90_s": (0.5, 0.0),
                         "turned_20s_deg": {"rudder": (30.0, 0.0), "skid": (5.0, 0.0)},
                         "moved_20s_m": {"rudder": (5.0, 0.0), "skid": (1.0, 0.0)}},
