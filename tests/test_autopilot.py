@@ -18,7 +18,7 @@ from usvlink.mavlink.wire import mavlink
 
 REPLAY = Path(__file__).resolve().parent / "data" / "replay" / "fleet.yaml"
 RUDDER = {"SERVO1_FUNCTION": 26.0, "SERVO3_FUNCTION": 70.0, "TURN_RADIUS": 0.9, "WP_SPEED": 2.0,
-          "LOIT_RADIUS": 2.0, "ATC_STR_ANG_P": 2.5}
+          "LOIT_RADIUS": 2.0, "ATC_STR_ANG_P": 2.0}
 
 
 def test_the_steering_kind_comes_from_the_servo_functions():
@@ -33,16 +33,16 @@ def test_a_config_that_agrees_with_the_autopilot_gets_no_word():
     cfg = dataclasses.replace(cfg, boat=dataclasses.replace(cfg.boat, steering="rudder"))
     assert autopilot.disagreements(cfg, RUDDER) == []
     assert autopilot.summary(RUDDER) == ("rudder steering, TURN_RADIUS 0.9 m, WP_SPEED 2 m/s, LOIT_RADIUS 2 m, "
-                                         "ATC_STR_ANG_P 2.5")
+                                         "ATC_STR_ANG_P 2")
 
 
 def test_each_disagreement_is_said():
-    cfg = load_fleet(REPLAY)  # skid, turn radius 0.9 m, 2.0 m/s followers, ATC_STR_ANG_P 2.5
-    said = autopilot.disagreements(cfg, {**RUDDER, "WP_SPEED": 1.5, "ATC_STR_ANG_P": 2.0})
+    cfg = load_fleet(REPLAY)  # skid, turn radius 0.9 m, 2.0 m/s followers, ATC_STR_ANG_P 2.0
+    said = autopilot.disagreements(cfg, {**RUDDER, "WP_SPEED": 1.5, "ATC_STR_ANG_P": 2.5})
     assert said[0] == ("the autopilot drives a rudder boat (SERVO1_FUNCTION 26, SERVO3_FUNCTION 70); the config "
                        "plans boat.steering skid")
     assert "WP_SPEED 1.5 m/s caps every velocity target below the 2 m/s the config plans" in said
-    assert "ATC_STR_ANG_P 2 on the autopilot; headings are led for steering.atc_str_ang_p 2.5" in said
+    assert "ATC_STR_ANG_P 2.5 on the autopilot; headings are led for steering.atc_str_ang_p 2" in said
     rudder = dataclasses.replace(cfg, boat=dataclasses.replace(cfg.boat, steering="rudder"))
     assert autopilot.disagreements(rudder, {**RUDDER, "TURN_RADIUS": 2.0}) == [
         "TURN_RADIUS 2 m on the autopilot; the config plans boat.turn_radius_m 0.9"]

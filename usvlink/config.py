@@ -808,8 +808,8 @@ class SteeringConfig:
     a boat turning on the spot turns as fast as the planner plans (usvlink/steering.py)."""
 
     atc_str_ang_p: Optional[float] = checked(
-        2.5, check=above(0, 20), doc="the boats' ATC_STR_ANG_P (turn rate per heading error, 1/s; ArduRover's "
-                                 "default 2.5); null: targets are the planned headings, not led")
+        2.0, check=above(0, 20), doc="the boats' ATC_STR_ANG_P (turn rate per heading error, 1/s; ArduRover's "
+                                 "default 2.0, AR_AttitudeControl); null: targets are the planned headings, not led")
 
 
 @dataclass(frozen=True)
@@ -851,8 +851,8 @@ class MotionConfig:
     decel_mps2: float = checked(1.5, check=ACCEL_MPS2, doc="surge deceleration (throttle off / reverse)")
     max_turn_rate_dps: float = checked(60.0, check=TURN_RATE_DPS, doc="turn-rate limit")
     yaw_time_constant_s: float = checked(0.4, check=above(0, 60), doc="first-order lag of the yaw rate")
-    heading_gain: float = checked(2.5, check=above(0, 100), doc="turn rate demanded per radian of heading error, 1/s "
-                                                          "(as ATC_STR_ANG_P; ArduRover's default is 2.0)")
+    heading_gain: float = checked(2.0, check=above(0, 100), doc="turn rate demanded per radian of heading error, 1/s "
+                                                          "(as ATC_STR_ANG_P; ArduRover's default, 2.0)")
 
 
 @dataclass(frozen=True)

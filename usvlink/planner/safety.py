@@ -363,10 +363,11 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
                 for j in jb.tolist():
                     worst = min(worst, segment_distance_1(*mine, *sweeps[j]) - rad2)
                 if turn_radius_m > 0 and len(jo) and worst - slack >= soft:
-                    # and it ends the step with room to turn (its circle's clearance is exact, not sampled)
-                    end = pos[i] + abs(vi) * dt_s * np.array([math.cos(h1i), math.sin(h1i)])
-                    room = float(turning_room(end, np.array(h1i), turn_radius_m, rad, obs_path_end[jo], radii[jo]))
-                    worst = min(worst, room + slack)
+                    # and it ends the step, and its run-out, with room to turn (exact, not sampled)
+                    way = np.array([math.cos(h1i), math.sin(h1i)])
+                    ends = pos[i] + np.outer([abs(vi) * dt_s, abs(vi) * dt_s + run_out_m(vi)], way)
+                    room = turning_room(ends, np.full(2, h1i), turn_radius_m, rad, obs_path_end[jo], radii[jo])
+                    worst = min(worst, float(room.min()) + slack)
                 if worst - slack >= soft:
                     sweeps[i] = mine
                     min_bound[i] = worst - slack
@@ -416,14 +417,24 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
                         c = rect_circle_clearance(cp[:, :, None, :], ch[:, :, None], length_m, width_m,
                                                   obs_path[None, :, jn, :], radii[None, None, jn])    # (C, S, m')
                         parts.append((c, _segment_bound(c, delta[:, :, need]), growth[jn], False))
-                if turn_radius_m > 0 and len(jo):
+                now = turning_room(pos[i], h0[i], turn_radius_m, rad, centres[jo], radii[jo]) \
+                    if turn_radius_m > 0 and len(jo) else -math.inf
+                if now >= hard_margin_m:
                     # a rudder boat's room to turn (turning_room) at the step's end, kept where it is now:
                     # circling is then a motion it can always take, and one that keeps it; without it, a boat
                     # stopped with its bow past an obstacle's edge can neither turn (no way on) nor go ahead
                     # (SITL's demo: held there, ArduRover's position hold wandered it in). The price: a rudder
-                    # boat does not enter a gap that leaves it no turning circle clear.
-                    now = turning_room(pos[i], h0[i], turn_radius_m, rad, centres[jo], radii[jo])
+                    # boat does not enter a gap that leaves it no turning circle clear. Where the room is
+                    # already lost (the boat did not go quite where it was told) it is not asked for: the
+                    # hull's own clearances then decide, and a tight arc out is still allowed.
+                    # (at the step's end and, a boat that cannot stop at once, where its run-out ends: on
+                    # SITL a rudder follower lost its room in the run-out of steps that each kept it)
                     end = turning_room(cp[:, -1], ch[:, -1], turn_radius_m, rad, obs_path[-1][jo], radii[jo])
+                    if brake_decel_mps2:
+                        run = (cand_v * cand_v / (2.0 * brake_decel_mps2))[:, None] * np.stack(
+                            [np.cos(ch[:, -1]), np.sin(ch[:, -1])], axis=-1)
+                        end = np.minimum(end, turning_room(cp[:, -1] + run, ch[:, -1], turn_radius_m, rad,
+                                                           obs_path[-1][jo], radii[jo]))
                     room = np.stack([np.full(len(end), now), end], axis=1)[:, :, None]         # (C, 2, 1)
                     parts.append((room, end[:, None, None], np.zeros(1), True))
                 if len(jb):
