@@ -21,10 +21,10 @@ from typing import Callable, Optional
 import numpy as np
 
 from usvlink import planner as planner_pkg
+from usvlink import tracking
 from usvlink.hull import hull_circumradius
 from usvlink.planner.model import FleetState, Obstacles, PlannerParams
 from usvlink.planner.params import params_from_fleet
-from usvlink import tracking
 from usvlink.steering import led_heading
 
 LOG_DIGITS = 6            # the run log's precision (usvlink.record), which the planner's inputs are rounded to
@@ -36,7 +36,7 @@ HOLD_INSIDE_M = 0.5
 # brakes it to a stop and keeps it there, asking no turn (SITL: stopped within 0.34 m from 1 m/s, then 1.2 m
 # of drift in 36 s; a position target where the hold began took it 7.8 m away, circling back at 1.4 m/s)
 CREEP_MPS = 0.01
-MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: a heading (skid) or its stopping point (rudder)
+MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: a heading (skid), a creep (rudder)
 ROW = "row"
 UNKNOWN = "unknown"       # neither steered nor an obstacle (no position, or a peer we have not heard of)
 
@@ -49,7 +49,7 @@ class TickSetup:
     params: PlannerParams
     hull_radius_m: float             # a lost vessel is an obstacle this big
     atc_str_ang_p: Optional[float]   # the boats' ATC_STR_ANG_P, for led headings (None: not led)
-    brake_decel_mps2: float = 1.0    # where a held rudder boat stops (the run-out the safety filter kept clear)
+    brake_decel_mps2: float = 1.0    # how far a boat coasts before it stops (as the safety filter kept clear)
     hold_radius_m: float = 0.0       # a vessel held at its station wanders this far from it (boat.hold_radius_m)
 
     @classmethod
@@ -81,7 +81,7 @@ class FleetMember:
     station_xy: Optional[tuple] = None
     next_station_vt: float = -math.inf
     hold_xy: Optional[tuple] = None  # a vessel not following its targets: where it is held, until planned again
-    holding: bool = False          # own, at the goal: held at its station by position targets (not planned)
+    holding: bool = False          # own, at the goal: held at its station (not planned)
     tracking: tracking.Tracking = field(default_factory=tracking.Tracking)  # own: does it follow its targets?
     was_row: bool = False
 
