@@ -232,7 +232,9 @@ def _wait_port(port: int, timeout: float) -> None:
 def run_once(side: str, name: str, data: dict, leader_pose, out: Path, args) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     n = len(data["vessels"])
-    probe = write_config(out / "probe", data, [f"udpout:127.0.0.1:{9 + i}" for i in range(n)])
+    # (a config only for the slot offsets: its boats parked in a row far off, where no scenario's obstacle is)
+    probe = write_config(out / "probe", data, [f"udpout:127.0.0.1:{9 + i}" for i in range(n)],
+                         [(10_000.0 + 10.0 * i, 10_000.0, 0.0) for i in range(n)])
     poses = start_poses(data, leader_pose, probe)
     frame = LocalFrame.from_degrees(HOME[0], HOME[1])
     if side == "sitl":

@@ -12,6 +12,7 @@ GUIDED accepted, every refusal and STATUSTEXT on the way), then records, under S
                   boat does after (boats loiter), 40 s of it
   heading_zero    heading-only targets (type_mask 2559) 90 deg to the right at speed 0 for 20 s, then none
   creep_hold      10 s at 1 m/s, then 40 s of velocity targets of 1 cm/s along the heading
+  stop_hold       10 s at 1 m/s, then 40 s of a zero velocity in the body frame (LOCAL_NED, BODY_NED)
   position_hold   10 s at 1 m/s, then 40 s of a position target where the hold began
   position        a position target 30 m off at 45 deg right of the bow, at 2 Hz for 60 s: drive there, hold
   position_astern a position target 20 m off at 150 deg right of the bow, at 2 Hz for 45 s (a skid boat
@@ -197,6 +198,14 @@ class Boat:
                                                           yaw_compass_rad, 0.0)
         self._cmd_row("heading", yaw=yaw_compass_rad)
 
+    def send_stop(self) -> None:
+        """A zero velocity in the body frame (SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_BODY_NED): Rover takes
+        its course as atan2(0, 0) turned by its own yaw, its heading now, at speed 0."""
+        self.conn.mav.set_position_target_local_ned_send(int(self.boot_ms), 1, 1, M.MAV_FRAME_BODY_NED,
+                                                         TYPE_MASK_VELOCITY, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                                         0.0, 0.0, 0.0, 0.0, 0.0)
+        self._cmd_row("stop")
+
     def send_position(self, lat_e7: int, lon_e7: int) -> None:
         self.conn.mav.set_position_target_global_int_send(int(self.boot_ms), 1, 1, FRAME, TYPE_MASK_POSITION,
                                                           lat_e7, lon_e7, 0.0, 0, 0, 0, 0, 0, 0, 0, 0)
@@ -337,6 +346,11 @@ def trace_creep_hold(b: Boat) -> None:
     _under_way_then(b, lambda h, lat, lon: b.send_velocity(0.01 * math.cos(h), 0.01 * math.sin(h)))
 
 
+def trace_stop_hold(b: Boat) -> None:
+    """Held by a zero velocity in its own body frame: speed 0 and its heading as it is."""
+    _under_way_then(b, lambda h, lat, lon: b.send_stop())
+
+
 def trace_position_hold(b: Boat) -> None:
     """Held by a position target where it was when the hold began (it drives back to it and loiters)."""
     _under_way_then(b, lambda h, lat, lon: b.send_position(lat, lon))
@@ -344,7 +358,7 @@ def trace_position_hold(b: Boat) -> None:
 
 TRACES = {"step_turn_stop": trace_step_turn_stop, "heading_zero": trace_heading_zero, "position": trace_position,
           "position_astern": trace_position_astern, "creep_hold": trace_creep_hold,
-          "position_hold": trace_position_hold}
+          "stop_hold": trace_stop_hold, "position_hold": trace_position_hold}
 
 
 def write(path: Path, meta: dict, rows: list) -> None:

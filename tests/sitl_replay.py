@@ -175,6 +175,9 @@ def _command_message(c: dict):
     elif c["cmd"] == "heading":
         m = M.MAVLink_set_position_target_global_int_message(0, 1, 1, FRAME, TYPE_MASK_HEADING, 0, 0, 0.0,
                                                              0.0, 0.0, 0.0, 0.0, 0.0, 0.0, c["yaw"], 0.0)
+    elif c["cmd"] == "stop":
+        m = M.MAVLink_set_position_target_local_ned_message(0, 1, 1, M.MAV_FRAME_BODY_NED, TYPE_MASK_VELOCITY,
+                                                            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     else:
         m = M.MAVLink_set_position_target_global_int_message(0, 1, 1, FRAME, TYPE_MASK_POSITION, c["lat"], c["lon"],
                                                              0.0, 0, 0, 0, 0, 0, 0, 0, 0)
@@ -210,7 +213,7 @@ def metrics(trace: Trace, run: Run) -> dict:
         return _heading_zero(cmds, run)
     if kind == "position_astern":
         return _position_astern(trace, cmds, run)
-    if kind in ("creep_hold", "position_hold"):
+    if kind in ("creep_hold", "stop_hold", "position_hold"):
         return _hold(cmds, run)
     return _position(trace, cmds, run)
 
@@ -219,7 +222,7 @@ def _hold(cmds, run: Run) -> dict:
     """Under way at 1 m/s, then held (creeping on at 1 cm/s along the heading, or a position target where
     the hold began): when and how far from there it first went under 0.1 m/s, and the farthest it was
     from there over the hold's 40 s."""
-    t_hold = next(c["t"] for c in cmds if c["cmd"] != "velocity" or math.hypot(c["vn"], c["ve"]) < 0.5)
+    t_hold = next(c["t"] for c in cmds if c["cmd"] != "velocity" or math.hypot(c["vn"], c["ve"]) < 0.5)  # (creep, stop, position)
     i0 = (_window(run, -math.inf, t_hold + 0.05) or [0])[-1]
     w = _window(run, t_hold, t_hold + 40.0)
     stop = next((i for i in w if run.speed(i) < 0.1), None)
