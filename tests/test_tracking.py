@@ -87,3 +87,12 @@ def test_through_the_tick_a_boat_that_does_not_follow_is_an_obstacle_held_at_its
     assert members[2] not in tr.planned and members[2] not in tr.rows
     assert tr.commands["usv2"] == ("position", 4.2, -4.2)
     assert any(np.allclose(c, (4.2, -4.2)) for c in tr.obstacles.centres)
+
+
+def test_a_boat_the_planner_holds_still_under_way_is_named_once_after_twenty_seconds():
+    tr = tracking.Tracking()
+    said = [tracking.held_by_planner(tr, "usv4", 0.1 * k, True) for k in range(400)]
+    named = [(k, e) for k, e in enumerate(said) if e is not None]
+    assert named == [(200, "usv4 held still by the planner for 20 s: no motion it can take keeps clear")]
+    assert tracking.held_by_planner(tr, "usv4", 40.1, False) is None  # it moved: a new hold is judged afresh
+    assert all(tracking.held_by_planner(tr, "usv4", 40.2 + 0.1 * k, True) is None for k in range(150))

@@ -305,6 +305,10 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
         for k, m in enumerate(rows):
             if m.own:
                 commands[m.id] = steer(setup, m, result, k)
+                said = tracking.held_by_planner(m.tracking, m.id, m.vessel_t_s, setup.params.rudder  # (a skid
+                                                and float(np.hypot(*result.velocities[k])) < MIN_VELOCITY_MPS)  # boat turns)
+                if said is not None:
+                    events.append(said)
         if leader.own and mission.stop_reason is None:
             events += mission.leader_moved(leader.xy, bool(result.leader_at_goal), t_s, members, obstacles)
     for m in members:

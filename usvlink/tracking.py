@@ -11,7 +11,8 @@ plans it as a boat that goes where it is told: it is an obstacle to the others, 
 was seen to move, and it is held at its stopping point by a position target, which an
 ArduRover boat drives to and holds in any steering kind. It is planned again once it has held
 still there for ``REJOIN_S`` (a boat that follows a position target may follow velocity
-targets again) and said so. Pure: no clock; the tick calls it once a tick.
+targets again) and said so. A boat the planner itself holds still under way for HELD_LONG_S is named too (a rudder boat with a
+boat or an obstacle ahead can neither turn nor back off). Pure: no clock; the tick calls it once a tick.
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ FOLLOWING_SHARE = 0.25    # achieved along the course, of the asked speed
 NOT_FOLLOWING_S = 10.0    # that long in a row (a rudder boat turning round takes some seconds to pick up)
 REJOIN_S = 5.0            # held still this long: planned again
 HELD_STILL_MPS = 0.3
+HELD_LONG_S = 20.0        # a boat the planner holds still under way this long is named (it may be boxed in)
 
 
 @dataclass(slots=True)
@@ -37,6 +39,8 @@ class Tracking:
     samples: int = 0
     following: bool = True
     still_since_vt: Optional[float] = None  # not following: held still since
+    held_since_vt: Optional[float] = None   # under way, the planner has held it still since
+    held_said: bool = False
 
 
 def along_course(speed: float, heading: float, vx: float, vy: float) -> float:
@@ -85,3 +89,17 @@ def sent(tr: Tracking, command: Optional[tuple]) -> None:
     if command is None:
         return
     tr.asked = (command[1], command[2]) if command[0] == "velocity" else None
+
+
+def held_by_planner(tr: Tracking, vessel_id: str, t_vs: float, held: bool) -> Optional[str]:
+    """Under way, whether the planner held the vessel still this tick. A rudder boat held with something
+    ahead of it cannot turn away (no way on) nor back off: after HELD_LONG_S it is named, once a hold."""
+    if not held:
+        tr.held_since_vt, tr.held_said = None, False
+        return None
+    if tr.held_since_vt is None:
+        tr.held_since_vt = t_vs
+    if not tr.held_said and t_vs - tr.held_since_vt >= HELD_LONG_S:
+        tr.held_said = True
+        return f"{vessel_id} held still by the planner for {t_vs - tr.held_since_vt:.0f} s: no motion it can take keeps clear"
+    return None
