@@ -305,8 +305,9 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
         for k, m in enumerate(rows):
             if m.own:
                 commands[m.id] = steer(setup, m, result, k)
-                said = tracking.held_by_planner(m.tracking, m.id, m.vessel_t_s, setup.params.rudder  # (a skid
-                                                and float(np.hypot(*result.velocities[k])) < MIN_VELOCITY_MPS)  # boat turns)
+                # (a skid boat the planner gives no speed turns on the spot: it is not held)
+                held = setup.params.rudder and float(np.hypot(*result.velocities[k])) < MIN_VELOCITY_MPS
+                said = tracking.held_by_planner(m.tracking, m.id, m.vessel_t_s, held)
                 if said is not None:
                     events.append(said)
         if leader.own and mission.stop_reason is None:
