@@ -13,6 +13,7 @@ GUIDED accepted, every refusal and STATUSTEXT on the way), then records, under S
   heading_zero    heading-only targets (type_mask 2559) 90 deg to the right at speed 0 for 20 s, then none
   creep_hold      10 s at 1 m/s, then 40 s of velocity targets of 1 cm/s along the heading
   stop_hold       10 s at 1 m/s, then 40 s of a zero velocity in the body frame (LOCAL_NED, BODY_NED)
+  axis_hold       10 s at 1 m/s, then 40 s held on its stopping point along its axis (creep or stop)
   position_hold   10 s at 1 m/s, then 40 s of a position target where the hold began
   position        a position target 30 m off at 45 deg right of the bow, at 2 Hz for 60 s: drive there, hold
   position_astern a position target 20 m off at 150 deg right of the bow, at 2 Hz for 45 s (a skid boat
@@ -351,6 +352,35 @@ def trace_stop_hold(b: Boat) -> None:
     _under_way_then(b, lambda h, lat, lon: b.send_stop())
 
 
+def trace_axis_hold(b: Boat) -> None:
+    """Held on its hold point along its own axis as usvlink/tick.py hold_command holds a rudder boat:
+    the point where it stops straight ahead (run-out v^2 / 2 at 1 m/s/s); crept on at 1 cm/s, stopped
+    while more than 0.2 m past it."""
+    h0 = b.yaw()
+    b.every(0.2, 10.0, lambda: b.send_velocity(1.0 * math.cos(h0), 1.0 * math.sin(h0)))
+    yaw, v = b.yaw(), b.speed()
+    n0, e0 = _ne(b)
+    hold = (n0 + v * v / 2.0 * math.cos(yaw), e0 + v * v / 2.0 * math.sin(yaw))
+
+    def send() -> None:
+        n, e = _ne(b)
+        y = b.yaw()
+        past = (n - hold[0]) * math.cos(y) + (e - hold[1]) * math.sin(y)
+        if past > 0.2:
+            b.send_stop()
+        else:
+            b.send_velocity(0.01 * math.cos(y), 0.01 * math.sin(y))
+    b.every(0.2, 40.0, send)
+
+
+def _ne(b: Boat) -> tuple[float, float]:
+    """The boat's position, metres north and east of a fixed point near the field."""
+    lat0, lon0 = -353632610, 1491652300
+    n = (b.pos.lat - lat0) * 1e-7 * math.pi / 180 * 6378137.0
+    e = (b.pos.lon - lon0) * 1e-7 * math.pi / 180 * 6378137.0 * math.cos(math.radians(b.pos.lat * 1e-7))
+    return n, e
+
+
 def trace_position_hold(b: Boat) -> None:
     """Held by a position target where it was when the hold began (it drives back to it and loiters)."""
     _under_way_then(b, lambda h, lat, lon: b.send_position(lat, lon))
@@ -358,7 +388,7 @@ def trace_position_hold(b: Boat) -> None:
 
 TRACES = {"step_turn_stop": trace_step_turn_stop, "heading_zero": trace_heading_zero, "position": trace_position,
           "position_astern": trace_position_astern, "creep_hold": trace_creep_hold,
-          "stop_hold": trace_stop_hold, "position_hold": trace_position_hold}
+          "stop_hold": trace_stop_hold, "axis_hold": trace_axis_hold, "position_hold": trace_position_hold}
 
 
 def write(path: Path, meta: dict, rows: list) -> None:

@@ -313,7 +313,7 @@ def test_a_boat_held_still_is_told_a_heading_turned_from_its_measured_one(tmp_pa
     target would turn it north (Rover's atan2(0, 0)), so it gets heading-only targets; and the planner
     turns from the heading the boat reports, not from the one it planned last tick: this boat never
     turns, so every heading asked for stays within one step's turn (6 deg), led for the autopilot's
-    heading controller (x 4.5 at ATC_STR_ANG_P 2.5: 27 deg), of east; planned from the last plan
+    heading controller (x 5.5 at ATC_STR_ANG_P 2.0: 33 deg), of east; planned from the last plan
     it would walk round by 6 deg a tick."""
     base = free_port_block(2)
     data = yaml.safe_load(open(fleet_yaml(tmp_path, base)))
@@ -328,7 +328,7 @@ def test_a_boat_held_still_is_told_a_heading_turned_from_its_measured_one(tmp_pa
     headings = [m for m in boats[1].received(TARGET) if m.type_mask == 2559]
     assert len(headings) >= 5
     east = math.pi / 2  # compass
-    led = math.radians(6.0) * lead_gain(2.5, 0.1)
+    led = math.radians(6.0) * lead_gain(2.0, 0.1)
     assert all(abs(m.yaw - east) <= led + 1e-5 for m in headings), [m.yaw for m in headings]
     assert any(abs(m.yaw - east) > math.radians(6.0) + 1e-3 for m in headings)  # it asks for a turn, led
     for b in boats:  # no zero-velocity target ever

@@ -169,9 +169,11 @@ def test_a_vessel_steered_to_its_station_keeps_out_of_the_held_vessels_discs():
     assert closest >= disc - 0.05  # its circle never inside the held vessel's disc (less the sampling slack)
 
 
-def test_a_rudder_boat_is_held_by_creeping_on_along_its_heading_not_by_a_position_target():
-    """SITL's motorboat given a position target where it stands circles back to it (7.8 m out at up to
-    1.4 m/s); told to creep on at 1 cm/s along its heading it stops and stays (1.2 m of drift in 36 s)."""
+def test_a_rudder_boat_is_held_on_its_hold_point_along_its_axis_not_by_a_position_target():
+    """SITL's motorboat given a position target where it stands circles back to it (7.5-7.7 m out at up to
+    1.4 m/s). Held at its station it is kept on its hold point along its own axis: it creeps on at 1 cm/s
+    (ArduRover keeps that at 0-2 cm/s) until it is 0.2 m past the point, then it is stopped (a zero velocity
+    in its own frame, which ArduRover answers by backing off at a few cm/s); no turn is ever asked."""
     import dataclasses
     cfg = load_fleet(DATA / "fleet.yaml")
     cfg = dataclasses.replace(cfg, boat=dataclasses.replace(cfg.boat, steering="rudder"))
@@ -179,11 +181,18 @@ def test_a_rudder_boat_is_held_by_creeping_on_along_its_heading_not_by_a_positio
     setup, mission, memory, members = at_the_goal(cfg, [lambda s: s, lambda s: s, lambda s: (s[0] + 0.5, s[1])])
     for m, h in zip(members, (0.3, 1.0, -2.0)):
         m.heading = h
+    members[1].speed = 1.0  # 0.5 m of run-out: its hold point is half a metre ahead
     tr = control_tick(setup, mission, memory, members, ([], [], []), 6.0)
     assert tr.planned == [] and all(m.holding for m in members)
     for m in members:
         kind, vx, vy = tr.commands[m.id]
         assert kind == "velocity" and math.isclose(math.hypot(vx, vy), CREEP_MPS)
         assert math.isclose(math.atan2(vy, vx), m.heading, abs_tol=1e-9)
-    # streamed every tick (a velocity target times out after GUID_TIMEOUT), not once a second
-    assert set(control_tick(setup, mission, memory, members, ([], [], []), 6.1).commands) == {"usv0", "usv1", "usv2"}
+    m1 = members[1]
+    hold = m1.hold_xy
+    for ahead, want in ((0.6, "velocity"), (0.69, "velocity"), (0.71, "stop"), (1.5, "stop")):
+        m1.xy = (m1.station_xy[0] + ahead * math.cos(1.0), m1.station_xy[1] + ahead * math.sin(1.0))
+        cmd = control_tick(setup, mission, memory, members, ([], [], []), 6.1).commands["usv1"]
+        assert cmd[0] == want and m1.hold_xy == hold, (ahead, cmd)  # the point stays where it was set
+    # streamed every tick (velocity targets time out after GUID_TIMEOUT), not once a second
+    assert set(control_tick(setup, mission, memory, members, ([], [], []), 6.2).commands) == {"usv0", "usv1", "usv2"}

@@ -81,6 +81,8 @@ def send_command(v: Vessel, cmd: tuple, now: float) -> None:
         v.link.send_heading(cmd[1], now)
     elif kind == "position":
         v.link.send_position(cmd[1], cmd[2], now)
+    elif kind == "stop":
+        v.link.send_stop(now)
     elif kind == "mode":  # a station mode at the goal: our own hand
         mode = ROVER_MODES[cmd[1]]
         v.link.set_mode(mode, now)

@@ -32,11 +32,13 @@ STATION_RESEND_S = 1.0    # vessel seconds between station-keeping position targ
 # a vessel is held at its station once it stops this far inside its hold disc (and steered again once it
 # has drifted out of the disc): room for its drift meanwhile
 HOLD_INSIDE_M = 0.5
-# a rudder boat held still gets a velocity target this slow along its heading: ArduRover's speed controller
-# brakes it to a stop and keeps it there, asking no turn (SITL: stopped within 0.34 m from 1 m/s, then 1.2 m
-# of drift in 36 s; a position target where the hold began took it 7.8 m away, circling back at 1.4 m/s)
+# A rudder boat held still is kept on its hold point along its own axis, with no turn asked (hold_command):
+# told to creep on at CREEP_MPS ArduRover's speed controller keeps it at 0-2 cm/s ahead; told to stop (a zero
+# body-frame velocity) it backs off at 7-10 cm/s (SITL). Either alone runs away over minutes (a leader held
+# creeping beside an obstacle for 270 s went 6 m into it); a position target makes it circle (7.5-7.7 m).
 CREEP_MPS = 0.01
-MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: a heading (skid), a creep (rudder)
+HOLD_AHEAD_M = 0.2           # past its hold point by more than this, it is stopped (it backs off); else it creeps
+MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: a heading (skid), its hold point (rudder)
 ROW = "row"
 UNKNOWN = "unknown"       # neither steered nor an obstacle (no position, or a peer we have not heard of)
 
@@ -80,7 +82,7 @@ class FleetMember:
     vessel_t_s: float = 0.0        # own: the vessel's clock at the tick
     station_xy: Optional[tuple] = None
     next_station_vt: float = -math.inf
-    hold_xy: Optional[tuple] = None  # a vessel not following its targets: where it is held, until planned again
+    hold_xy: Optional[tuple] = None  # a vessel held still (rudder, or not following its targets): its hold point
     holding: bool = False          # own, at the goal: held at its station (not planned)
     tracking: tracking.Tracking = field(default_factory=tracking.Tracking)  # own: does it follow its targets?
     was_row: bool = False
@@ -178,12 +180,13 @@ def steer(setup: TickSetup, m: FleetMember, result, k: int) -> tuple:
     A rudder boat (boat.steering: rudder) turns only under way, at its autopilot's pace: told the
     planned course, ArduRover turned SITL's boat at 2 deg/s where 32 were planned, so its velocity
     targets are led too; held still, it could not turn to a heading, and a position target makes it
-    circle back to the point (it cannot stop on it): it is told to creep on along its heading
-    (:func:`hold_command`), which stops it."""
+    circle back to the point (it cannot stop on it): it is kept on its hold point along its own axis
+    (:func:`hold_command`)."""
     vx, vy = (float(a) for a in result.velocities[k])
     speed = math.hypot(vx, vy)
     rudder = setup.params.rudder
     if speed >= MIN_VELOCITY_MPS:
+        m.hold_xy = None
         if rudder:
             course = led_heading(m.heading, math.atan2(vy, vx), float(result.wanted_headings[k]),
                                  setup.atc_str_ang_p, setup.params.dt_s)
@@ -196,11 +199,20 @@ def steer(setup: TickSetup, m: FleetMember, result, k: int) -> tuple:
 
 
 def hold_command(setup: TickSetup, m: FleetMember) -> tuple:
-    """The command that holds a vessel still where it is, of its kind: a rudder boat creeps on along its
-    heading (CREEP_MPS; streamed, as every velocity target), a skid boat keeps its heading."""
-    if setup.params.rudder:
-        return ("velocity", CREEP_MPS * math.cos(m.heading), CREEP_MPS * math.sin(m.heading))
-    return ("heading", float(m.heading))
+    """The command that holds a vessel still, of its kind: a skid boat keeps its heading (it stops and
+    pivots if need be); a rudder boat is kept on its hold point (where it would stop straight ahead when
+    the hold began, the same until it is planned again) along its own axis: it creeps on at CREEP_MPS,
+    which ArduRover keeps at 0-2 cm/s, until it is HOLD_AHEAD_M past the point; then it is stopped,
+    which backs it off, until it is back within that. Neither asks a turn it cannot make; both are
+    streamed, as velocity targets expire."""
+    if not setup.params.rudder:
+        return ("heading", float(m.heading))
+    c, s = math.cos(m.heading), math.sin(m.heading)
+    hx, hy = hold_point(setup, m)
+    past = (m.xy[0] - hx) * c + (m.xy[1] - hy) * s
+    if past > HOLD_AHEAD_M:
+        return ("stop",)
+    return ("velocity", CREEP_MPS * c, CREEP_MPS * s)
 
 
 def station_keep(mode: str, rows: list, commands: dict, setup: Optional[TickSetup] = None) -> None:
@@ -237,6 +249,7 @@ def holds_at_station(setup: TickSetup, m: FleetMember) -> bool:
         m.holding = d <= setup.hold_radius_m
     elif d + setup.run_out_m(m.speed) <= setup.hold_radius_m - HOLD_INSIDE_M:
         m.holding = True
+        m.hold_xy = None               # a rudder boat's hold point: where it stops from here
         m.next_station_vt = -math.inf  # its first position target now
     return m.holding
 
@@ -335,12 +348,19 @@ def judge_tracking(members: list) -> list:
     return events
 
 
-def hold_at_stopping_point(setup: TickSetup, m: FleetMember) -> tuple:
-    """A position target where the vessel stops straight ahead, the same point until it is planned again."""
+def hold_point(setup: TickSetup, m: FleetMember) -> tuple:
+    """Where a vessel held still is held: where it stops straight ahead when the hold begins, the same
+    point until it is planned again."""
     if m.hold_xy is None:
         run_out = setup.run_out_m(m.speed)
         m.hold_xy = (m.xy[0] + run_out * math.cos(m.heading), m.xy[1] + run_out * math.sin(m.heading))
-    return ("position", float(m.hold_xy[0]), float(m.hold_xy[1]))
+    return m.hold_xy
+
+
+def hold_at_stopping_point(setup: TickSetup, m: FleetMember) -> tuple:
+    """A position target at its hold point (a vessel that does not follow velocity targets)."""
+    x, y = hold_point(setup, m)
+    return ("position", float(x), float(y))
 
 
 def warm_up(setup: TickSetup, mission, memory: PlannerMemory, members: list, external: tuple) -> None:

@@ -151,6 +151,7 @@ class LinkCounters:
     velocity_targets: int = 0
     heading_targets: int = 0
     position_targets: int = 0
+    stop_targets: int = 0
 
 
 class VesselLink:
@@ -553,6 +554,16 @@ class VesselLink:
         self.send(self.mav.set_position_target_global_int_encode(
             self._time_boot_ms(now), self.sysid, AUTOPILOT_COMPONENT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
             TYPE_MASK_HEADING, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, enu_to_compass_rad(heading_enu_rad), 0.0))
+
+    def send_stop(self, now: float | None = None) -> None:
+        """A zero velocity in the boat's own frame (SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_BODY_NED, type_mask
+        3559): Rover turns the course atan2(0, 0) by its own yaw, so it keeps its heading at speed 0 (SITL's
+        speed controller then backs it off at 7-10 cm/s); expires after GUID_TIMEOUT."""
+        now = self.clock() if now is None else now
+        self.counters.stop_targets += 1
+        self.send(self.mav.set_position_target_local_ned_encode(
+            self._time_boot_ms(now), self.sysid, AUTOPILOT_COMPONENT, mavlink.MAV_FRAME_BODY_NED,
+            TYPE_MASK_VELOCITY, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
 
     def send_position(self, x_m: float, y_m: float, now: float | None = None) -> None:
         """A position-only guided target (type_mask 3580) at a local point; held, never expires."""
