@@ -11,9 +11,15 @@ plus fixed outputs (``udpout:127.0.0.1:14550``, a ground station) that get
 everything without asking.
 
 Datagrams are parsed one by one (FrameParser.parse_datagram) so garbage never
-swallows the valid packets after it. With signing on (a key from the config or
-SETUP_SIGNING), unsigned and wrongly signed packets are rejected and counted;
-only RADIO_STATUS may come unsigned, as ArduPilot allows.
+swallows the valid packets after it, and a datagram longer than any sender packs
+(MAX_RX_DATAGRAM_BYTES) is dropped by its size before parsing: what one datagram
+costs is bounded by what MAVLink allows, not by what a stranger sends. With
+signing on (a key from the config or SETUP_SIGNING), unsigned and wrongly signed
+packets are rejected and counted; only RADIO_STATUS may come unsigned, as
+ArduPilot allows. A UDP sender becomes a client (gets the boat's telemetry) only
+with a packet that parses and passes signing (a signed one, with signing on), and
+a client that sent such a packet within CLIENT_ACTIVE_WALL_S is never evicted to
+make room for a new one: strangers cannot empty the table.
 """
 from __future__ import annotations
 
@@ -29,6 +35,15 @@ from usvlink.mavlink.wire import FrameParser, LinkAddress, mavlink, new_mav, rea
 from sim.vehicle import Boat
 
 MAX_UDP_CLIENTS = 16
+# a client that sent valid MAVLink this recently (wall seconds: a ground station's 1 Hz heartbeat is wall
+# paced) keeps its place in a full table; a newcomer then is refused, not served in its stead
+CLIENT_ACTIVE_WALL_S = 5.0
+# The largest MAVLink 2 frame is 280 bytes (10 header + 255 payload + 2 CRC + 13 signature). Senders put
+# whole frames in a datagram up to their link's MTU: ArduPilot's UDP links and this emulator up to ~1400
+# bytes, pymavlink and ground stations one frame. 2048 bytes (seven largest frames) is more than any of
+# them sends and costs at most ~0.5 ms of parsing (garbage of 65 KB: up to 14 ms); longer ones are dropped
+# unparsed and counted.
+MAX_RX_DATAGRAM_BYTES = 2048
 TCP_SEND_BUFFER_LIMIT = 1 << 20
 # Frames sent together go out in datagrams of up to this size (whole frames; an Ethernet MTU holds it).
 MAX_DATAGRAM_BYTES = 1400
@@ -86,7 +101,8 @@ class BoatLink:
         self.in_queue: list[tuple[float, object]] = []
         self.out_queue: list[tuple[float, bytes]] = []
         self.stats = {"rx_packets": 0, "rx_messages": 0, "tx_messages": 0, "bad_frames": 0, "signing_rejected": 0,
-                      "lost_in": 0, "lost_out": 0, "send_errors": 0}
+                      "lost_in": 0, "lost_out": 0, "send_errors": 0, "oversized": 0,
+                      "clients_refused": 0}
         if key is not None:
             self.enable_signing(key)
         self._open()
@@ -207,9 +223,11 @@ class BoatLink:
                     break
                 except OSError:  # e.g. ECONNREFUSED echoed from an output nobody listens on
                     break
-                if self.serve.kind == "udp":
-                    self._remember(addr, now)
-                self._datagram(data, now)
+                if len(data) > MAX_RX_DATAGRAM_BYTES:
+                    self.stats["oversized"] += 1
+                    continue
+                if self._datagram(data, now) and self.serve.kind == "udp":
+                    self._remember(addr)
             return new
         client = self.tcp_clients.get(sock)
         if client is None:
@@ -226,22 +244,32 @@ class BoatLink:
         self._deliver(self._parse(client.parser, data, stream=True), now)
         return new
 
-    def _remember(self, addr, now: float) -> None:
+    def _remember(self, addr) -> None:
+        """A sender of valid MAVLink becomes (or stays) a client; in a full table it takes the place of the
+        longest silent one, unless every client was heard within CLIENT_ACTIVE_WALL_S."""
+        wall = time.monotonic()
         if addr not in self.udp_clients and len(self.udp_clients) >= MAX_UDP_CLIENTS:
             oldest = min(self.udp_clients, key=self.udp_clients.get)
+            if wall - self.udp_clients[oldest] < CLIENT_ACTIVE_WALL_S:
+                self.stats["clients_refused"] += 1
+                return
             del self.udp_clients[oldest]
-        self.udp_clients[addr] = now
+        self.udp_clients[addr] = wall
 
-    def _datagram(self, data: bytes, now: float) -> None:
+    def _datagram(self, data: bytes, now: float) -> bool:
+        """Parse and deliver one datagram; whether it held a valid message (signed, with signing on)."""
         self.stats["rx_packets"] += 1
         f = self.boat.faults
         if f.dead or f.link_down:
             self.stats["lost_in"] += 1
-            return
+            return False
         if f.loss_probability > 0 and self.rng.random() < f.loss_probability:
             self.stats["lost_in"] += 1
-            return
-        self._deliver(self._parse(self.parser, data, stream=False), now)
+            return False
+        msgs = self._parse(self.parser, data, stream=False)
+        self._deliver(msgs, now)
+        signing = self.signing
+        return any(not signing or getattr(m, "_signed", False) for m in msgs)
 
     def _parse(self, parser: FrameParser, data: bytes, stream: bool) -> list:
         sig = self.mav.signing

@@ -52,6 +52,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("FS_EKF_THRESH", 0.8, REAL32, lo=0.0, hi=100.0),  # variances at or over it are bad; 0: no EKF check
     ParamSpec("SYSID_THISMAV", 1, INT16, aliases=("MAV_SYSID",), lo=1, hi=255),
     ParamSpec("SYSID_MYGCS", 255, INT16, aliases=("MAV_GCS_SYSID",), lo=1, hi=255),
+    # 1: act only on packets from SYSID_MYGCS and its own sysid (newer firmware: MAV_OPTIONS bit 0)
+    ParamSpec("SYSID_ENFORCE", 0, INT8, lo=0, hi=1),
     ParamSpec("ARMING_CHECK", 1, INT32),
     # AP_Scheduler's LOOP_RATE: the main loop, on whose ticks telemetry goes out (sim/streams.py);
     # Rover's default 50 Hz, the documented 50..400; read at boot, as ArduPilot needs a reboot for it

@@ -203,7 +203,7 @@ class Boat:
         self._text_id = 0
         self.distance_m = 0.0
         self.counters = {"position_targets": 0, "targets_ignored": 0, "commands": 0, "unsupported": 0,
-                         "telemetry_skipped": 0, "malformed": 0}
+                         "telemetry_skipped": 0, "malformed": 0, "not_from_gcs": 0}
 
     # ------------------------------------------------------------ time
 
@@ -564,8 +564,23 @@ class Boat:
 
     # ------------------------------------------------------------ receiving
 
+    def accepts(self, msg) -> bool:
+        """GCS_MAVLINK::accept_packet and MAVLink_routing::check_and_forward, as ArduRover decides what
+        to act on: from any sysid unless SYSID_ENFORCE (then only its own and SYSID_MYGCS, and radio
+        packets), and only what is addressed to it or to everyone (target_system 0: a broadcast
+        COMMAND_LONG disarm from anyone is obeyed, so a service's defence is signing)."""
+        src = msg.get_srcSystem()
+        if (int(self.params["SYSID_ENFORCE"]) and src not in (self.sysid, int(self.params["SYSID_MYGCS"]))
+                and msg.get_type() not in ("RADIO", "RADIO_STATUS")):
+            self.counters["not_from_gcs"] += 1
+            return False
+        target = getattr(msg, "target_system", None)
+        if target is not None and target not in (0, self.sysid):
+            return False
+        return getattr(msg, "target_component", 0) in (0, 1)  # every component (0), or the autopilot
+
     def receive(self, msg, now: float) -> None:
-        if not self.booted or self.faults.dead:
+        if not self.booted or self.faults.dead or not self.accepts(msg):
             return
         t = msg.get_type()
         if t == "HEARTBEAT":
@@ -576,9 +591,6 @@ class Boat:
             return
         handler = _HANDLERS.get(t)
         if handler is None:
-            return
-        target = getattr(msg, "target_system", None)
-        if target is not None and target not in (0, self.sysid):
             return
         try:
             handler(self, msg, now)
@@ -598,8 +610,6 @@ class Boat:
                       msg.frame, msg.x, msg.y, msg.z)
 
     def _command(self, msg, command, p, frame, x, y, z):
-        if getattr(msg, "target_component", 0) not in (0, 1):
-            return
         self.counters["commands"] += 1
         fn = _COMMANDS.get(command)
         if fn is None:

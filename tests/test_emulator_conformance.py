@@ -246,7 +246,7 @@ def test_parameter_protocol(make):
     assert {"WP_SPEED", "WP_RADIUS", "LOIT_RADIUS", "GUID_TIMEOUT", "FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_ACTION",
             "SYSID_THISMAV", "SYSID_MYGCS", "MAV_SYSID", "MAV_GCS_SYSID", "ARMING_CHECK", "FS_TIMEOUT",
             "FS_THR_ENABLE", "BATT_LOW_VOLT", "BATT_LOW_TIMER", "BATT_FS_LOW_ACT", "FS_EKF_ACTION", "FS_EKF_THRESH",
-            "SCHED_LOOP_RATE"} == names
+            "SCHED_LOOP_RATE", "SYSID_ENFORCE"} == names
     assert all(m.param_count == len(names) for m in msgs)
     assert sorted(m.param_index for m in msgs) == list(range(len(names)))
     sysid = next(m for m in msgs if m.param_id == "MAV_SYSID")
