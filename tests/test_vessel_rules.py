@@ -54,6 +54,29 @@ def test_start_up_says_what_each_vessel_lacks():
     assert r.startup_report(replace(heard, has_gps_fix=True)) == "no position"
 
 
+def test_armed_in_a_mode_the_service_does_not_set_is_hands_off_at_start_up():
+    for mode, name in ((MANUAL, "MANUAL"), (1, "ACRO"), (10, "AUTO")):
+        r = VesselRules("usv1")
+        d = r.startup(ready_obs(custom_mode=mode))
+        assert r.phase == "hands-off" and kinds(d) == ["release", "event"] and not r.commanded
+        assert r.hands_off_reason.startswith(f"armed in {name} at start-up")
+        assert r.startup(ready_obs(custom_mode=GUIDED)) == []  # for good
+        assert r.startup_report(ready_obs()) == f"hands-off ({r.hands_off_reason})"
+    for mode in (GUIDED, HOLD, LOITER):  # a restart after our own GUIDED, HOLD or LOITER: taken back
+        r = VesselRules("usv1")
+        r.startup(ready_obs(custom_mode=mode))
+        assert r.phase != "hands-off"
+
+
+def test_take_armed_takes_a_boat_armed_in_manual_and_our_own_arm_is_never_mistaken_for_one():
+    r = VesselRules("usv1", take_armed=True)
+    assert kinds(r.startup(ready_obs(custom_mode=MANUAL))) == ["telemetry", "mode"] and r.phase == "to-guided"
+    r = VesselRules("usv1")
+    assert kinds(r.startup(ready_obs(custom_mode=MANUAL, armed=False))) == ["telemetry", "arm"]
+    assert kinds(r.startup(ready_obs(custom_mode=MANUAL, armed=True))) == ["mode"]  # armed by us
+    assert r.phase == "to-guided"
+
+
 def test_a_normal_arm_is_retried_until_the_ekf_is_ready_and_never_forced():
     r = VesselRules("usv0")
     obs = ready_obs(custom_mode=HOLD, armed=False, vehicle_time_s=0.0, arm_text="Arm: EKF not ready")

@@ -800,6 +800,10 @@ class StartupConfig:
     arm: bool = checked(True, doc="arm each vessel (normal arm, retried until the EKF is ready)")
     force_arm: bool = checked(False, doc="force the arm (21196) — only when the operator says so")
     wait_timeout_s: float = checked(120.0, check=TIMEOUT_S, doc="give up start-up after this long")
+    take_armed: bool = checked(False, doc="take a vessel found armed in a mode this service does not set "
+                               "(MANUAL, ACRO, AUTO, ...): off, it is someone's boat, hands-off")
+    rejoin_after_reboot: bool = checked(False, doc="a vessel whose autopilot rebooted under way starts up again "
+                                        "and rejoins; off, it is hands-off")
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ import yaml
 
 from usvlink.config import embedded_config_path, load_fleet
 from usvlink.ports import free_ports
+from usvlink.record import fresh_run_dir
 
 START_TIMEOUT_S = 60.0   # wall seconds for the whole demo beyond the mission's own time
 STOP_GRACE_S = 5.0
@@ -73,7 +74,7 @@ def main(args) -> int:
     quiet = getattr(args, "quiet", False)
     out.mkdir(parents=True, exist_ok=True)
     cfg_path = demo_config(embedded_config_path("fleet.yaml"), out / "fleet.yaml")
-    run_dir, emu_dir = out / "run", out / "emulator"
+    run_dir, emu_dir = fresh_run_dir(out / "run"), out / "emulator"  # an earlier demo's run log stays
     status = out / "status.json"
     for p in (status,):
         p.unlink(missing_ok=True)

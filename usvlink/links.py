@@ -68,7 +68,9 @@ def open_vessels(cfg: FleetConfig, members: list, speedup: float, frame, tlog_pa
             for v in out:
                 v.link.close()
             raise ConfigError(f"vessels[{m.index}].link", f"cannot open {vc.link}: {e.strerror or e}") from None
-        out.append(Vessel(m, VesselRules(m.id, cfg.startup.arm, cfg.startup.force_arm), link))
+        st = cfg.startup
+        out.append(Vessel(m, VesselRules(m.id, st.arm, st.force_arm, take_armed=st.take_armed,
+                                         rejoin_after_reboot=st.rejoin_after_reboot), link))
     return out
 
 

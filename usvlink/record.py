@@ -26,6 +26,7 @@ import numpy as np
 
 FORMAT = "usvlink-run/1"
 LOG_NAME = "run.jsonl"
+RUN_FILES = (LOG_NAME, "summary.json", "tlogs")  # what makes a folder a run's
 FORCE_NAMES = ("attraction", "repulsion", "total")
 
 
@@ -194,3 +195,19 @@ def read_run_log(path: str | Path) -> Trajectory:
     if not steps:
         raise ValueError(f"{path}: no step lines")
     return trajectory_from_records(header, steps, end)
+
+
+def fresh_run_dir(path: Path) -> Path:
+    """A folder of one's own for a run: ``path`` if it is new or holds no run (RUN_FILES), else the first
+    of ``path-2``, ``path-3``, ... that is. Made here: mkdir is atomic, so two services started together
+    onto one --out never share a new folder."""
+    path = Path(path)
+    for n in range(1, 10_000):
+        p = path if n == 1 else path.with_name(f"{path.name}-{n}")
+        try:
+            p.mkdir(parents=True)
+            return p
+        except FileExistsError:
+            if p.is_dir() and not any((p / f).exists() for f in RUN_FILES):
+                return p
+    raise FileExistsError(f"{path}: no free run folder name (up to -9999)")

@@ -41,7 +41,7 @@ from usvlink.links import LinkSet, Vessel, observe, open_vessels, send_command, 
 from usvlink.mavlink.link import HOLD
 from usvlink.mission import Mission
 from usvlink.recorder import Recorder, progress_line
-from usvlink.record import make_header, obstacles_rows
+from usvlink.record import fresh_run_dir, make_header, obstacles_rows
 from usvlink.tick import ROW, FleetMember, PlannerMemory, TickSetup, control_tick, warm_up
 from usvlink.tick_trigger import TickTrigger
 from usvlink.vessel_rules import STARTING_PHASES
@@ -267,7 +267,13 @@ class FleetService:
                     self._carry_out(v, v.rules.startup(observe(v, now)), now)
             if not ready:
                 self.picture.ensure_frame(now, snap)
-                if all(v.rules.phase == "active" for v in self.own) and self.frame is not None:
+                phases = [v.rules.phase for v in self.own]
+                if all(p == "hands-off" for p in phases):  # found in someone else's hands
+                    self.event(now, f"no vessel to drive: {self.startup_report(now)}")
+                    self.exit_status = 1
+                    self.stop_reason = "every vessel hands-off"
+                    break
+                if all(p in ("active", "hands-off") for p in phases) and self.frame is not None:
                     ready = True
                     self._start(now, snap)
                 elif now - started_wall > self.cfg.startup.wait_timeout_s:
@@ -376,7 +382,10 @@ def main(args) -> int:
     speedup = float(getattr(args, "speedup", 1.0) or 1.0)
     if speedup <= 0 or not math.isfinite(speedup):
         raise ConfigError("--speedup", "must be > 0")
-    out = Path(args.out) if getattr(args, "out", None) else Path("runs") / time.strftime("fleet-%Y%m%d-%H%M%S")
+    asked = Path(args.out) if getattr(args, "out", None) else Path("runs") / time.strftime("fleet-%Y%m%d-%H%M%S")
+    out = fresh_run_dir(asked)  # a restart onto the same --out never overwrites the run before it
+    if out != asked and not getattr(args, "quiet", False):
+        print(f"usvlink fleet: {asked} holds an earlier run; this run's folder is {out}", file=sys.stderr)
     svc = FleetService(cfg, own_ids=own, speedup=speedup, out_dir=out, quiet=getattr(args, "quiet", False),
                        exit_at_goal=getattr(args, "exit_at_goal", False),
                        max_duration_s=getattr(args, "max_duration_s", None),

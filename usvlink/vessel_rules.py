@@ -21,12 +21,16 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple, Optional
 
-from usvlink.mavlink.link import FAILSAFE_MODES, GUIDED, HEARTBEAT_GAP_FOR_GCS_FAILSAFE_S, MODE_NAMES, FailsafeReport
+from usvlink.mavlink.link import (FAILSAFE_MODES, GUIDED, HEARTBEAT_GAP_FOR_GCS_FAILSAFE_S, HOLD, LOITER, MODE_NAMES,
+                                  FailsafeReport)
 
 ARM_RETRY_S = 2.0    # vessel seconds between normal arm attempts while the EKF is not ready
 MODE_RETRY_S = 1.0   # vessel seconds between GUIDED requests until the heartbeat confirms
 
 STARTING_PHASES = ("waiting", "arming", "to-guided")
+# the modes this service puts a vessel in (GUIDED to steer, LOITER or HOLD at the goal, HOLD at shutdown):
+# a vessel found armed in any other at start-up is someone's hand at work
+SERVICE_MODES = frozenset((GUIDED, HOLD, LOITER))
 STEERED_PHASES = ("active", "station")
 
 
@@ -76,6 +80,8 @@ class VesselRules:
     id: str
     arm: bool = True          # startup.arm
     force_arm: bool = False   # startup.force_arm
+    take_armed: bool = False  # startup.take_armed
+    rejoin_after_reboot: bool = False  # startup.rejoin_after_reboot
     phase: str = "waiting"
     hands_off_reason: str = ""
     expected_mode: Optional[int] = None  # the mode we put it in (hands-off when it leaves it)
@@ -89,6 +95,7 @@ class VesselRules:
     next_mode_vt: float = -math.inf
     intervals_requested: bool = False
     was_fresh: bool = False
+    arm_sent: bool = False  # we asked it to arm: armed from then on is our doing
 
     # ------------------------------------------------------------ start-up
 
@@ -108,6 +115,12 @@ class VesselRules:
         configured), GUIDED (asked until the heartbeat confirms it)."""
         out = []
         vt = obs.vehicle_time_s
+        if self.phase not in STARTING_PHASES:
+            return out
+        if (obs.heartbeat_rx is not None and obs.armed and not self.take_armed and not self.arm_sent
+                and not self.commanded and obs.custom_mode not in SERVICE_MODES):
+            return self.hands_off(f"armed in {obs.mode_name} at start-up, a mode this service does not set "
+                                  f"(startup.take_armed: false)")
         if self.phase == "waiting":
             if obs.heartbeat_rx is not None and not self.intervals_requested:
                 out.append(Decision("telemetry"))
@@ -121,6 +134,7 @@ class VesselRules:
             else:
                 if vt >= self.next_arm_vt:
                     out.append(Decision("arm", self.force_arm))
+                    self.arm_sent = True
                     self.next_arm_vt = vt + ARM_RETRY_S
                 return out
         if self.phase == "to-guided":
@@ -138,6 +152,8 @@ class VesselRules:
         return out
 
     def startup_report(self, obs: Observation) -> str:
+        if self.phase == "hands-off":
+            return f"hands-off ({self.hands_off_reason})"
         if self.phase == "waiting":
             return self.missing(obs) or "waiting"
         if self.phase == "arming":
