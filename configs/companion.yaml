@@ -16,7 +16,8 @@ safety:
 vessels:
   - {id: usv0, link: "/dev/ttyAMA0,921600", sysid: 1}      # autopilot on the Pi's UART (TELEM2, SERIAL2_BAUD 921)
   - {id: usv1, link: "/dev/ttyAMA0,921600", sysid: 2}
-  - {id: usv2, link: "udpin:0.0.0.0:14550", sysid: 3}      # or: the autopilot (or mavlink-router) sends UDP here
+  # or: the autopilot (or mavlink-router) sends UDP here, from the one address heard and answered
+  - {id: usv2, link: "udpin:0.0.0.0:14550", sysid: 3, autopilot_address: "192.168.2.13:14555"}
 mission:
   waypoints:                 # lat/lon, visited goal by goal; local metres (x_m, y_m) work too
     - {lat_deg: -35.362900, lon_deg: 149.165600}
@@ -28,7 +29,9 @@ obstacles:
 mavlink:
   sysid: 255                 # = SYSID_MYGCS (MAV_GCS_SYSID) on the autopilots, so our heartbeat feeds FS_GCS
   compid: 191
-  signing_key_file: null     # e.g. /etc/usvlink/mavlink.key (32 raw bytes or 64 hex digits)
+  # MAVLink 2 signing: `usvlink keygen /etc/usvlink/mavlink.key`, and the same key on every autopilot
+  # (SETUP_SIGNING, e.g. MAVProxy's `signing setup`); unsigned, anyone on the boat network can command them
+  signing_key_file: /etc/usvlink/mavlink.key
   telemetry_timeout_s: 1.5
 startup: {arm: true, force_arm: false, wait_timeout_s: 120}
 zenoh:

@@ -51,7 +51,11 @@ def boats_from_fleet(cfg: FleetConfig, frame: LocalFrame) -> tuple[list[ServedBo
         except ValueError as e:
             raise ConfigError(f"vessels[{i}].link", str(e)) from None
         x, y, h = cfg.start_pose(i)     # checked at load: clear of obstacles and of each other
-        boats.append(ServedBoat(BoatSetup(v.id, v.sysid, x, y, h), serve))
+        source = None
+        if v.autopilot_address:  # the service hears only this address: send from it
+            host, _, port = v.autopilot_address.rpartition(":")
+            source = (host, int(port))
+        boats.append(ServedBoat(BoatSetup(v.id, v.sysid, x, y, h), serve, source))
     obstacles = []
     for o in cfg.obstacles:
         if o.x_m is not None:

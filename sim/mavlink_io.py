@@ -85,9 +85,10 @@ class BoatLink:
     """The sockets of one boat and everything between them and :class:`Boat`."""
 
     def __init__(self, boat: Boat, serve: LinkAddress, outputs: list[tuple[str, int]] = (),
-                 key: bytes | None = None, rng: random.Random | None = None):
+                 key: bytes | None = None, rng: random.Random | None = None, source: tuple[str, int] | None = None):
         self.boat = boat
         self.serve = serve
+        self.source = source  # where its output socket is bound (default: an ephemeral port)
         self.rng = rng or random.Random(boat.sysid)
         self.mav = new_mav(boat.sysid, 1)
         self.parser = FrameParser(self.mav)
@@ -126,7 +127,8 @@ class BoatLink:
             raise ValueError(f"unknown serve kind {s.kind}")
         if self.udp is None and self.outputs:
             self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.udp.bind(("127.0.0.1" if all(h.startswith("127.") for h, _ in self.outputs) else "0.0.0.0", 0))
+            local = "127.0.0.1" if all(h.startswith("127.") for h, _ in self.outputs) else "0.0.0.0"
+            self.udp.bind(self.source or (local, 0))
         if self.udp is not None:
             self.udp.setblocking(False)
 

@@ -77,6 +77,7 @@ class ObstacleTruth:
 class ServedBoat:
     setup: BoatSetup
     serve: LinkAddress
+    source: tuple[str, int] | None = None  # udpout: the address to send from (a vessel's autopilot_address)
 
 
 class Emulator:
@@ -103,7 +104,7 @@ class Emulator:
             for i, sb in enumerate(boats):
                 boat = Boat(sb.setup, frame, self.emu, seed=rng.randrange(1 << 30))
                 link = BoatLink(boat, sb.serve, outputs, key=key if self.emu.signing else None,
-                                rng=random.Random(rng.randrange(1 << 30)))
+                                rng=random.Random(rng.randrange(1 << 30)), source=sb.source)
                 self.boats.append(boat)
                 self.links.append(link)
         except OSError as e:

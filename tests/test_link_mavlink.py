@@ -259,7 +259,7 @@ def test_tlog_is_readable_by_mavlogdump(tmp_path, boat_and_link):
     assert abs(us / 1e6 - time.time()) < 60 and raw[8] == 0xFD
 
 
-def test_udpin_answers_the_last_sender_and_tcp_reconnects():
+def test_udpin_answers_the_autopilot_it_heard_and_tcp_reconnects():
     port = free_port()
     v = VesselConfig(id="usv0", link=f"udpin:127.0.0.1:{port}", sysid=1)
     link = VesselLink(v, MavlinkConfig(), frame=HOME)

@@ -29,6 +29,7 @@ COMMANDS = {
     "report": "usvlink.report:main",
     "obstacle": "usvlink.bus.inject:main",
     "config": "usvlink.bundled:main",
+    "keygen": "usvlink.keygen:main",
 }
 
 
@@ -141,6 +142,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help="re-send for this long, for late-discovered peers (default 1)")
         x.add_argument("--zenoh-connect", action="append", help="fleet endpoint (default: from the config)")
         x.add_argument("--zenoh-listen", action="append", help="own endpoint (default tcp/127.0.0.1:0)")
+
+    p = sub.add_parser("keygen", help="write a new MAVLink 2 signing key (64 hex digits, mode 0600) to FILE")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--force", action="store_true", help="replace FILE if it exists")
 
     p = sub.add_parser("config", help="the bundled configs: list, show, copy out; the config files' JSON Schema")
     csub = p.add_subparsers(dest="config_command", required=True, metavar="ACTION")

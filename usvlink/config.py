@@ -750,14 +750,27 @@ class VesselConfig:
     link: str = checked(doc="pymavlink URL: udpout:127.0.0.1:14551, udpin:0.0.0.0:14550, tcp:HOST:PORT, /dev/ttyUSB0,57600")
     sysid: int = checked(check=in_range(1, 254), doc="the autopilot's MAVLink system id")
     start: Optional[PoseConfig] = checked(None, doc="emulator only: start pose in the local frame (default: a column astern of the origin, see README)")
+    autopilot_address: Optional[str] = checked(
+        None, doc="udpin links: the HOST:PORT the autopilot sends from, the only one heard and answered "
+                  "(null: the first endpoint heard speaking as the vessel's autopilot)")
 
     def _validate(self, path: str) -> None:
         from usvlink.mavlink.wire import parse_link_url
 
+        p = f"{path}." if path else ""
         try:
-            parse_link_url(self.link)
+            kind = parse_link_url(self.link).kind
         except ValueError as e:
-            raise ConfigError(f"{path}.link" if path else "link", str(e)) from None
+            raise ConfigError(f"{p}link", str(e)) from None
+        if self.autopilot_address is not None:
+            if kind != "udpin":
+                raise ConfigError(f"{p}autopilot_address", f"only for udpin links (this one is {kind})")
+            try:
+                a = parse_link_url(f"udpout:{self.autopilot_address}")
+            except ValueError as e:
+                raise ConfigError(f"{p}autopilot_address", f"expected HOST:PORT: {e}") from None
+            if a.host in ("0.0.0.0", ""):
+                raise ConfigError(f"{p}autopilot_address", "must name one address, not 0.0.0.0")
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from typing import Callable, Optional
 
 from usvlink.config import ConfigError, FleetConfig
 from usvlink.mavlink.link import ROVER_MODES, VesselLink
-from usvlink.mavlink.wire import read_signing_key
+from usvlink.mavlink.wire import parse_link_url, read_signing_key
 from usvlink.tick import FleetMember
 from usvlink.vessel_rules import Observation, VesselRules
 
@@ -47,7 +47,8 @@ def observe(v: Vessel, now: float, arm_text: bool = False) -> Observation:
         failsafe_cleared_rx=link.failsafe_cleared_rx, failsafe_reports=tuple(link.failsafe_reports),
         heartbeat_gap_s=link.heartbeat_gap_s(v.rules.confirmed_rx, now), has_gps_fix=link.has_gps_fix,
         has_position=t is not None and t.x_m is not None,
-        arm_text=next((s for s in reversed(link.statustexts) if "arm" in s.lower()), "") if arm_text else "")
+        arm_text=next((s for s in reversed(link.statustexts) if "arm" in s.lower()), "") if arm_text else "",
+        reboots=link.reboots, reboot_text=link.reboot_text, clock_unknown=link.clock_unknown)
 
 
 def open_vessels(cfg: FleetConfig, members: list, speedup: float, frame, tlog_path: Callable) -> list:
@@ -71,6 +72,20 @@ def open_vessels(cfg: FleetConfig, members: list, speedup: float, frame, tlog_pa
         st = cfg.startup
         out.append(Vessel(m, VesselRules(m.id, st.arm, st.force_arm, take_armed=st.take_armed,
                                          rejoin_after_reboot=st.rejoin_after_reboot), link))
+    return out
+
+
+def unsigned_exposed_links(cfg: FleetConfig, vessels: list) -> list[str]:
+    """The network links of ``vessels`` that reach beyond this computer (not loopback) while MAVLink
+    signing is off: anyone on that network can speak as the autopilot to us, and to the autopilot as
+    us. (Serial links are a wire to the autopilot, or a radio whose own settings decide.)"""
+    if cfg.mavlink.signing_key_file:
+        return []
+    out = []
+    for v in vessels:
+        a = parse_link_url(cfg.vessels[v.member.index].link)
+        if a.kind != "serial" and a.host != "localhost" and not a.host.startswith("127."):
+            out.append(f"{v.id} {a}")
     return out
 
 

@@ -37,7 +37,8 @@ from usvlink import bus_bridge
 from usvlink.config import ConfigError, FleetConfig, load_fleet
 from usvlink.fleet_picture import FleetPicture
 from usvlink.geo import LocalFrame
-from usvlink.links import LinkSet, Vessel, observe, open_vessels, send_command, stream_too_slow
+from usvlink.links import (LinkSet, Vessel, observe, open_vessels, send_command, stream_too_slow,
+                           unsigned_exposed_links)
 from usvlink.mavlink.link import HOLD
 from usvlink.mission import Mission
 from usvlink.recorder import Recorder, progress_line
@@ -124,6 +125,8 @@ class FleetService:
         t = v.link.telemetry
         if t is not None and t.rx_monotonic == now:
             self.trigger.arrived(v)
+        if v.link.reboots != v.rules.reboots_seen:
+            self._carry_out(v, v.rules.on_reboot(observe(v, now)), now)
         if v.link.heartbeat_rx != v.mode_checked_rx or v.rules.wants_heartbeats():  # a new heartbeat
             v.mode_checked_rx = v.link.heartbeat_rx
             if self.mission.phase != "stopping":  # the HOLD we send at shutdown is our own hand
@@ -252,6 +255,11 @@ class FleetService:
 
     def run(self) -> int:
         started_wall = time.monotonic()
+        exposed = unsigned_exposed_links(self.cfg, self.own)
+        if exposed:
+            self.event(started_wall, f"warning: unsigned MAVLink on links beyond this computer ({', '.join(exposed)}): "
+                                     f"anyone on that network can command these boats (mavlink.signing_key_file; "
+                                     f"`usvlink keygen FILE` writes a key)")
         ready = False
         snap = None
         while self.stop_reason is None:

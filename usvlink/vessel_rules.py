@@ -51,6 +51,9 @@ class Observation:
     has_gps_fix: bool = False
     has_position: bool = False       # a position in the local frame
     arm_text: str = ""               # its newest STATUSTEXT about arming
+    reboots: int = 0                 # reboots of its autopilot seen by the link
+    reboot_text: str = ""            # how the newest showed ("its clock went back from 812.3 s to 1.2 s")
+    clock_unknown: bool = False      # heard again after a silence, no time_boot_ms yet: rebooted or not?
 
     @property
     def mode_name(self) -> str:
@@ -96,6 +99,8 @@ class VesselRules:
     intervals_requested: bool = False
     was_fresh: bool = False
     arm_sent: bool = False  # we asked it to arm: armed from then on is our doing
+    reboots_seen: int = 0
+    heartbeat_deferred: bool = False  # a heartbeat waits for the vessel's clock to be judged
 
     # ------------------------------------------------------------ start-up
 
@@ -165,12 +170,42 @@ class VesselRules:
     # ------------------------------------------------------------ heartbeats
 
     def wants_heartbeats(self) -> bool:
-        """Does a new observation matter even without a new heartbeat? (In a failsafe, the texts do.)"""
-        return self.phase == "failsafe"
+        """Does a new observation matter even without a new heartbeat? (In a failsafe, the texts do; a
+        heartbeat put off until the vessel's clock is known is judged as soon as it is.)"""
+        return self.phase == "failsafe" or self.heartbeat_deferred
+
+    def on_reboot(self, obs: Observation) -> list:
+        """Its autopilot rebooted (the link saw its clock start again): named, and hands-off unless
+        startup.rejoin_after_reboot, which starts the vessel up again (arm, GUIDED) to rejoin."""
+        if obs.reboots == self.reboots_seen:
+            return NOTHING
+        self.reboots_seen = obs.reboots
+        said = Decision("event", f"rebooted ({obs.reboot_text})")
+        if self.phase == "hands-off":
+            return [said]
+        if self.phase in STARTING_PHASES and not self.commanded:  # not ours yet: its start-up begins again
+            self.phase = "waiting"
+            self.intervals_requested = self.arm_sent = False
+            self.next_arm_vt = self.next_mode_vt = -math.inf
+            return [said]
+        if not self.rejoin_after_reboot:
+            return [said, *self.hands_off("its autopilot rebooted (startup.rejoin_after_reboot: false)")]
+        self.phase = "waiting"
+        self.commanded = False
+        self.expected_mode = self.leaving_mode = self.failsafe_mode = None
+        self.intervals_requested = self.arm_sent = self.lost_contact = self.was_fresh = False
+        self.heartbeat_deferred = False
+        self.next_arm_vt = self.next_mode_vt = -math.inf  # its clock started again
+        return [said, Decision("event", "starting it up again to rejoin (startup.rejoin_after_reboot); an obstacle "
+                                        "meanwhile")]
 
     def on_heartbeat(self, obs: Observation) -> list:
         """Hands-off when a vessel we steer leaves the mode we put it in by someone else's hand, or
-        reports a failsafe of its own; the failsafe phase when its GCS failsafe did it."""
+        reports a failsafe of its own; the failsafe phase when its GCS failsafe did it. Heard again after a
+        silence, its heartbeat waits until its clock says whether it rebooted meanwhile (on_reboot)."""
+        self.heartbeat_deferred = obs.clock_unknown and self.phase != "hands-off"
+        if self.heartbeat_deferred:
+            return NOTHING
         if self.phase == "failsafe":
             return self._failsafe_step(obs)
         if self.phase not in STEERED_PHASES or obs.heartbeat_rx is None:

@@ -67,6 +67,9 @@ BATTERY_FAILSAFE_TEXT = re.compile(r"^Battery \d+ is (low|critical) ")
 # FS_GCS_TIMEOUT can be as short as 2 s (older firmware: a fixed 2 s, then FS_TIMEOUT)
 HEARTBEAT_GAP_FOR_GCS_FAILSAFE_S = 2.0
 
+# a time_boot_ms this much older than the newest is no reordered datagram: the autopilot rebooted
+REBOOT_CLOCK_STEP_MS = 1000
+
 MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 MAV_RESULT_IN_PROGRESS = getattr(mavlink, "MAV_RESULT_IN_PROGRESS", 5)
 
@@ -113,6 +116,16 @@ class Telemetry:
         return math.hypot(self.vx_mps, self.vy_mps)
 
 
+def autopilot_endpoint(vessel: VesselConfig) -> Optional[tuple[str, int]]:
+    """(address, port) of a udpin vessel's configured autopilot_address, resolved; None if not given."""
+    if not vessel.autopilot_address:
+        return None
+    import socket
+
+    host, _, port = vessel.autopilot_address.rpartition(":")
+    return socket.gethostbyname(host), int(port)
+
+
 def carried_forward(x_m: float, y_m: float, vx_mps: float, vy_mps: float, age_s: float,
                     cap_s: float) -> tuple[float, float]:
     """A reported position moved on by its reported velocity for its age (0 to ``cap_s`` seconds)."""
@@ -143,6 +156,7 @@ class LinkCounters:
     rx_datagrams: int = 0
     rx_messages: int = 0
     foreign_messages: int = 0  # other sysids or components: ignored
+    foreign_datagrams: int = 0  # udpin: from another address than the autopilot's: dropped unread
     tx_messages: int = 0
     heartbeats_sent: int = 0
     position_reports: int = 0  # GLOBAL_POSITION_INT accepted
@@ -166,7 +180,7 @@ class VesselLink:
         self.frame = frame
         self.clock = clock
         self.unix_clock = unix_clock
-        self.transport = transport or open_transport(vessel.link)
+        self.transport = transport or open_transport(vessel.link, autopilot_endpoint(vessel))
         self.mav = new_mav(mav_cfg.sysid, mav_cfg.compid)
         self.parser = FrameParser(self.mav)
         self.counters = LinkCounters()
@@ -193,6 +207,13 @@ class VesselLink:
         self._heartbeat_sent_vt: Optional[float] = None  # our newest heartbeat, in vessel seconds
         self._heartbeat_gaps: list[tuple[float, float]] = []  # (monotonic end, vessel s) of long pauses
         self._clock_ref: Optional[tuple[float, float]] = None  # (vehicle s, monotonic) of the newest time_boot_ms
+        self._newest_time_boot_ms: Optional[int] = None
+        # heard again after a silence (longer than the telemetry timeout): until a time_boot_ms says
+        # whether it rebooted meanwhile, what its heartbeat says is not judged (VesselRules)
+        self.clock_unknown = False
+        self._last_rx: Optional[float] = None  # monotonic: the newest message from the autopilot
+        self.reboots = 0
+        self.reboot_text = ""  # how the newest reboot showed
         self._next_heartbeat_vt: Optional[float] = None
         self.pending: list[PendingCommand] = []
         self._interval_requests: list[tuple[int, float]] = []  # (message id, interval us) not sent yet
@@ -275,23 +296,39 @@ class VesselLink:
         """Read everything waiting; return the accepted messages (from our vessel's autopilot)."""
         now = self.clock() if now is None else now
         out = []
-        for chunk in self.transport.recv():
+        tr = self.transport
+        chunks = tr.recv()
+        sources = getattr(tr, "sources", None)  # a udpin link not yet locked onto its autopilot's address
+        for i, chunk in enumerate(chunks):
+            source = sources[i] if sources else None
+            if source is not None and tr.peer is not None and source != tr.peer:
+                tr.foreign_datagrams += 1  # came in the same read as the one it locked onto
+                continue
             self.counters.rx_bytes += len(chunk)
-            if self.transport.datagram:
+            if tr.datagram:
                 self.counters.rx_datagrams += 1
                 msgs = self.parser.parse_datagram(chunk)
             else:
                 msgs = self.parser.parse_stream(chunk)
+            ours = [m for m in msgs if m.get_srcSystem() == self.sysid and m.get_srcComponent() == AUTOPILOT_COMPONENT]
+            self.counters.foreign_messages += len(msgs) - len(ours)
+            if source is not None:
+                if not ours:  # not our autopilot's: never answered
+                    tr.foreign_datagrams += 1
+                    continue
+                tr.lock(source)
             for m in msgs:
                 self._tlog_write(m.get_msgbuf())
-                if m.get_srcSystem() != self.sysid or m.get_srcComponent() != AUTOPILOT_COMPONENT:
-                    self.counters.foreign_messages += 1
-                    continue
+            for m in ours:
                 self.counters.rx_messages += 1
+                if self._last_rx is not None and (now - self._last_rx) * self.speedup > self.cfg.telemetry_timeout_s:
+                    self._heard_again(now)
+                self._last_rx = now
                 self._handle(m, now)
                 out.append(m)
                 for cb in self.listeners:
                     cb(m, now)
+        self.counters.foreign_datagrams = getattr(tr, "foreign_datagrams", 0)
         return out
 
     @property
@@ -302,14 +339,45 @@ class VesselLink:
     def _set_clock(self, time_boot_ms: int, now: float) -> None:
         self._clock_ref = (time_boot_ms / 1000.0, now)
 
+    def _vehicle_clock(self, time_boot_ms: int, now: float) -> bool:
+        """Take a message's time_boot_ms as the vessel's clock; False for a reordered older datagram
+        (dropped). Far older than the newest: the autopilot rebooted."""
+        newest = self._newest_time_boot_ms
+        if newest is not None and time_boot_ms < newest:
+            if newest - time_boot_ms < REBOOT_CLOCK_STEP_MS:
+                return False
+            self._rebooted(f"its clock went back from {newest / 1000:.1f} s to {time_boot_ms / 1000:.1f} s",
+                           time_boot_ms)
+        self._newest_time_boot_ms = time_boot_ms
+        self.clock_unknown = False
+        self._set_clock(time_boot_ms, now)
+        return True
+
+    def _heard_again(self, now: float) -> None:
+        """The autopilot is heard after a silence: ask for its clock (SYSTEM_TIME) at once, so that a
+        reboot meanwhile is known before its heartbeat is judged."""
+        self.clock_unknown = True
+        self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, now=now)
+
+    def _rebooted(self, how: str, time_boot_ms: int) -> None:
+        """Its clock started again: what we knew in its old clock is older than anything on the new one
+        (its last position stays, stale), and no command of ours in flight reaches the new autopilot."""
+        self.reboots += 1
+        self.reboot_text = how
+        self.cancel_commands()
+        before_boot_ms = time_boot_ms - int(self.cfg.telemetry_timeout_s * 1000) - 1
+        if self.telemetry is not None:
+            self.telemetry.time_boot_ms = min(self.telemetry.time_boot_ms, before_boot_ms)
+        self.yaw_time_boot_ms = min(self.yaw_time_boot_ms, before_boot_ms)
+        self._heartbeat_sent_vt = None
+        self._heartbeat_gaps = []
+        self._shortest_position_gap_s = math.inf
+
     def _handle(self, m, now: float) -> None:
         t = m.get_type()
         if t == "GLOBAL_POSITION_INT":
-            if self.telemetry is not None and m.time_boot_ms < self.telemetry.time_boot_ms:
-                if self.telemetry.time_boot_ms - m.time_boot_ms < 1000:
-                    return  # reordered datagram: keep the newer one
-                # the vessel rebooted: its clock starts again
-            self._set_clock(m.time_boot_ms, now)
+            if not self._vehicle_clock(m.time_boot_ms, now):
+                return  # reordered datagram: keep the newer one
             x = y = None
             if self.frame is not None and (m.lat != 0 or m.lon != 0):
                 x, y = self.frame.to_local(m.lat, m.lon)
@@ -321,8 +389,11 @@ class VesselLink:
                 self._shortest_position_gap_s = min(self._shortest_position_gap_s, gap_s)
             self.telemetry = Telemetry(m.time_boot_ms, m.lat, m.lon, x, y, ve, vn, course, now)
             self.counters.position_reports += 1
+        elif t == "SYSTEM_TIME":
+            self._vehicle_clock(m.time_boot_ms, now)
         elif t == "ATTITUDE":
-            self._set_clock(m.time_boot_ms, now)
+            if not self._vehicle_clock(m.time_boot_ms, now):
+                return
             self.yaw_rad = compass_to_enu_rad(m.yaw)
             self.yaw_rate_rps = -m.yawspeed  # body z is down: positive yawspeed turns clockwise
             self.yaw_time_boot_ms = m.time_boot_ms

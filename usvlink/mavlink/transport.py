@@ -87,20 +87,40 @@ class UdpOutTransport(_UdpTransport):
 
 
 class UdpInTransport(_UdpTransport):
-    """Bind HOST:PORT; answer the most recent sender (as pymavlink's udpin does)."""
+    """Bind HOST:PORT and talk to one endpoint only: ``peer`` (a configured autopilot address, or the
+    first sender the link vouches for with :meth:`lock`). Until then nobody is answered; datagrams from
+    any other address are dropped unread and counted (``foreign_datagrams``). pymavlink's udpin answers
+    whoever sent last: one junk byte would redirect our heartbeats and targets to its sender."""
 
-    def __init__(self, addr: LinkAddress):
+    def __init__(self, addr: LinkAddress, peer: tuple[str, int] | None = None):
         super().__init__()
         self.address = addr
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.setblocking(False)
         self.sock.bind((addr.host, addr.port))
-        self.peer = None
+        self.peer = peer
+        self.sources: list[tuple] = []  # the sender of each chunk of the last recv(), before a lock
+        self.foreign_datagrams = 0
+
+    def lock(self, source: tuple) -> None:
+        """Talk to ``source`` from now on, and hear nobody else."""
+        if self.peer is None:
+            self.peer = source
+
+    def recv(self) -> list[bytes]:
+        self.sources = []
+        return super().recv()
 
     def _recv_one(self) -> bytes:
-        data, self.peer = self.sock.recvfrom(_RECV_SIZE)
-        return data
+        while True:
+            data, source = self.sock.recvfrom(_RECV_SIZE)
+            if self.peer is None:
+                self.sources.append(source)
+                return data
+            if source == self.peer:
+                return data
+            self.foreign_datagrams += 1
 
     def send(self, data: bytes) -> bool:
         if self.peer is None:
@@ -278,8 +298,12 @@ class TcpInTransport(_StreamTransport):
         self.server.close()
 
 
-def open_transport(url: str | LinkAddress) -> Transport:
+def open_transport(url: str | LinkAddress, peer: tuple[str, int] | None = None) -> Transport:
+    """The transport of a link URL; ``peer``: the only endpoint a udpin link talks to (else the first
+    one its link locks onto)."""
     addr = parse_link_url(url) if isinstance(url, str) else url
+    if addr.kind == "udpin":
+        return UdpInTransport(addr, peer)
     return {
         "udpout": UdpOutTransport,
         "udpin": UdpInTransport,
