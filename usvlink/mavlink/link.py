@@ -360,11 +360,15 @@ class VesselLink:
         self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, now=now)
 
     def _rebooted(self, how: str, time_boot_ms: int) -> None:
-        """Its clock started again: what we knew in its old clock is older than anything on the new one
-        (its last position stays, stale), and no command of ours in flight reaches the new autopilot."""
+        """Its clock started again: what the old autopilot said (mode, arming, fix, failsafes) is
+        forgotten until the new one says it, its last position stays but is older than anything on
+        the new clock (stale), and no command of ours in flight reaches the new autopilot."""
         self.reboots += 1
         self.reboot_text = how
         self.cancel_commands()
+        self.heartbeat = self.heartbeat_rx = self.custom_mode = self.gps_fix_type = None
+        self.armed = self.critical = self.gcs_failsafe = False
+        self.failsafe_reports = []
         before_boot_ms = time_boot_ms - int(self.cfg.telemetry_timeout_s * 1000) - 1
         if self.telemetry is not None:
             self.telemetry.time_boot_ms = min(self.telemetry.time_boot_ms, before_boot_ms)
