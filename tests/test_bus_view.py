@@ -164,7 +164,7 @@ def test_fleet_bus_queue_overflow_is_counted_and_the_rest_delivered():
 
     bus = FleetBus(ZenohConfig(), F, ["usv0"], queue_max=2)
     for hdg in (1.0, 2.0, 3.0):
-        bus._enqueue((0, keys.state_key(F, "usv2"), encode(state(heading_deg=hdg)), False))
+        bus._enqueue((0, keys.state_key(F, "usv2"), encode(state(heading_deg=hdg)), False, None))
     snap = bus.poll(0.0)
     assert snap.counters["dropped.queue_full"] == 1 and snap.counters["states.received"] == 2
     assert snap.peers["usv2"].state.heading_deg == 2.0

@@ -843,6 +843,16 @@ class ZenohConfig:
 
 
 @dataclass(frozen=True)
+class BusConfig:
+    """What the service takes from the fleet bus (usvlink/bus/view.py)."""
+
+    max_obstacle_radius_m: float = checked(
+        300.0, check=above(0, 10_000), doc="a published obstacle larger than this is refused (an event, and "
+                                          "an error for `usvlink obstacle add`): a harbour's obstacles are "
+                                          "boats, pontoons and buoys, not a 10 km circle that holds the fleet still")
+
+
+@dataclass(frozen=True)
 class MotionConfig:
     """`usvlink emulate`: the surface-vessel model of each emulated boat."""
 
@@ -960,6 +970,7 @@ class FleetConfig:
     startup: StartupConfig = checked(default_factory=StartupConfig)
     steering: SteeringConfig = checked(default_factory=SteeringConfig)
     zenoh: ZenohConfig = checked(default_factory=ZenohConfig)
+    bus: BusConfig = checked(default_factory=BusConfig)
     emulator: EmulatorConfig = checked(default_factory=EmulatorConfig)
     safety: SafetyConfig = checked(default_factory=SafetyConfig, doc="planner: safe only")
 

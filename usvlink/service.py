@@ -37,10 +37,13 @@ from usvlink import bus_bridge
 from usvlink.config import ConfigError, FleetConfig, load_fleet
 from usvlink.fleet_picture import FleetPicture
 from usvlink.geo import LocalFrame
+from usvlink.hull import hull_obstacle_clearance
 from usvlink.links import (LinkSet, Vessel, observe, open_vessels, send_command, stream_too_slow,
                            unsigned_exposed_links)
 from usvlink.mavlink.link import HOLD
 from usvlink.mission import Mission
+from usvlink.planner.stall import segment_distance_1
+from usvlink.rate_limit import RepeatLimiter
 from usvlink.recorder import Recorder, progress_line
 from usvlink.record import fresh_run_dir, make_header, obstacles_rows
 from usvlink.tick import ROW, FleetMember, PlannerMemory, TickSetup, control_tick, warm_up
@@ -49,6 +52,7 @@ from usvlink.vessel_rules import STARTING_PHASES
 
 STOP_DEADLINE_S = 1.2     # wall seconds to wait for HOLD acknowledgements at shutdown
 PROGRESS_EVERY_S = 1.0    # wall seconds between progress lines
+REPEAT_EVERY_S = 10.0     # wall seconds between two of the same event (or bus drop reason) in a row
 
 
 class FleetService:
@@ -78,6 +82,9 @@ class FleetService:
         self.t0 = time.monotonic()
         self.bus = None
         self._last_progress = 0.0
+        self._repeats = RepeatLimiter(REPEAT_EVERY_S)  # the same event again and again: once in a while
+        self._last_event: dict = {}  # vessel (None: the fleet) -> its newest event text
+        self._drops = RepeatLimiter(REPEAT_EVERY_S)    # bus drops, per reason
         self._tick_latency_ms: Optional[float] = None
         self._trigger = "none"
         self.own: list[Vessel] = open_vessels(cfg, [m for m in self.members if m.own], speedup, frame,
@@ -96,7 +103,50 @@ class FleetService:
         return (now - self.t0) * self.speedup
 
     def event(self, now: float, text: str, vessel: str | None = None, **extra) -> None:
-        self.recorder.event(self.vs(now), text, vessel, **extra)
+        """Record an event; the same one for the same vessel again and again is said at most every
+        REPEAT_EVERY_S with how often it came meanwhile (and how often since, when something else is said)."""
+        prev = self._last_event.get(vessel)
+        if prev is not None and prev != text:
+            held = self._repeats.end((vessel, prev))
+            if held:
+                self.recorder.event(self.vs(now), f"{prev} (said {held} more times)", vessel)
+        self._last_event[vessel] = text
+        held = self._repeats.admit((vessel, text), now)
+        if held is None:
+            return
+        self.recorder.event(self.vs(now), text + (f" (and {held} more times since)" if held else ""), vessel,
+                            **extra)
+
+    def _bus_poll(self, now: float):
+        """The bus as of now; its drops logged (per reason at most every REPEAT_EVERY_S, with a count) and
+        the refused obstacles' publishers answered."""
+        snap = self.bus.poll(now)
+        for reason, what in self.bus.take_notices():
+            held = self._drops.admit(reason, now)
+            if held is not None:
+                self.recorder.event(self.vs(now), f"bus: {what or reason}" +
+                                    (f" (and {held} more dropped as {reason} since)" if held else ""), None)
+        self.bus.answer_refusals()
+        return snap
+
+    def judge_obstacle(self, o) -> tuple:
+        """A bus obstacle's distance from the fleet's path (m; 0 before the frame is known), and why it is
+        refused: a hull inside it (the planner needs every hull clear of every obstacle to start a step)."""
+        frame = self.frame
+        if frame is None:
+            return 0.0, None
+        x, y = frame.to_local(o.lat_deg * 1e7, o.lon_deg * 1e7)
+        boats = [m for m in self.members if m.xy is not None]
+        if boats:
+            gaps = hull_obstacle_clearance([m.xy for m in boats], [m.heading for m in boats], self.cfg.boat.length_m,
+                                           self.cfg.boat.width_m, [(x, y)], [o.radius_m])[:, 0]
+            inside = [m.id for m, g in zip(boats, gaps) if g < 0]
+            if inside:
+                return 0.0, f"it covers {', '.join(inside)} (radius {o.radius_m:g} m)"
+        path = [m.xy for m in boats[:1]] + [tuple(g) for g in self.mission.goals[self.mission.goal_index:]]
+        d = min([math.dist((x, y), p) for p in path] +
+                [segment_distance_1((x, y), (x, y), a, b) for a, b in zip(path, path[1:])], default=0.0)
+        return max(d - o.radius_m, 0.0), None
 
     def _carry_out(self, v: Vessel, decisions, now: float) -> None:
         """Do what a vessel's rules decided."""
@@ -265,7 +315,7 @@ class FleetService:
         while self.stop_reason is None:
             now = time.monotonic()
             if self.bus is not None and not ready:
-                snap = self.bus.poll(now)
+                snap = self._bus_poll(now)
             for v in self.own:
                 if now >= v.next_poll:  # heartbeat, retries: only when due (cheap loop turns)
                     self.links.poll(v, now)
@@ -295,7 +345,7 @@ class FleetService:
                 if kind is not None:
                     self.trigger.start(now, self._steered_now(now))
                     if self.bus is not None:  # obstacles and peers as of now: they reach this very tick
-                        snap = self.bus.poll(now)
+                        snap = self._bus_poll(now)
                     self.tick(now, snap, kind)
                     if self.mission.stop_reason is not None:  # the planner gave up
                         self.stop_reason = self.mission.stop_reason
@@ -339,6 +389,8 @@ class FleetService:
         if cb in gc.callbacks:
             gc.callbacks.remove(cb)
         now = time.monotonic()
+        for (vessel, text), held in self._repeats.held().items():  # the last word on each repeated event
+            self.recorder.event(self.vs(now), f"{text} (said {held} more times)", vessel)
         to_hold = [v for v in self.own if v.rules.stopping()]
         self.mission.phase = "stopping"
         if to_hold:
@@ -413,7 +465,9 @@ def _serve(svc: FleetService, cfg: FleetConfig, own: list[str], args, out: Path)
             from usvlink.bus import FleetBus
 
             svc.bus = FleetBus(cfg.zenoh, cfg.fleet, own_ids=own, listen=getattr(args, "zenoh_listen", None),
-                               connect=getattr(args, "zenoh_connect", None))
+                               connect=getattr(args, "zenoh_connect", None),
+                               max_obstacle_radius_m=cfg.bus.max_obstacle_radius_m)
+            svc.bus.view.judge = svc.judge_obstacle
             svc.bus.open()
         rc = svc.run()
     except BaseException as e:  # a fatal error still puts every commanded vessel in HOLD

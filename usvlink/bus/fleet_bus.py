@@ -21,26 +21,30 @@ leaving closes everything (also on exceptions). Zenoh callbacks only copy the
 sample onto a bounded queue; :meth:`poll` drains it into a pure
 :class:`~usvlink.bus.view.BusView`. Publishing never raises: failures are
 counted in :attr:`counters` (``publish_errors``), like malformed samples
-(``dropped.<reason>``) and queue overflows (``dropped.queue_full``).
+(``dropped.<reason>``) and queue overflows (``dropped.queue_full``). What this
+process publishes carries its session id (source info), which is what lets a
+receiver honour a withdrawal only from the publisher (usvlink.bus.view).
 """
 from __future__ import annotations
 
 import logging
 import queue
 import threading
+import time
 from typing import Sequence
 
 import zenoh
 
 from usvlink.bus import keys
-from usvlink.bus.schema import Formation, Obstacle, VesselState, encode
+from usvlink.bus.schema import Formation, Obstacle, Refusal, VesselState, encode
 from usvlink.bus.session import open_session
-from usvlink.bus.view import BusSnapshot, BusView
+from usvlink.bus.view import MAX_OBSTACLE_RADIUS_M, BusSnapshot, BusView
 from usvlink.config import ZenohConfig
 
 log = logging.getLogger(__name__)
 
 QUEUE_MAX = 10_000  # samples between two polls; beyond this they are dropped and counted
+REFUSAL_REPEAT_S = 1.0  # wall seconds between two answers to one obstacle's publisher (it re-sends 4 a second)
 
 _DATA, _LIVELINESS = 0, 1
 
@@ -48,7 +52,7 @@ _DATA, _LIVELINESS = 0, 1
 class FleetBus:
     def __init__(self, cfg: ZenohConfig, fleet: str, own_ids: Sequence[str] = (), *,
                  listen: Sequence[str] | None = None, connect: Sequence[str] | None = None,
-                 queue_max: int = QUEUE_MAX):
+                 queue_max: int = QUEUE_MAX, max_obstacle_radius_m: float = MAX_OBSTACLE_RADIUS_M):
         self.cfg = cfg
         self.fleet = fleet
         self.own_ids = tuple(own_ids)
@@ -56,7 +60,8 @@ class FleetBus:
             keys.state_key(fleet, vid)  # a bad id is a ValueError now, not at the first publication
         self._listen = list(listen) if listen else None
         self._connect = list(connect) if connect else None
-        self.view = BusView(fleet, own_ids=self.own_ids)
+        self.view = BusView(fleet, own_ids=self.own_ids, max_obstacle_radius_m=max_obstacle_radius_m)
+        self._refused_at: dict[tuple[str, str], float] = {}  # (source, id) -> monotonic of our last answer
         self._queue: queue.Queue = queue.Queue(maxsize=queue_max)
         self._overflow = 0
         self._overflow_lock = threading.Lock()
@@ -119,21 +124,22 @@ class FleetBus:
                 self._overflow += 1
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        self._enqueue((_DATA, str(sample.key_expr), sample.payload.to_bytes(), sample.kind == zenoh.SampleKind.DELETE))
+        self._enqueue((_DATA, str(sample.key_expr), sample.payload.to_bytes(), sample.kind == zenoh.SampleKind.DELETE,
+                       publisher_of(sample)))
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
-        self._enqueue((_LIVELINESS, str(sample.key_expr), b"", sample.kind == zenoh.SampleKind.DELETE))
+        self._enqueue((_LIVELINESS, str(sample.key_expr), b"", sample.kind == zenoh.SampleKind.DELETE, None))
 
     # ------------------------------------------------------------ control-loop side
     def poll(self, now_s: float) -> BusSnapshot:
         """Drain what arrived since the last poll (never blocks) and return the picture at ``now_s``."""
         while True:
             try:
-                what, key, payload, deleted = self._queue.get_nowait()
+                what, key, payload, deleted, publisher = self._queue.get_nowait()
             except queue.Empty:
                 break
             if what == _DATA:
-                self.view.apply_sample(key, payload, deleted, now_s)
+                self.view.apply_sample(key, payload, deleted, now_s, publisher)
             else:
                 self.view.apply_liveliness(key, not deleted)
         with self._overflow_lock:
@@ -179,11 +185,36 @@ class FleetBus:
             self._publish_errors += 1
             return False
         try:
-            self.session.put(keys.obstacle_key(self.fleet, obstacle.source, obstacle.id), encode(obstacle))
+            self.session.put(keys.obstacle_key(self.fleet, obstacle.source, obstacle.id), encode(obstacle),
+                             source_info=source_info_of(self._formation_pub))
             return True
         except Exception:
             self._publish_errors += 1
             return False
+
+    def take_notices(self) -> list[tuple[str, str]]:
+        """(reason, what) of each sample dropped since the last take (usvlink.bus.view.BusView.take_notices)."""
+        return self.view.take_notices()
+
+    def answer_refusals(self) -> list[tuple[str, str, str]]:
+        """Tell the publishers of the obstacles refused since the last call why (a Refusal on the bus, at
+        most one per obstacle a second); returns (source, id, why) of each refusal."""
+        refused = self.view.take_refusals()
+        now = time.monotonic()
+        for source, oid, why in refused:
+            k = (source, oid)
+            if self.session is None or now - self._refused_at.get(k, -REFUSAL_REPEAT_S) < REFUSAL_REPEAT_S:
+                continue
+            self._refused_at[k] = now
+            try:
+                self.session.put(keys.refusal_key(self.fleet, source, oid),
+                                 encode(Refusal(source=source, id=oid, reason=why, by=",".join(self.own_ids),
+                                                stamp_unix=time.time())))
+            except Exception:
+                self._publish_errors += 1
+        if len(self._refused_at) > 10_000:  # forget old answers rather than grow
+            self._refused_at = {k: t for k, t in self._refused_at.items() if now - t < REFUSAL_REPEAT_S}
+        return refused
 
     def release_vessel(self, vessel_id: str) -> None:
         """Stop announcing ``vessel_id`` as driven by this process (its token disappears for everyone)."""
@@ -193,3 +224,15 @@ class FleetBus:
                 token.undeclare()
             except Exception:
                 log.debug("token undeclare failed", exc_info=True)
+
+
+def publisher_of(sample: zenoh.Sample) -> str | None:
+    """The Zenoh session id a sample says it comes from (its source info), or None."""
+    info = sample.source_info
+    return None if info is None else str(info.source_id.zid)
+
+
+def source_info_of(publisher: zenoh.Publisher) -> zenoh.SourceInfo:
+    """Source info naming the publisher's session (a receiver reads its session id, not the entity or
+    sequence number)."""
+    return zenoh.SourceInfo(publisher.id, 0)

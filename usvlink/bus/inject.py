@@ -13,7 +13,16 @@ before it. So this command (1) waits up to ``--wait-s`` until Zenoh reports a
 matching subscriber (a fleet process), failing with exit 1 if none appears,
 then (2) re-publishes every 0.25 s for ``--repeat-s`` (default 1 s), each time
 with the TTL that remains, so the obstacle expires at the same moment for
-every receiver however many copies it got.
+every receiver however many copies it got. (3) A fleet process that will not
+take the obstacle (too large, covering a boat, a full table of nearer ones)
+answers with a Refusal; `add` waits at least REFUSAL_WAIT_S for one and exits 1
+with the fleet's reason.
+
+Who may withdraw: a fleet process honours a withdrawal (or a replacement) only
+from the Zenoh session that published the obstacle. The CLI's session id is
+derived from (fleet, source, id), so `remove` works from another process than
+the `add` it follows; so it does for anyone who runs it with the same names.
+Binding a source to a credential is for the bus's access control.
 
 Reaching the fleet: by default it connects to the config's ``zenoh.connect``
 endpoints and to its fixed-port ``zenoh.listen`` endpoints (where the fleet's
@@ -33,11 +42,20 @@ from typing import Sequence
 import zenoh
 
 from usvlink.bus import keys
-from usvlink.bus.schema import Obstacle, encode
+from usvlink.bus.fleet_bus import source_info_of
+from usvlink.bus.schema import Obstacle, Refusal, SchemaError, decode, encode
 from usvlink.bus.session import open_session
 from usvlink.config import ConfigError, ZenohConfig, load_fleet
 
 REPEAT_PERIOD_S = 0.25
+REFUSAL_WAIT_S = 0.5  # a fleet process answers a refused obstacle within a control tick or two
+
+
+def cli_session_id(fleet: str, source: str, obstacle_id: str) -> str:
+    """The Zenoh session id of `usvlink obstacle add|remove` for one obstacle (32 hex digits)."""
+    import hashlib
+
+    return hashlib.sha256(f"usvlink obstacle/{fleet}/{source}/{obstacle_id}".encode()).hexdigest()[:32]
 
 
 class ObstacleSource:
@@ -71,11 +89,14 @@ class ObstacleSource:
     def publish(self, obstacle: Obstacle) -> None:
         if obstacle.source != self.source:
             raise ValueError(f"obstacle source {obstacle.source!r} is not {self.source!r}")
-        self._pub(obstacle.id).put(encode(obstacle))
+        pub = self._pub(obstacle.id)
+        pub.put(encode(obstacle), source_info=source_info_of(pub))
 
     def withdraw(self, obstacle_id: str) -> None:
-        """Remove the obstacle from every receiver now (a DELETE sample on its key)."""
-        self._pub(obstacle_id).delete()
+        """Remove the obstacle from every receiver now (a DELETE sample on its key); receivers honour it
+        only from the session that published the obstacle."""
+        pub = self._pub(obstacle_id)
+        pub.delete(source_info=source_info_of(pub))
 
 
 def fleet_endpoints(cfg: ZenohConfig) -> list[str]:
@@ -118,9 +139,14 @@ def _check_args(args) -> None:
 
 
 def main(args) -> int:
-    """`usvlink obstacle add|remove`; 0 when delivered, 1 when no fleet subscriber appeared, 2 on bad input."""
+    """`usvlink obstacle add|remove`; 0 when delivered, 1 when no fleet subscriber appeared or a fleet
+    process refused the obstacle, 2 on bad input."""
     _check_args(args)
     fleet = load_fleet(args.config)
+    limit = fleet.bus.max_obstacle_radius_m
+    if args.obstacle_command == "add" and args.radius_m > limit:
+        raise ConfigError("--radius-m", f"{args.radius_m:g} m is over the fleet's bus.max_obstacle_radius_m "
+                                        f"{limit:g} m: its processes would refuse it")
     obstacle_id = args.id or secrets.token_hex(4)
     connect: Sequence[str] = args.zenoh_connect or fleet_endpoints(fleet.zenoh)
     if not connect and not fleet.zenoh.multicast_scouting:
@@ -129,8 +155,12 @@ def main(args) -> int:
     zcfg = ZenohConfig(mode="peer", listen=tuple(args.zenoh_listen or ("tcp/127.0.0.1:0",)),
                        connect=tuple(connect), multicast_scouting=fleet.zenoh.multicast_scouting)
     key = keys.obstacle_key(fleet.fleet, args.source, obstacle_id)
-    session = open_session(zcfg)
+    session = open_session(zcfg, zid=cli_session_id(fleet.fleet, args.source, obstacle_id))
+    refusals: list = []
     try:
+        if args.obstacle_command == "add":
+            session.declare_subscriber(keys.refusal_key(fleet.fleet, args.source, obstacle_id),
+                                       lambda sample: refusals.append(sample.payload.to_bytes()))
         src = ObstacleSource(session, fleet.fleet, args.source)
         if not src.wait_for_subscriber(obstacle_id, args.wait_s):
             print(f"usvlink obstacle {args.obstacle_command}: no fleet subscriber for {key} within "
@@ -151,9 +181,19 @@ def main(args) -> int:
                                      radius_m=args.radius_m, ttl_s=remaining, vn_mps=args.vn_mps,
                                      ve_mps=args.ve_mps, stamp_unix=time.time()))
             copies += 1
-            if elapsed + REPEAT_PERIOD_S > args.repeat_s:
+            if refusals or elapsed + REPEAT_PERIOD_S > args.repeat_s:
                 break
             time.sleep(REPEAT_PERIOD_S)
+        if args.obstacle_command == "add":
+            wait_until = t0 + REFUSAL_WAIT_S
+            while not refusals and time.monotonic() < wait_until:
+                time.sleep(0.02)
+            refused = _refusal(refusals)
+            if refused is not None:
+                print(f"usvlink obstacle add: {key} refused by the fleet"
+                      f"{f' (the process driving {refused.by})' if refused.by else ''}: {refused.reason}",
+                      file=sys.stderr)
+                return 1
         alive = ", ".join(_alive_vessels(session, fleet.fleet)) or "none"
         if args.obstacle_command == "remove":
             print(f"{key}: withdrawn ({copies} copies; vessels alive on the bus: {alive})")
@@ -163,6 +203,16 @@ def main(args) -> int:
         return 0
     finally:
         session.close()
+
+
+def _refusal(payloads: list) -> Refusal | None:
+    """The first well-formed Refusal among the payloads received (a malformed one says nothing)."""
+    for data in list(payloads):
+        try:
+            return decode(Refusal, data)
+        except SchemaError:
+            continue
+    return None
 
 
 def _alive_vessels(session: zenoh.Session, fleet: str) -> list[str]:

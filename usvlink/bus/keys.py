@@ -2,7 +2,9 @@
 
     usvlink/<fleet>/vessels/<vessel>/state        VesselState, published by whoever drives <vessel>
     usvlink/<fleet>/obstacles/<source>/<id>       Obstacle, by anyone (radar/AIS bridge, `usvlink obstacle add`);
-                                                  a DELETE on the key withdraws it before its TTL
+                                                  a DELETE on the key from the session that published
+                                                  it withdraws it before its TTL
+    usvlink/<fleet>/refusals/<source>/<id>        Refusal: a fleet process would not take that obstacle
     usvlink/<fleet>/formation                     Formation, by the process that drives the leader
     usvlink/<fleet>/alive/<vessel>                liveliness token, held while a process drives <vessel>
 
@@ -45,6 +47,10 @@ def obstacle_key(fleet: str, source: str, obstacle_id: str) -> str:
     return f"{fleet_prefix(fleet)}/obstacles/{_seg(source, 'source')}/{_seg(obstacle_id, 'obstacle id')}"
 
 
+def refusal_key(fleet: str, source: str, obstacle_id: str) -> str:
+    return f"{fleet_prefix(fleet)}/refusals/{_seg(source, 'source')}/{_seg(obstacle_id, 'obstacle id')}"
+
+
 def formation_key(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/formation"
 
@@ -69,10 +75,10 @@ def alive_selector(fleet: str) -> str:
 
 @dataclass(frozen=True)
 class ParsedKey:
-    kind: str           # "state", "obstacle", "formation" or "alive"
+    kind: str           # "state", "obstacle", "refusal", "formation" or "alive"
     vessel_id: str = ""  # state, alive
-    source: str = ""     # obstacle
-    obstacle_id: str = ""  # obstacle
+    source: str = ""     # obstacle, refusal
+    obstacle_id: str = ""  # obstacle, refusal
 
 
 def parse_key(fleet: str, key: str) -> ParsedKey | None:
@@ -87,6 +93,8 @@ def parse_key(fleet: str, key: str) -> ParsedKey | None:
         return ParsedKey("state", vessel_id=parts[1])
     if len(parts) == 3 and parts[0] == "obstacles":
         return ParsedKey("obstacle", source=parts[1], obstacle_id=parts[2])
+    if len(parts) == 3 and parts[0] == "refusals":
+        return ParsedKey("refusal", source=parts[1], obstacle_id=parts[2])
     if parts == ["formation"]:
         return ParsedKey("formation")
     if len(parts) == 2 and parts[0] == "alive":

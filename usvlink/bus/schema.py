@@ -8,6 +8,10 @@ frame; convert with :class:`usvlink.geo.LocalFrame` at the edge. Velocities are
 informative only (clocks of companion computers are not assumed in sync; TTLs
 run on the receiver's clock).
 
+Strict JSON: no NaN or Infinity, no number literal longer than MAX_NUMBER_CHARS
+(a 1000-digit literal costs a receiver and means nothing), and ``v`` an integer
+(``1.0`` is not a version).
+
 Version rule: a receiver accepts exactly the versions it knows (``v == 1``) and
 ignores unknown extra fields, so a v1 sender may add optional fields without a
 version bump; removing or changing the meaning of a field needs ``v: 2``.
@@ -26,6 +30,7 @@ from usvlink.bus.keys import segment_problem
 
 SCHEMA_VERSION = 1
 MAX_PAYLOAD_BYTES = 4096  # a state is ~250 bytes; anything this big is garbage or an attack
+MAX_NUMBER_CHARS = 32     # a double's shortest repr is at most 24 characters
 
 
 class SchemaError(ValueError):
@@ -70,6 +75,10 @@ def _ttl(v: float) -> str | None:
 
 def _short_text(v: str) -> str | None:
     return None if len(v) <= 32 else "must be at most 32 characters"
+
+
+def _text(v: str) -> str | None:
+    return None if len(v) <= 200 else "must be at most 200 characters"
 
 
 def _non_negative_int(v: int) -> str | None:
@@ -119,6 +128,19 @@ class Obstacle:
 
 
 @dataclass(frozen=True)
+class Refusal:
+    """A fleet process would not take an obstacle (key usvlink/<fleet>/refusals/<source>/<id>): its
+    publisher (``usvlink obstacle add``) reports the reason instead of success."""
+
+    TYPE = "refusal"
+    source: str = _spec(segment_problem)
+    id: str = _spec(segment_problem)
+    reason: str = _spec(_text)
+    by: str = _spec(_text, default="")  # the vessels the refusing process drives
+    stamp_unix: float = _spec(default=0.0)
+
+
+@dataclass(frozen=True)
 class Formation:
     """The formation as planned by the process that drives the leader (key usvlink/<fleet>/formation).
     Other processes take slot geometry from ``heading_deg`` (the planned theta_yaw), never a compass."""
@@ -137,7 +159,7 @@ class Formation:
     stamp_unix: float = _spec(default=0.0)
 
 
-MESSAGES = {cls.TYPE: cls for cls in (VesselState, Obstacle, Formation)}
+MESSAGES = {cls.TYPE: cls for cls in (VesselState, Obstacle, Refusal, Formation)}
 
 
 def encode(msg: Any) -> bytes:
@@ -200,12 +222,13 @@ def decode(expected: type, data: bytes) -> Any:
     if len(data) > MAX_PAYLOAD_BYTES:
         raise SchemaError("too_large", f"{len(data)} bytes")
     try:
-        body = json.loads(data.decode("utf-8"), parse_constant=_reject_constant)
+        body = json.loads(data.decode("utf-8"), parse_constant=_reject_constant, parse_int=_int_literal,
+                          parse_float=_float_literal)
     except (UnicodeDecodeError, ValueError, RecursionError) as e:
         raise SchemaError("not_json", str(e)[:80]) from None
     if not isinstance(body, dict):
         raise SchemaError("not_json", "not an object")
-    if body.get("v") != SCHEMA_VERSION or isinstance(body.get("v"), bool):
+    if type(body.get("v")) is not int or body["v"] != SCHEMA_VERSION:
         raise SchemaError("bad_version", repr(body.get("v"))[:20])
     if body.get("type") != expected.TYPE:
         raise SchemaError("wrong_type", repr(body.get("type"))[:40])
@@ -214,3 +237,15 @@ def decode(expected: type, data: bytes) -> Any:
 
 def _reject_constant(name: str) -> Any:
     raise ValueError(f"{name} is not allowed")
+
+
+def _int_literal(text: str) -> int:
+    if len(text) > MAX_NUMBER_CHARS:
+        raise ValueError(f"a number literal of {len(text)} characters")
+    return int(text)
+
+
+def _float_literal(text: str) -> float:
+    if len(text) > MAX_NUMBER_CHARS:
+        raise ValueError(f"a number literal of {len(text)} characters")
+    return float(text)

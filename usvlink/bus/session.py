@@ -24,8 +24,9 @@ def _clean(e: Exception) -> str:
 
 
 def build_config(cfg: ZenohConfig, listen: Sequence[str] | None = None,
-                 connect: Sequence[str] | None = None) -> zenoh.Config:
-    """A zenoh.Config with every networking choice explicit; ``listen``/``connect`` override the file."""
+                 connect: Sequence[str] | None = None, zid: str | None = None) -> zenoh.Config:
+    """A zenoh.Config with every networking choice explicit; ``listen``/``connect`` override the file;
+    ``zid``: the session id (hex; default a random one)."""
     listen = list(cfg.listen if listen is None else listen)
     connect = list(cfg.connect if connect is None else connect)
     conf = zenoh.Config()
@@ -39,13 +40,15 @@ def build_config(cfg: ZenohConfig, listen: Sequence[str] | None = None,
             conf.insert_json5(key, json.dumps(value))
         except zenoh.ZError as e:
             raise ConfigError(field, _clean(e)) from None
+    if zid is not None:
+        conf.insert_json5("id", json.dumps(zid))
     return conf
 
 
 def open_session(cfg: ZenohConfig, listen: Sequence[str] | None = None,
-                 connect: Sequence[str] | None = None) -> zenoh.Session:
+                 connect: Sequence[str] | None = None, zid: str | None = None) -> zenoh.Session:
     """Open a session; a bad or busy endpoint is a :class:`ConfigError` on ``zenoh.listen``/``zenoh``."""
-    conf = build_config(cfg, listen, connect)
+    conf = build_config(cfg, listen, connect, zid)
     try:
         return zenoh.open(conf)
     except zenoh.ZError as e:

@@ -6,7 +6,16 @@ the peers' latest states with their liveliness, the current formation and the
 obstacle set with expired obstacles removed. Times are whatever clock the
 caller uses (wall or vehicle time under a speed-up); an obstacle lives
 ``ttl_s`` of that clock after its last sample. Malformed samples are dropped and
-counted under a reason; nothing here raises on bad input.
+counted under a reason, and noted for the shell to log (:meth:`take_notices`);
+nothing here raises on bad input.
+
+Obstacles within bounds: one larger than ``max_obstacle_radius_m``, or one the
+shell's ``judge`` refuses (covering a boat), is refused; past ``max_obstacles``
+the one farthest from the fleet's path (the judge's distance) goes first, the
+newcomer if it is the farthest. Refusals are kept for the shell to answer
+(:meth:`take_refusals`). An obstacle is replaced or withdrawn only by the
+publisher (the Zenoh session id carried in its samples' source info) that put it
+there; until it expires, samples from any other are dropped.
 """
 from __future__ import annotations
 
@@ -14,12 +23,17 @@ import math
 from collections import Counter
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Mapping
+from typing import Callable, Mapping, Optional
 
 from usvlink.bus import keys
 from usvlink.bus.schema import Formation, Obstacle, SchemaError, VesselState, decode
 
 MAX_OBSTACLES = 1000  # a flood of obstacle ids must not grow memory or planner cost without bound
+MAX_OBSTACLE_RADIUS_M = 300.0  # bus.max_obstacle_radius_m's default
+MAX_NOTICES = 1000  # notices kept between two takes (the counters count every one)
+
+# the shell's judgement of an obstacle: (distance from the fleet's path, m; why it is refused or None)
+Judge = Callable[[Obstacle], tuple[float, Optional[str]]]
 
 
 @dataclass(frozen=True)
@@ -39,6 +53,7 @@ class ActiveObstacle:
     obstacle: Obstacle
     received_s: float
     expires_s: float
+    publisher: Optional[str] = None  # the Zenoh session id its samples carried (None: none said)
 
     @property
     def key(self) -> tuple[str, str]:
@@ -69,49 +84,62 @@ class BusSnapshot:
 class BusView:
     """The bus as seen from one process. ``own_ids``: vessels this process drives (their states are not peers)."""
 
-    def __init__(self, fleet: str, own_ids=(), max_obstacles: int = MAX_OBSTACLES):
+    def __init__(self, fleet: str, own_ids=(), max_obstacles: int = MAX_OBSTACLES,
+                 max_obstacle_radius_m: float = MAX_OBSTACLE_RADIUS_M, judge: Optional[Judge] = None):
         keys.fleet_prefix(fleet)  # validates the name
         self.fleet = fleet
         self.own_ids = frozenset(own_ids)
         self.max_obstacles = max_obstacles
+        self.max_obstacle_radius_m = max_obstacle_radius_m
+        self.judge = judge
         self.counters: Counter[str] = Counter()
+        self._notices: list[tuple[str, str]] = []  # (reason, what happened), for the shell to log
+        self._refusals: list[tuple[str, str, str]] = []  # (source, id, reason), for the shell to answer
         self._peers: dict[str, tuple[VesselState, float]] = {}
         self._alive: set[str] = set()
         self._obstacles: dict[tuple[str, str], ActiveObstacle] = {}
         self._formation: tuple[Formation, float] | None = None
 
-    def _drop(self, reason: str) -> None:
+    def _drop(self, reason: str, what: str = "") -> None:
         self.counters["dropped"] += 1
         self.counters[f"dropped.{reason}"] += 1
+        if len(self._notices) < MAX_NOTICES:
+            self._notices.append((reason, what))
 
-    def apply_sample(self, key: str, payload: bytes, deleted: bool, now_s: float) -> None:
-        """One data sample from the fleet's key space."""
+    def _refuse(self, k: tuple[str, str], reason: str, why: str) -> None:
+        self._drop(reason, f"obstacle {k[0]}/{k[1]} refused: {why}")
+        if len(self._refusals) < MAX_NOTICES:
+            self._refusals.append((k[0], k[1], why))
+
+    def take_notices(self) -> list[tuple[str, str]]:
+        """(reason, what) of every drop since the last take (at most MAX_NOTICES; the counters count all)."""
+        out, self._notices = self._notices, []
+        return out
+
+    def take_refusals(self) -> list[tuple[str, str, str]]:
+        """(source, id, why) of every obstacle refused since the last take."""
+        out, self._refusals = self._refusals, []
+        return out
+
+    def apply_sample(self, key: str, payload: bytes, deleted: bool, now_s: float,
+                     publisher: Optional[str] = None) -> None:
+        """One data sample from the fleet's key space; ``publisher``: the session id it carried."""
         try:
-            self._apply(key, payload, deleted, now_s)
+            self._apply(key, payload, deleted, now_s, publisher)
         except SchemaError as e:
-            self._drop(e.reason)
+            self._drop(e.reason, f"a sample on {key[:120]} dropped: {e}")
         except Exception:  # a bug in validation must not take the control loop down with it
-            self._drop("internal")
+            self._drop("internal", f"a sample on {key[:120]} dropped: internal error")
 
-    def _apply(self, key: str, payload: bytes, deleted: bool, now_s: float) -> None:
+    def _apply(self, key: str, payload: bytes, deleted: bool, now_s: float, publisher: Optional[str]) -> None:
         parsed = keys.parse_key(self.fleet, key)
         if parsed is None or parsed.kind == "alive":
             raise SchemaError("unknown_key")
+        if parsed.kind == "refusal":  # another fleet process's answer to a publisher: not ours
+            self.counters["refusals.seen"] += 1
+            return
         if parsed.kind == "obstacle":
-            k = (parsed.source, parsed.obstacle_id)
-            if deleted:
-                self._obstacles.pop(k, None)
-                self.counters["obstacles.withdrawn"] += 1
-                return
-            o = decode(Obstacle, payload)
-            if (o.source, o.id) != k:
-                raise SchemaError("key_mismatch")
-            if k not in self._obstacles and len(self._obstacles) >= self.max_obstacles:
-                self._expire(now_s)
-                if len(self._obstacles) >= self.max_obstacles:
-                    raise SchemaError("obstacle_limit")
-            self._obstacles[k] = ActiveObstacle(o, now_s, now_s + o.ttl_s)
-            self.counters["obstacles.received"] += 1
+            self._apply_obstacle((parsed.source, parsed.obstacle_id), payload, deleted, now_s, publisher)
             return
         if deleted:  # states and the formation are never withdrawn; liveliness says who is gone
             raise SchemaError("unexpected_delete")
@@ -128,6 +156,53 @@ class BusView:
         f = decode(Formation, payload)
         self._formation = (f, now_s)
         self.counters["formation.received"] += 1
+
+    def _apply_obstacle(self, k: tuple[str, str], payload: bytes, deleted: bool, now_s: float,
+                        publisher: Optional[str]) -> None:
+        held = self._obstacles.get(k)
+        if held is not None and not held.expires_s > now_s:
+            del self._obstacles[k]
+            self.counters["obstacles.expired"] += 1
+            held = None
+        if held is not None and held.publisher != publisher:  # (one that came without an id is anyone's)
+            what = "withdrawal" if deleted else "replacement"
+            raise SchemaError("foreign_source", f"{what} of {k[0]}/{k[1]} from another publisher than its own")
+        if deleted:
+            self._obstacles.pop(k, None)
+            self.counters["obstacles.withdrawn"] += 1
+            return
+        o = decode(Obstacle, payload)
+        if (o.source, o.id) != k:
+            raise SchemaError("key_mismatch")
+        if o.radius_m > self.max_obstacle_radius_m:
+            self._refuse(k, "obstacle_radius", f"radius {o.radius_m:g} m is over bus.max_obstacle_radius_m "
+                                               f"{self.max_obstacle_radius_m:g} m")
+            return
+        rank, problem = self.judge(o) if self.judge is not None else (0.0, None)
+        if problem:
+            self._refuse(k, "obstacle_covers_vessel", problem)
+            return
+        if held is None and len(self._obstacles) >= self.max_obstacles:
+            self._expire(now_s)
+            if len(self._obstacles) >= self.max_obstacles and not self._make_room(k, rank):
+                nearer = f", all nearer the fleet's path than its {rank:.0f} m" if self.judge is not None else ""
+                self._refuse(k, "obstacle_limit", f"{self.max_obstacles} obstacles held{nearer}")
+                return
+        self._obstacles[k] = ActiveObstacle(o, now_s, now_s + o.ttl_s, publisher)
+        self.counters["obstacles.received"] += 1
+
+    def _make_room(self, k: tuple[str, str], rank: float) -> bool:
+        """Full: drop the held obstacle farthest from the fleet's path if it is farther than the newcomer."""
+        if self.judge is None:
+            return False
+        far_key, far = max(((hk, self.judge(a.obstacle)[0]) for hk, a in self._obstacles.items()),
+                           key=lambda kv: kv[1])
+        if not far > rank:
+            return False
+        del self._obstacles[far_key]
+        self._drop("obstacle_evicted", f"obstacle {far_key[0]}/{far_key[1]} ({far:.0f} m from the fleet's path) "
+                                       f"dropped for {k[0]}/{k[1]} ({rank:.0f} m): {self.max_obstacles} held")
+        return True
 
     def apply_liveliness(self, key: str, alive: bool) -> None:
         parsed = keys.parse_key(self.fleet, key)
