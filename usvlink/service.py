@@ -391,6 +391,8 @@ class FleetService:
         now = time.monotonic()
         for (vessel, text), held in self._repeats.held().items():  # the last word on each repeated event
             self.recorder.event(self.vs(now), f"{text} (said {held} more times)", vessel)
+        for reason, held in self._drops.held().items():
+            self.recorder.event(self.vs(now), f"bus: {held} more samples dropped as {reason}", None)
         to_hold = [v for v in self.own if v.rules.stopping()]
         self.mission.phase = "stopping"
         if to_hold:
