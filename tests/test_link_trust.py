@@ -187,3 +187,19 @@ def test_keygen_writes_a_key_the_service_reads_owner_only_and_never_overwrites(t
 def test_the_companion_config_signs():
     cfg = load_fleet(REPO / "configs" / "companion.yaml")
     assert cfg.mavlink.signing_key_file
+
+
+def test_unsigned_links_beyond_loopback_are_named_for_the_start_up_warning():
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from usvlink.links import unsigned_exposed_links
+
+    cfg = load_fleet(REPO / "configs" / "companion.yaml")
+    vessels = [SimpleNamespace(id=v.id, member=SimpleNamespace(index=i)) for i, v in enumerate(cfg.vessels)]
+    assert unsigned_exposed_links(cfg, vessels) == []  # signed
+    unsigned = replace(cfg, mavlink=replace(cfg.mavlink, signing_key_file=None))
+    assert unsigned_exposed_links(unsigned, vessels) == ["usv2 udpin:0.0.0.0:14550"]  # the UARTs are wires
+    demo = load_fleet(REPO / "configs" / "fleet.yaml")
+    demo_vessels = [SimpleNamespace(id=v.id, member=SimpleNamespace(index=i)) for i, v in enumerate(demo.vessels)]
+    assert unsigned_exposed_links(demo, demo_vessels) == []  # loopback only
