@@ -151,7 +151,7 @@ def test_a_reboot_is_seen_in_the_clock_and_the_old_position_is_stale(boat_and_li
     assert link.is_fresh(time.monotonic()) and link.reboots == 1
 
 
-def test_heard_again_after_a_silence_its_clock_is_asked_for_before_its_heartbeat_is_judged(boat_and_link):
+def test_heard_again_after_a_silence_its_clock_is_unknown_until_a_time_boot_ms_says(boat_and_link):
     boat, link = boat_and_link
     boat.position(50_000)
     pump(link, 0.1)
@@ -160,6 +160,7 @@ def test_heard_again_after_a_silence_its_clock_is_asked_for_before_its_heartbeat
     boat.heartbeat(mode=0, armed=False)
     pump(link, 0.1)
     assert link.clock_unknown
+    link.request_clock()  # as the rules decide (test_vessel_rules)
     asked = [m for m in boat.recv_all() if m.get_type() == "COMMAND_LONG"]
     assert [(m.command, int(m.param1)) for m in asked] == [(mavlink.MAV_CMD_REQUEST_MESSAGE,
                                                             mavlink.MAVLINK_MSG_ID_SYSTEM_TIME)]

@@ -77,6 +77,33 @@ def test_take_armed_takes_a_boat_armed_in_manual_and_our_own_arm_is_never_mistak
     assert r.phase == "to-guided"
 
 
+def test_a_heartbeat_after_a_silence_waits_for_the_clock_then_a_reboot_is_named_and_hands_off():
+    r = active_rules()
+    heard_again = hb(200.0, MANUAL, armed=False, clock_unknown=True)
+    assert r.on_heartbeat(heard_again) == [Decision("clock")]  # asked once, judged later
+    assert r.wants_heartbeats() and not r.on_heartbeat(heard_again) and r.phase == "active"
+    d = r.on_reboot(replace(heard_again, reboots=1, reboot_text="its clock went back from 9.6 s to 0.3 s"))
+    assert events(d) == ["rebooted (its clock went back from 9.6 s to 0.3 s)",
+                         "hands-off: its autopilot rebooted (startup.rejoin_after_reboot: false); never commanded "
+                         "again, now an obstacle"]
+    assert r.phase == "hands-off" and not r.commanded
+    assert not r.on_reboot(replace(heard_again, reboots=1))  # once per reboot
+
+
+def test_with_rejoin_after_reboot_a_rebooted_vessel_starts_up_again():
+    r = VesselRules("usv1", rejoin_after_reboot=True)
+    r.startup(ready_obs(heartbeat_rx=100.0))
+    d = r.on_reboot(hb(200.0, MANUAL, armed=False, reboots=1, reboot_text="x", vehicle_time_s=0.5))
+    assert events(d)[0] == "rebooted (x)" and r.phase == "waiting" and not r.commanded
+    assert kinds(r.startup(hb(201.0, MANUAL, armed=False, vehicle_time_s=0.6))) == ["telemetry", "arm"]
+
+
+def test_a_clock_that_came_back_without_a_reboot_lets_the_heartbeat_be_judged():
+    r = active_rules()
+    assert r.on_heartbeat(hb(200.0, GUIDED, clock_unknown=True)) == [Decision("clock")]
+    assert not r.on_heartbeat(hb(200.0, GUIDED)) and r.phase == "active" and not r.wants_heartbeats()
+
+
 def test_a_normal_arm_is_retried_until_the_ekf_is_ready_and_never_forced():
     r = VesselRules("usv0")
     obs = ready_obs(custom_mode=HOLD, armed=False, vehicle_time_s=0.0, arm_text="Arm: EKF not ready")

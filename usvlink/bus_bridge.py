@@ -7,9 +7,12 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Optional
 
 from usvlink.geo import compass_to_enu_rad, enu_to_compass_rad
+from usvlink.hull import hull_obstacle_clearance
 from usvlink.mavlink.link import carried_forward
+from usvlink.planner.stall import segment_distance_1
 from usvlink.tick import ROW, UNKNOWN, FleetMember, rounded, rounded_pose
 
 
@@ -29,6 +32,27 @@ def peer_member(m: FleetMember, snap, frame, now: float, speedup: float, timeout
         x, y = carried_forward(x, y, s.ve_mps, s.vn_mps, age, timeout_s)
     m.xy, m.heading, m.speed = rounded_pose(x, y, compass_to_enu_rad(math.radians(s.heading_deg)), s.speed_mps)
     m.status = ROW if steered else "peer-" + ("gone" if not p.alive else "stale" if not recent else "not-steered")
+
+
+def judge_obstacle(o, frame, members, mission, boat) -> tuple[float, Optional[str]]:
+    """A bus obstacle (usvlink.bus.schema.Obstacle) for the bus view's cap and refusals: its distance from
+    the fleet's path (m: from the leader, or the first vessel placed, through the goals still ahead; 0
+    before the frame is known), and why it is refused (a hull inside it: the planner needs every hull
+    clear of every obstacle to start a step) or None."""
+    if frame is None:
+        return 0.0, None
+    x, y = frame.to_local(o.lat_deg * 1e7, o.lon_deg * 1e7)
+    placed = [m for m in members if m.xy is not None]
+    if placed:
+        gaps = hull_obstacle_clearance([m.xy for m in placed], [m.heading for m in placed], boat.length_m,
+                                       boat.width_m, [(x, y)], [o.radius_m])[:, 0]
+        inside = [m.id for m, g in zip(placed, gaps) if g < 0]
+        if inside:
+            return 0.0, f"it covers {', '.join(inside)} (radius {o.radius_m:g} m)"
+    path = [m.xy for m in placed[:1]] + [tuple(g) for g in mission.goals[mission.goal_index:]]
+    d = min([math.dist((x, y), p) for p in path] +
+            [segment_distance_1((x, y), (x, y), a, b) for a, b in zip(path, path[1:])], default=0.0)
+    return max(d - o.radius_m, 0.0), None
 
 
 def add_bus_obstacles(snap, frame, now: float, known: set, centres: list, radii: list, velocities: list):

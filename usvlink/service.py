@@ -37,12 +37,10 @@ from usvlink import bus_bridge
 from usvlink.config import ConfigError, FleetConfig, load_fleet
 from usvlink.fleet_picture import FleetPicture
 from usvlink.geo import LocalFrame
-from usvlink.hull import hull_obstacle_clearance
 from usvlink.links import (LinkSet, Vessel, observe, open_vessels, send_command, stream_too_slow,
                            unsigned_exposed_links)
 from usvlink.mavlink.link import HOLD
 from usvlink.mission import Mission
-from usvlink.planner.stall import segment_distance_1
 from usvlink.rate_limit import RepeatLimiter
 from usvlink.recorder import Recorder, progress_line
 from usvlink.record import fresh_run_dir, make_header, obstacles_rows
@@ -129,25 +127,6 @@ class FleetService:
         self.bus.answer_refusals()
         return snap
 
-    def judge_obstacle(self, o) -> tuple:
-        """A bus obstacle's distance from the fleet's path (m; 0 before the frame is known), and why it is
-        refused: a hull inside it (the planner needs every hull clear of every obstacle to start a step)."""
-        frame = self.frame
-        if frame is None:
-            return 0.0, None
-        x, y = frame.to_local(o.lat_deg * 1e7, o.lon_deg * 1e7)
-        boats = [m for m in self.members if m.xy is not None]
-        if boats:
-            gaps = hull_obstacle_clearance([m.xy for m in boats], [m.heading for m in boats], self.cfg.boat.length_m,
-                                           self.cfg.boat.width_m, [(x, y)], [o.radius_m])[:, 0]
-            inside = [m.id for m, g in zip(boats, gaps) if g < 0]
-            if inside:
-                return 0.0, f"it covers {', '.join(inside)} (radius {o.radius_m:g} m)"
-        path = [m.xy for m in boats[:1]] + [tuple(g) for g in self.mission.goals[self.mission.goal_index:]]
-        d = min([math.dist((x, y), p) for p in path] +
-                [segment_distance_1((x, y), (x, y), a, b) for a, b in zip(path, path[1:])], default=0.0)
-        return max(d - o.radius_m, 0.0), None
-
     def _carry_out(self, v: Vessel, decisions, now: float) -> None:
         """Do what a vessel's rules decided."""
         for d in decisions:
@@ -159,6 +138,8 @@ class FleetService:
                 v.link.arm(force=d.value, now=now)
             elif d.kind == "telemetry":
                 v.link.request_telemetry(self.cfg.control_rate_hz, now)
+            elif d.kind == "clock":
+                v.link.request_clock(now)
             elif d.kind == "release":
                 v.link.cancel_commands()
                 if self.bus is not None:
@@ -469,7 +450,8 @@ def _serve(svc: FleetService, cfg: FleetConfig, own: list[str], args, out: Path)
             svc.bus = FleetBus(cfg.zenoh, cfg.fleet, own_ids=own, listen=getattr(args, "zenoh_listen", None),
                                connect=getattr(args, "zenoh_connect", None),
                                max_obstacle_radius_m=cfg.bus.max_obstacle_radius_m)
-            svc.bus.view.judge = svc.judge_obstacle
+            svc.bus.view.judge = lambda o: bus_bridge.judge_obstacle(o, svc.frame, svc.members, svc.mission,
+                                                                     cfg.boat)
             svc.bus.open()
         rc = svc.run()
     except BaseException as e:  # a fatal error still puts every commanded vessel in HOLD

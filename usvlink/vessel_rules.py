@@ -66,8 +66,8 @@ class Observation:
 
 class Decision(NamedTuple):
     """One thing for the shell to do: ("arm", force), ("mode", custom_mode), ("telemetry", None): ask for
-    the control-rate streams, ("release", None): cancel every command in flight and leave the vessel
-    alone for good, ("event", text)."""
+    the control-rate streams, ("clock", None): ask for its clock (did it reboot?), ("release", None):
+    cancel every command in flight and leave the vessel alone for good, ("event", text)."""
 
     kind: str
     value: object = None
@@ -203,9 +203,10 @@ class VesselRules:
         """Hands-off when a vessel we steer leaves the mode we put it in by someone else's hand, or
         reports a failsafe of its own; the failsafe phase when its GCS failsafe did it. Heard again after a
         silence, its heartbeat waits until its clock says whether it rebooted meanwhile (on_reboot)."""
+        was_deferred = self.heartbeat_deferred
         self.heartbeat_deferred = obs.clock_unknown and self.phase != "hands-off"
         if self.heartbeat_deferred:
-            return NOTHING
+            return NOTHING if was_deferred else [Decision("clock")]
         if self.phase == "failsafe":
             return self._failsafe_step(obs)
         if self.phase not in STEERED_PHASES or obs.heartbeat_rx is None:

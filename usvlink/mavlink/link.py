@@ -322,7 +322,7 @@ class VesselLink:
             for m in ours:
                 self.counters.rx_messages += 1
                 if self._last_rx is not None and (now - self._last_rx) * self.speedup > self.cfg.telemetry_timeout_s:
-                    self._heard_again(now)
+                    self.clock_unknown = True  # heard again after a silence: rebooted meanwhile?
                 self._last_rx = now
                 self._handle(m, now)
                 out.append(m)
@@ -353,10 +353,9 @@ class VesselLink:
         self._set_clock(time_boot_ms, now)
         return True
 
-    def _heard_again(self, now: float) -> None:
-        """The autopilot is heard after a silence: ask for its clock (SYSTEM_TIME) at once, so that a
-        reboot meanwhile is known before its heartbeat is judged."""
-        self.clock_unknown = True
+    def request_clock(self, now: float | None = None) -> None:
+        """Ask for the autopilot's clock now (REQUEST_MESSAGE SYSTEM_TIME): heard again after a silence,
+        did it reboot meanwhile?"""
         self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, now=now)
 
     def _rebooted(self, how: str, time_boot_ms: int) -> None:
@@ -396,8 +395,7 @@ class VesselLink:
         elif t == "SYSTEM_TIME":
             self._vehicle_clock(m.time_boot_ms, now)
         elif t == "ATTITUDE":
-            if not self._vehicle_clock(m.time_boot_ms, now):
-                return
+            self._vehicle_clock(m.time_boot_ms, now)  # (a few ms older than a position sent before it: kept)
             self.yaw_rad = compass_to_enu_rad(m.yaw)
             self.yaw_rate_rps = -m.yawspeed  # body z is down: positive yawspeed turns clockwise
             self.yaw_time_boot_ms = m.time_boot_ms
