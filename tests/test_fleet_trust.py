@@ -105,8 +105,9 @@ def test_spoofed_heartbeat_and_position_from_another_address_on_a_udpin_link_cha
                 mav.seq = (mav.seq + 1) % 256
             spoof.sendto(b"\x00", ("127.0.0.1", base + 1))  # and junk, which pymavlink's udpin would answer
             time.sleep(0.05)
-        st = wait_status(status, lambda s: s["ticks"] > 60, "more ticks", svc)
+        st = wait_status(status, lambda s: s["vessels"]["usv1"]["foreign"] >= 60, "the spoofs counted", svc)
         assert all(v["phase"] == "active" for v in st["vessels"].values())
+        assert st["vessels"]["usv0"]["foreign"] == 0
         got = b""
         try:
             got = spoof.recv(65535)

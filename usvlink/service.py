@@ -252,7 +252,8 @@ class FleetService:
             "time_unix": time.time(), "state": state, "phase": phase, "ticks": self.recorder.summary.ticks,
             "vessel_s": round(self.vs(now), 2), "leader_to_goal_m": None if dist is None else round(dist, 2),
             "goal_index": self.mission.goal_index,
-            "vessels": {v.id: {"phase": v.rules.phase, "fresh": v.link.is_fresh(now), "mode": v.link.mode_name}
+            "vessels": {v.id: {"phase": v.rules.phase, "fresh": v.link.is_fresh(now), "mode": v.link.mode_name,
+                               "foreign": v.link.counters.foreign_messages + v.link.counters.foreign_datagrams}
                         for v in self.own}})
         if self.recorder.quiet:
             return
