@@ -54,6 +54,56 @@ def test_start_up_says_what_each_vessel_lacks():
     assert r.startup_report(replace(heard, has_gps_fix=True)) == "no position"
 
 
+def test_armed_in_a_mode_the_service_does_not_set_is_hands_off_at_start_up():
+    for mode, name in ((MANUAL, "MANUAL"), (1, "ACRO"), (10, "AUTO")):
+        r = VesselRules("usv1")
+        d = r.startup(ready_obs(custom_mode=mode))
+        assert r.phase == "hands-off" and kinds(d) == ["release", "event"] and not r.commanded
+        assert r.hands_off_reason.startswith(f"armed in {name} at start-up")
+        assert r.startup(ready_obs(custom_mode=GUIDED)) == []  # for good
+        assert r.startup_report(ready_obs()) == f"hands-off ({r.hands_off_reason})"
+    for mode in (GUIDED, HOLD, LOITER):  # a restart after our own GUIDED, HOLD or LOITER: taken back
+        r = VesselRules("usv1")
+        r.startup(ready_obs(custom_mode=mode))
+        assert r.phase != "hands-off"
+
+
+def test_take_armed_takes_a_boat_armed_in_manual_and_our_own_arm_is_never_mistaken_for_one():
+    r = VesselRules("usv1", take_armed=True)
+    assert kinds(r.startup(ready_obs(custom_mode=MANUAL))) == ["telemetry", "mode"] and r.phase == "to-guided"
+    r = VesselRules("usv1")
+    assert kinds(r.startup(ready_obs(custom_mode=MANUAL, armed=False))) == ["telemetry", "arm"]
+    assert kinds(r.startup(ready_obs(custom_mode=MANUAL, armed=True))) == ["mode"]  # armed by us
+    assert r.phase == "to-guided"
+
+
+def test_a_heartbeat_after_a_silence_waits_for_the_clock_then_a_reboot_is_named_and_hands_off():
+    r = active_rules()
+    heard_again = hb(200.0, MANUAL, armed=False, clock_unknown=True)
+    assert r.on_heartbeat(heard_again) == [Decision("clock")]  # asked once, judged later
+    assert r.wants_heartbeats() and not r.on_heartbeat(heard_again) and r.phase == "active"
+    d = r.on_reboot(replace(heard_again, reboots=1, reboot_text="its clock went back from 9.6 s to 0.3 s"))
+    assert events(d) == ["rebooted (its clock went back from 9.6 s to 0.3 s)",
+                         "hands-off: its autopilot rebooted (startup.rejoin_after_reboot: false); never commanded "
+                         "again, now an obstacle"]
+    assert r.phase == "hands-off" and not r.commanded
+    assert not r.on_reboot(replace(heard_again, reboots=1))  # once per reboot
+
+
+def test_with_rejoin_after_reboot_a_rebooted_vessel_starts_up_again():
+    r = VesselRules("usv1", rejoin_after_reboot=True)
+    r.startup(ready_obs(heartbeat_rx=100.0))
+    d = r.on_reboot(hb(200.0, MANUAL, armed=False, reboots=1, reboot_text="x", vehicle_time_s=0.5))
+    assert events(d)[0] == "rebooted (x)" and r.phase == "waiting" and not r.commanded
+    assert kinds(r.startup(hb(201.0, MANUAL, armed=False, vehicle_time_s=0.6))) == ["telemetry", "arm"]
+
+
+def test_a_clock_that_came_back_without_a_reboot_lets_the_heartbeat_be_judged():
+    r = active_rules()
+    assert r.on_heartbeat(hb(200.0, GUIDED, clock_unknown=True)) == [Decision("clock")]
+    assert not r.on_heartbeat(hb(200.0, GUIDED)) and r.phase == "active" and not r.wants_heartbeats()
+
+
 def test_a_normal_arm_is_retried_until_the_ekf_is_ready_and_never_forced():
     r = VesselRules("usv0")
     obs = ready_obs(custom_mode=HOLD, armed=False, vehicle_time_s=0.0, arm_text="Arm: EKF not ready")

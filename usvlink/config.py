@@ -767,14 +767,27 @@ class VesselConfig:
     link: str = checked(doc="pymavlink URL: udpout:127.0.0.1:14551, udpin:0.0.0.0:14550, tcp:HOST:PORT, /dev/ttyUSB0,57600")
     sysid: int = checked(check=in_range(1, 254), doc="the autopilot's MAVLink system id")
     start: Optional[PoseConfig] = checked(None, doc="emulator only: start pose in the local frame (default: a column astern of the origin, see README)")
+    autopilot_address: Optional[str] = checked(
+        None, doc="udpin links: the HOST:PORT the autopilot sends from, the only one heard and answered "
+                  "(null: the first endpoint heard speaking as the vessel's autopilot)")
 
     def _validate(self, path: str) -> None:
         from usvlink.mavlink.wire import parse_link_url
 
+        p = f"{path}." if path else ""
         try:
-            parse_link_url(self.link)
+            kind = parse_link_url(self.link).kind
         except ValueError as e:
-            raise ConfigError(f"{path}.link" if path else "link", str(e)) from None
+            raise ConfigError(f"{p}link", str(e)) from None
+        if self.autopilot_address is not None:
+            if kind != "udpin":
+                raise ConfigError(f"{p}autopilot_address", f"only for udpin links (this one is {kind})")
+            try:
+                a = parse_link_url(f"udpout:{self.autopilot_address}")
+            except ValueError as e:
+                raise ConfigError(f"{p}autopilot_address", f"expected HOST:PORT: {e}") from None
+            if a.host in ("0.0.0.0", ""):
+                raise ConfigError(f"{p}autopilot_address", "must name one address, not 0.0.0.0")
 
 
 @dataclass(frozen=True)
@@ -817,6 +830,10 @@ class StartupConfig:
     arm: bool = checked(True, doc="arm each vessel (normal arm, retried until the EKF is ready)")
     force_arm: bool = checked(False, doc="force the arm (21196) — only when the operator says so")
     wait_timeout_s: float = checked(120.0, check=TIMEOUT_S, doc="give up start-up after this long")
+    take_armed: bool = checked(False, doc="take a vessel found armed in a mode this service does not set "
+                               "(MANUAL, ACRO, AUTO, ...): off, it is someone's boat, hands-off")
+    rejoin_after_reboot: bool = checked(False, doc="a vessel whose autopilot rebooted under way starts up again "
+                                        "and rejoins; off, it is hands-off")
 
 
 @dataclass(frozen=True)
@@ -840,6 +857,16 @@ class ZenohConfig:
             raise ConfigError(f"{p}listen", f"must not be empty in {self.mode} mode (give tcp/127.0.0.1:0 for any port)")
         if self.mode == "client" and not self.connect and not self.multicast_scouting:
             raise ConfigError(f"{p}connect", "a client needs a router to connect to (or multicast_scouting: true)")
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """What the service takes from the fleet bus (usvlink/bus/view.py)."""
+
+    max_obstacle_radius_m: float = checked(
+        300.0, check=above(0, 10_000), doc="a published obstacle larger than this is refused (an event, and "
+                                          "an error for `usvlink obstacle add`): a harbour's obstacles are "
+                                          "boats, pontoons and buoys, not a 10 km circle that holds the fleet still")
 
 
 @dataclass(frozen=True)
@@ -960,6 +987,7 @@ class FleetConfig:
     startup: StartupConfig = checked(default_factory=StartupConfig)
     steering: SteeringConfig = checked(default_factory=SteeringConfig)
     zenoh: ZenohConfig = checked(default_factory=ZenohConfig)
+    bus: BusConfig = checked(default_factory=BusConfig)
     emulator: EmulatorConfig = checked(default_factory=EmulatorConfig)
     safety: SafetyConfig = checked(default_factory=SafetyConfig, doc="planner: safe only")
 

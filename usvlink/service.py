@@ -37,17 +37,20 @@ from usvlink import autopilot, bus_bridge
 from usvlink.config import ConfigError, FleetConfig, load_fleet
 from usvlink.fleet_picture import FleetPicture
 from usvlink.geo import LocalFrame
-from usvlink.links import LinkSet, Vessel, observe, open_vessels, send_command, stream_too_slow
+from usvlink.links import (LinkSet, Vessel, observe, open_vessels, send_command, stream_too_slow,
+                           unsigned_exposed_links)
 from usvlink.mavlink.link import HOLD
 from usvlink.mission import Mission
+from usvlink.rate_limit import RepeatLimiter
 from usvlink.recorder import Recorder, progress_line
-from usvlink.record import make_header, obstacles_rows
+from usvlink.record import fresh_run_dir, make_header, obstacles_rows
 from usvlink.tick import ROW, FleetMember, PlannerMemory, TickSetup, control_tick, warm_up
 from usvlink.tick_trigger import TickTrigger
 from usvlink.vessel_rules import STARTING_PHASES
 
 STOP_DEADLINE_S = 1.2     # wall seconds to wait for HOLD acknowledgements at shutdown
 PROGRESS_EVERY_S = 1.0    # wall seconds between progress lines
+REPEAT_EVERY_S = 10.0     # wall seconds between two of the same event (or bus drop reason) in a row
 
 
 class FleetService:
@@ -75,6 +78,9 @@ class FleetService:
         self.t0 = time.monotonic()
         self.bus = None
         self._last_progress = 0.0
+        self._repeats = RepeatLimiter(REPEAT_EVERY_S)  # the same event again and again: once in a while
+        self._last_event: dict = {}  # vessel (None: the fleet) -> its newest event text
+        self._drops = RepeatLimiter(REPEAT_EVERY_S)    # bus drops, per reason
         self._tick_latency_ms: Optional[float] = None
         self._trigger = "none"
         self.own: list[Vessel] = open_vessels(cfg, [m for m in self.members if m.own], speedup, frame,
@@ -93,7 +99,31 @@ class FleetService:
         return (now - self.t0) * self.speedup
 
     def event(self, now: float, text: str, vessel: str | None = None, **extra) -> None:
-        self.recorder.event(self.vs(now), text, vessel, **extra)
+        """Record an event; the same one for the same vessel again and again is said at most every
+        REPEAT_EVERY_S with how often it came meanwhile (and how often since, when something else is said)."""
+        prev = self._last_event.get(vessel)
+        if prev is not None and prev != text:
+            held = self._repeats.end((vessel, prev))
+            if held:
+                self.recorder.event(self.vs(now), f"{prev} (said {held} more times)", vessel)
+        self._last_event[vessel] = text
+        held = self._repeats.admit((vessel, text), now)
+        if held is None:
+            return
+        self.recorder.event(self.vs(now), text + (f" (and {held} more times since)" if held else ""), vessel,
+                            **extra)
+
+    def _bus_poll(self, now: float):
+        """The bus as of now; its drops logged (per reason at most every REPEAT_EVERY_S, with a count) and
+        the refused obstacles' publishers answered."""
+        snap = self.bus.poll(now)
+        for reason, what in self.bus.take_notices():
+            held = self._drops.admit(reason, now)
+            if held is not None:
+                self.recorder.event(self.vs(now), f"bus: {what or reason}" +
+                                    (f" (and {held} more dropped as {reason} since)" if held else ""), None)
+        self.bus.answer_refusals()
+        return snap
 
     def _carry_out(self, v: Vessel, decisions, now: float) -> None:
         """Do what a vessel's rules decided."""
@@ -106,6 +136,8 @@ class FleetService:
                 v.link.arm(force=d.value, now=now)
             elif d.kind == "telemetry":
                 v.link.request_telemetry(self.cfg.control_rate_hz, now)
+            elif d.kind == "clock":
+                v.link.request_clock(now)
             elif d.kind == "release":
                 v.link.cancel_commands()
                 if self.bus is not None:
@@ -122,6 +154,8 @@ class FleetService:
         t = v.link.telemetry
         if t is not None and t.rx_monotonic == now:
             self.trigger.arrived(v)
+        if v.link.reboots != v.rules.reboots_seen:
+            self._carry_out(v, v.rules.on_reboot(observe(v, now)), now)
         if v.link.heartbeat_rx != v.mode_checked_rx or v.rules.wants_heartbeats():  # a new heartbeat
             v.mode_checked_rx = v.link.heartbeat_rx
             if self.mission.phase != "stopping":  # the HOLD we send at shutdown is our own hand
@@ -216,7 +250,8 @@ class FleetService:
             "time_unix": time.time(), "state": state, "phase": phase, "ticks": self.recorder.summary.ticks,
             "vessel_s": round(self.vs(now), 2), "leader_to_goal_m": None if dist is None else round(dist, 2),
             "goal_index": self.mission.goal_index,
-            "vessels": {v.id: {"phase": v.rules.phase, "fresh": v.link.is_fresh(now), "mode": v.link.mode_name}
+            "vessels": {v.id: {"phase": v.rules.phase, "fresh": v.link.is_fresh(now), "mode": v.link.mode_name,
+                               "foreign": v.link.counters.foreign_messages + v.link.counters.foreign_datagrams}
                         for v in self.own}})
         if self.recorder.quiet:
             return
@@ -255,12 +290,17 @@ class FleetService:
 
     def run(self) -> int:
         started_wall = time.monotonic()
+        exposed = unsigned_exposed_links(self.cfg, self.own)
+        if exposed:
+            self.event(started_wall, f"warning: unsigned MAVLink on links beyond this computer ({', '.join(exposed)}): "
+                                     f"anyone on that network can command these boats (mavlink.signing_key_file; "
+                                     f"`usvlink keygen FILE` writes a key)")
         ready = False
         snap = None
         while self.stop_reason is None:
             now = time.monotonic()
             if self.bus is not None and not ready:
-                snap = self.bus.poll(now)
+                snap = self._bus_poll(now)
             for v in self.own:
                 if now >= v.next_poll:  # heartbeat, retries: only when due (cheap loop turns)
                     self.links.poll(v, now)
@@ -270,7 +310,13 @@ class FleetService:
                     self._carry_out(v, v.rules.startup(observe(v, now)), now)
             if not ready:
                 self.picture.ensure_frame(now, snap)
-                if all(v.rules.phase == "active" for v in self.own) and self.frame is not None:
+                phases = [v.rules.phase for v in self.own]
+                if all(p == "hands-off" for p in phases):  # found in someone else's hands
+                    self.event(now, f"no vessel to drive: {self.startup_report(now)}")
+                    self.exit_status = 1
+                    self.stop_reason = "every vessel hands-off"
+                    break
+                if all(p in ("active", "hands-off") for p in phases) and self.frame is not None:
                     ready = True
                     self._start(now, snap)
                 elif now - started_wall > self.cfg.startup.wait_timeout_s:
@@ -284,7 +330,7 @@ class FleetService:
                 if kind is not None:
                     self.trigger.start(now, self._steered_now(now))
                     if self.bus is not None:  # obstacles and peers as of now: they reach this very tick
-                        snap = self.bus.poll(now)
+                        snap = self._bus_poll(now)
                     self.tick(now, snap, kind)
                     if self.mission.stop_reason is not None:  # the planner gave up
                         self.stop_reason = self.mission.stop_reason
@@ -328,6 +374,10 @@ class FleetService:
         if cb in gc.callbacks:
             gc.callbacks.remove(cb)
         now = time.monotonic()
+        for (vessel, text), held in self._repeats.held().items():  # the last word on each repeated event
+            self.recorder.event(self.vs(now), f"{text} (said {held} more times)", vessel)
+        for reason, held in self._drops.held().items():
+            self.recorder.event(self.vs(now), f"bus: {held} more samples dropped as {reason}", None)
         to_hold = [v for v in self.own if v.rules.stopping()]
         self.mission.phase = "stopping"
         if to_hold:
@@ -379,7 +429,10 @@ def main(args) -> int:
     speedup = float(getattr(args, "speedup", 1.0) or 1.0)
     if speedup <= 0 or not math.isfinite(speedup):
         raise ConfigError("--speedup", "must be > 0")
-    out = Path(args.out) if getattr(args, "out", None) else Path("runs") / time.strftime("fleet-%Y%m%d-%H%M%S")
+    asked = Path(args.out) if getattr(args, "out", None) else Path("runs") / time.strftime("fleet-%Y%m%d-%H%M%S")
+    out = fresh_run_dir(asked)  # a restart onto the same --out never overwrites the run before it
+    if out != asked and not getattr(args, "quiet", False):
+        print(f"usvlink fleet: {asked} holds an earlier run; this run's folder is {out}", file=sys.stderr)
     svc = FleetService(cfg, own_ids=own, speedup=speedup, out_dir=out, quiet=getattr(args, "quiet", False),
                        exit_at_goal=getattr(args, "exit_at_goal", False),
                        max_duration_s=getattr(args, "max_duration_s", None),
@@ -399,7 +452,10 @@ def _serve(svc: FleetService, cfg: FleetConfig, own: list[str], args, out: Path)
             from usvlink.bus import FleetBus
 
             svc.bus = FleetBus(cfg.zenoh, cfg.fleet, own_ids=own, listen=getattr(args, "zenoh_listen", None),
-                               connect=getattr(args, "zenoh_connect", None))
+                               connect=getattr(args, "zenoh_connect", None),
+                               max_obstacle_radius_m=cfg.bus.max_obstacle_radius_m)
+            svc.bus.view.judge = lambda o: bus_bridge.judge_obstacle(o, svc.frame, svc.members, svc.mission,
+                                                                     cfg.boat)
             svc.bus.open()
         rc = svc.run()
     except BaseException as e:  # a fatal error still puts every commanded vessel in HOLD

@@ -21,12 +21,16 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple, Optional
 
-from usvlink.mavlink.link import FAILSAFE_MODES, GUIDED, HEARTBEAT_GAP_FOR_GCS_FAILSAFE_S, MODE_NAMES, FailsafeReport
+from usvlink.mavlink.link import (FAILSAFE_MODES, GUIDED, HEARTBEAT_GAP_FOR_GCS_FAILSAFE_S, HOLD, LOITER, MODE_NAMES,
+                                  FailsafeReport)
 
 ARM_RETRY_S = 2.0    # vessel seconds between normal arm attempts while the EKF is not ready
 MODE_RETRY_S = 1.0   # vessel seconds between GUIDED requests until the heartbeat confirms
 
 STARTING_PHASES = ("waiting", "arming", "to-guided")
+# the modes this service puts a vessel in (GUIDED to steer, LOITER or HOLD at the goal, HOLD at shutdown):
+# a vessel found armed in any other at start-up is someone's hand at work
+SERVICE_MODES = frozenset((GUIDED, HOLD, LOITER))
 STEERED_PHASES = ("active", "station")
 
 
@@ -47,6 +51,9 @@ class Observation:
     has_gps_fix: bool = False
     has_position: bool = False       # a position in the local frame
     arm_text: str = ""               # its newest STATUSTEXT about arming
+    reboots: int = 0                 # reboots of its autopilot seen by the link
+    reboot_text: str = ""            # how the newest showed ("its clock went back from 812.3 s to 1.2 s")
+    clock_unknown: bool = False      # heard again after a silence, no time_boot_ms yet: rebooted or not?
 
     @property
     def mode_name(self) -> str:
@@ -59,8 +66,8 @@ class Observation:
 
 class Decision(NamedTuple):
     """One thing for the shell to do: ("arm", force), ("mode", custom_mode), ("telemetry", None): ask for
-    the control-rate streams, ("release", None): cancel every command in flight and leave the vessel
-    alone for good, ("event", text)."""
+    the control-rate streams, ("clock", None): ask for its clock (did it reboot?), ("release", None):
+    cancel every command in flight and leave the vessel alone for good, ("event", text)."""
 
     kind: str
     value: object = None
@@ -76,6 +83,8 @@ class VesselRules:
     id: str
     arm: bool = True          # startup.arm
     force_arm: bool = False   # startup.force_arm
+    take_armed: bool = False  # startup.take_armed
+    rejoin_after_reboot: bool = False  # startup.rejoin_after_reboot
     phase: str = "waiting"
     hands_off_reason: str = ""
     expected_mode: Optional[int] = None  # the mode we put it in (hands-off when it leaves it)
@@ -89,6 +98,9 @@ class VesselRules:
     next_mode_vt: float = -math.inf
     intervals_requested: bool = False
     was_fresh: bool = False
+    arm_sent: bool = False  # we asked it to arm: armed from then on is our doing
+    reboots_seen: int = 0
+    heartbeat_deferred: bool = False  # a heartbeat waits for the vessel's clock to be judged
 
     # ------------------------------------------------------------ start-up
 
@@ -108,6 +120,12 @@ class VesselRules:
         configured), GUIDED (asked until the heartbeat confirms it)."""
         out = []
         vt = obs.vehicle_time_s
+        if self.phase not in STARTING_PHASES:
+            return out
+        if (obs.heartbeat_rx is not None and obs.armed and not self.take_armed and not self.arm_sent
+                and not self.commanded and obs.custom_mode not in SERVICE_MODES):
+            return self.hands_off(f"armed in {obs.mode_name} at start-up, a mode this service does not set "
+                                  f"(startup.take_armed: false)")
         if self.phase == "waiting":
             if obs.heartbeat_rx is not None and not self.intervals_requested:
                 out.append(Decision("telemetry"))
@@ -121,6 +139,7 @@ class VesselRules:
             else:
                 if vt >= self.next_arm_vt:
                     out.append(Decision("arm", self.force_arm))
+                    self.arm_sent = True
                     self.next_arm_vt = vt + ARM_RETRY_S
                 return out
         if self.phase == "to-guided":
@@ -138,6 +157,8 @@ class VesselRules:
         return out
 
     def startup_report(self, obs: Observation) -> str:
+        if self.phase == "hands-off":
+            return f"hands-off ({self.hands_off_reason})"
         if self.phase == "waiting":
             return self.missing(obs) or "waiting"
         if self.phase == "arming":
@@ -149,12 +170,43 @@ class VesselRules:
     # ------------------------------------------------------------ heartbeats
 
     def wants_heartbeats(self) -> bool:
-        """Does a new observation matter even without a new heartbeat? (In a failsafe, the texts do.)"""
-        return self.phase == "failsafe"
+        """Does a new observation matter even without a new heartbeat? (In a failsafe, the texts do; a
+        heartbeat put off until the vessel's clock is known is judged as soon as it is.)"""
+        return self.phase == "failsafe" or self.heartbeat_deferred
+
+    def on_reboot(self, obs: Observation) -> list:
+        """Its autopilot rebooted (the link saw its clock start again): named, and hands-off unless
+        startup.rejoin_after_reboot, which starts the vessel up again (arm, GUIDED) to rejoin."""
+        if obs.reboots == self.reboots_seen:
+            return NOTHING
+        self.reboots_seen = obs.reboots
+        said = Decision("event", f"rebooted ({obs.reboot_text})")
+        if self.phase == "hands-off":
+            return [said]
+        if self.phase in STARTING_PHASES and not self.commanded:  # not ours yet: its start-up begins again
+            self.phase = "waiting"
+            self.intervals_requested = self.arm_sent = False
+            self.next_arm_vt = self.next_mode_vt = -math.inf
+            return [said]
+        if not self.rejoin_after_reboot:
+            return [said, *self.hands_off("its autopilot rebooted (startup.rejoin_after_reboot: false)")]
+        self.phase = "waiting"
+        self.commanded = False
+        self.expected_mode = self.leaving_mode = self.failsafe_mode = None
+        self.intervals_requested = self.arm_sent = self.lost_contact = self.was_fresh = False
+        self.heartbeat_deferred = False
+        self.next_arm_vt = self.next_mode_vt = -math.inf  # its clock started again
+        return [said, Decision("event", "starting it up again to rejoin (startup.rejoin_after_reboot); an obstacle "
+                                        "meanwhile")]
 
     def on_heartbeat(self, obs: Observation) -> list:
         """Hands-off when a vessel we steer leaves the mode we put it in by someone else's hand, or
-        reports a failsafe of its own; the failsafe phase when its GCS failsafe did it."""
+        reports a failsafe of its own; the failsafe phase when its GCS failsafe did it. Heard again after a
+        silence, its heartbeat waits until its clock says whether it rebooted meanwhile (on_reboot)."""
+        was_deferred = self.heartbeat_deferred
+        self.heartbeat_deferred = obs.clock_unknown and self.phase != "hands-off"
+        if self.heartbeat_deferred:
+            return NOTHING if was_deferred else [Decision("clock")]
         if self.phase == "failsafe":
             return self._failsafe_step(obs)
         if self.phase not in STEERED_PHASES or obs.heartbeat_rx is None:
