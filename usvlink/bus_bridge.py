@@ -1,5 +1,6 @@
 """Between the fleet bus (usvlink.bus) and the tick: peers as fleet members and bus obstacles in the
-local frame on the way in; our vessels and, with the leader, the formation on the way out.
+local frame on the way in; our vessels and, with the leader, the formation on the way out, and the
+operator's picture (statuses, events: `usvlink view`) at a low rate.
 
 Imports nothing of Zenoh until it publishes (the bus is optional).
 """
@@ -76,3 +77,27 @@ def publish(bus, frame, vessels, mission, leader: FleetMember, members: list, no
             origin_lat_deg=frame.origin_lat_e7 * 1e-7, origin_lon_deg=frame.origin_lon_e7 * 1e-7,
             leader_at_goal=mission.at_final_goal, phase=mission.phase[:32],
             slots={m.id: m.index - 1 for m in members[1:]}, stamp_unix=time.time()))
+
+
+def publish_picture(bus, frame, vessels, slots: dict, events: list, now: float) -> None:
+    """The operator's picture: each of our vessels' status (rules phase, tick status, link age, the
+    slot the planner gives it: ``slots`` {id: local xy}) and this process's latest ``events`` (the
+    recorder's, {t_s, event, vessel}), named after its first vessel."""
+    from usvlink.bus.schema import EVENT_TEXT_MAX, EVENTS_MAX, EventLog, VesselStatus
+
+    stamp = time.time()
+    for v in vessels:
+        slot = slots.get(v.id)
+        slot_lat = slot_lon = None
+        if slot is not None and frame is not None:
+            slot_lat, slot_lon = (a * 1e-7 for a in frame.to_global(*slot))
+        age = v.link.telemetry_age_s(now)
+        bus.publish_status(VesselStatus(
+            id=v.id, phase=v.rules.phase[:32], status=v.member.status[:32], mode=v.link.mode_name[:32],
+            link_age_s=round(min(max(age, 0.0), 1e6), 3) if math.isfinite(age) else None,
+            slot_lat_deg=slot_lat, slot_lon_deg=slot_lon,
+            reason=(v.rules.hands_off_reason or "")[:EVENT_TEXT_MAX], stamp_unix=stamp))
+    if vessels:
+        bus.publish_events(EventLog(
+            process=vessels[0].id, seq=len(events), stamp_unix=stamp,
+            events=[[e["t_s"], e.get("vessel", ""), e["event"][:EVENT_TEXT_MAX]] for e in events[-EVENTS_MAX:]]))

@@ -29,6 +29,7 @@ COMMANDS = {
     "report": "usvlink.report:main",
     "obstacle": "usvlink.bus.inject:main",
     "config": "usvlink.bundled:main",
+    "view": "usvlink.view:main",
 }
 
 
@@ -141,6 +142,16 @@ def build_parser() -> argparse.ArgumentParser:
                        help="re-send for this long, for late-discovered peers (default 1)")
         x.add_argument("--zenoh-connect", action="append", help="fleet endpoint (default: from the config)")
         x.add_argument("--zenoh-listen", action="append", help="own endpoint (default tcp/127.0.0.1:0)")
+
+    p = sub.add_parser("view", help="a live page of the fleet in the browser (from its bus), or a run's replay")
+    p.add_argument("run", nargs="?", metavar="RUN", help="a run folder or run.jsonl to replay (as --replay)")
+    p.add_argument("--config", help="fleet YAML: the live fleet (its name, Zenoh endpoints, obstacles, mission)")
+    p.add_argument("--replay", metavar="RUN", help="a run folder or run.jsonl to replay")
+    p.add_argument("--http", default="127.0.0.1:8080", metavar="HOST:PORT",
+                   help="where to serve the page (default 127.0.0.1:8080; port 0: any free port)")
+    p.add_argument("--speed", type=float, default=1.0, help="replay: mission seconds per second (default 1)")
+    p.add_argument("--zenoh-connect", action="append", help="fleet endpoint (default: from the config)")
+    p.add_argument("--zenoh-listen", action="append", help="own endpoint (default tcp/127.0.0.1:0)")
 
     p = sub.add_parser("config", help="the bundled configs: list, show, copy out; the config files' JSON Schema")
     csub = p.add_subparsers(dest="config_command", required=True, metavar="ACTION")

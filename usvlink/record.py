@@ -171,6 +171,11 @@ def trajectory_from_records(header: dict, steps: list[dict], end: dict | None = 
 
 def read_run_log(path: str | Path) -> Trajectory:
     """Read a run log; a truncated last line (a killed writer) is ignored."""
+    return trajectory_from_records(*read_run_records(path))
+
+
+def read_run_records(path: str | Path) -> tuple[dict, list[dict], dict]:
+    """A run log's (header, step lines, end line or {}), as parsed JSON; a truncated last line is ignored."""
     header: dict | None = None
     steps: list[dict] = []
     end: dict = {}
@@ -193,4 +198,4 @@ def read_run_log(path: str | Path) -> Trajectory:
         raise ValueError(f"{path}: no header line")
     if not steps:
         raise ValueError(f"{path}: no step lines")
-    return trajectory_from_records(header, steps, end)
+    return header, steps, end

@@ -48,6 +48,7 @@ from usvlink.vessel_rules import STARTING_PHASES
 
 STOP_DEADLINE_S = 1.2     # wall seconds to wait for HOLD acknowledgements at shutdown
 PROGRESS_EVERY_S = 1.0    # wall seconds between progress lines
+PICTURE_EVERY_S = 0.5     # wall seconds between the operator's picture samples on the bus (`usvlink view`)
 
 
 class FleetService:
@@ -77,6 +78,7 @@ class FleetService:
         self.t0 = time.monotonic()
         self.bus = None
         self._last_progress = 0.0
+        self._last_picture = -math.inf
         self._tick_latency_ms: Optional[float] = None
         self._trigger = "none"
         self.own: list[Vessel] = open_vessels(cfg, [m for m in self.members if m.own], speedup, frame,
@@ -181,6 +183,21 @@ class FleetService:
             bus_bridge.publish(self.bus, self.frame, self.own, self.mission, self.leader, self.members, now)
         self._record(now, tr.goal, tr.obstacles, tr.result, tr.commands, formation,
                      step_ms=round(step_ms, 3) if tr.result is not None else None)
+        self._publish_picture(now, tr)
+
+    def _publish_picture(self, now: float, tr=None) -> None:
+        """The operator's picture on the bus, at most every PICTURE_EVERY_S: after a tick's commands
+        are out (the next set of positions is a period away), or during start-up."""
+        if self.bus is None or now - self._last_picture < PICTURE_EVERY_S:
+            return
+        self._last_picture = now
+        slots = {}
+        if tr is not None and tr.result is not None:
+            slots = {m.id: tuple(tr.result.slots[k]) for k, m in enumerate(tr.rows)}
+        for m in self.members:
+            if m.own and m.station_xy is not None and m.id not in slots:
+                slots[m.id] = m.station_xy
+        bus_bridge.publish_picture(self.bus, self.frame, self.own, slots, self.recorder.summary.events, now)
 
     # ------------------------------------------------------------ recording
 
@@ -194,7 +211,8 @@ class FleetService:
             source="usvlink fleet", vessels=[m.id for m in self.members],
             own_vessels=[v.id for v in self.own], waypoints=[g.tolist() for g in self.mission.goals],
             origin=[self.frame.origin_lat_e7 * 1e-7, self.frame.origin_lon_e7 * 1e-7],
-            control_rate_hz=self.cfg.control_rate_hz, speedup=self.speedup, fleet=self.cfg.fleet)
+            control_rate_hz=self.cfg.control_rate_hz, speedup=self.speedup, fleet=self.cfg.fleet,
+            margin_m=self.cfg.safety.margin_m if self.cfg.planner == "safe" else 0.0)
         self.recorder.open_log(header)
 
     def _record(self, now: float, goal, obstacles, result, commands: dict, formation=None, step_ms=None,
@@ -266,6 +284,7 @@ class FleetService:
                 if not ready or v.rules.phase in STARTING_PHASES:
                     self._carry_out(v, v.rules.startup(observe(v, now)), now)
             if not ready:
+                self._publish_picture(now)
                 self.picture.ensure_frame(now, snap)
                 if all(v.rules.phase == "active" for v in self.own) and self.frame is not None:
                     ready = True

@@ -33,7 +33,7 @@ from typing import Sequence
 import zenoh
 
 from usvlink.bus import keys
-from usvlink.bus.schema import Formation, Obstacle, VesselState, encode
+from usvlink.bus.schema import EventLog, Formation, Obstacle, VesselState, VesselStatus, encode
 from usvlink.bus.session import open_session
 from usvlink.bus.view import BusSnapshot, BusView
 from usvlink.config import ZenohConfig
@@ -48,7 +48,12 @@ _DATA, _LIVELINESS = 0, 1
 class FleetBus:
     def __init__(self, cfg: ZenohConfig, fleet: str, own_ids: Sequence[str] = (), *,
                  listen: Sequence[str] | None = None, connect: Sequence[str] | None = None,
-                 queue_max: int = QUEUE_MAX):
+                 queue_max: int = QUEUE_MAX, read_only: bool = False):
+        """``read_only`` (`usvlink view`): no vessels, no publisher, no token; the snapshots keep the
+        operator's picture (statuses, event logs)."""
+        if read_only and own_ids:
+            raise ValueError("a read-only bus participant drives no vessel")
+        self.read_only = read_only
         self.cfg = cfg
         self.fleet = fleet
         self.own_ids = tuple(own_ids)
@@ -56,7 +61,7 @@ class FleetBus:
             keys.state_key(fleet, vid)  # a bad id is a ValueError now, not at the first publication
         self._listen = list(listen) if listen else None
         self._connect = list(connect) if connect else None
-        self.view = BusView(fleet, own_ids=self.own_ids)
+        self.view = BusView(fleet, own_ids=self.own_ids, picture=read_only)
         self._queue: queue.Queue = queue.Queue(maxsize=queue_max)
         self._overflow = 0
         self._overflow_lock = threading.Lock()
@@ -65,6 +70,8 @@ class FleetBus:
         self._state_pubs: dict[str, zenoh.Publisher] = {}
         self._tokens: dict[str, zenoh.LivelinessToken] = {}
         self._formation_pub: zenoh.Publisher | None = None
+        self._status_pubs: dict[str, zenoh.Publisher] = {}
+        self._events_pub: zenoh.Publisher | None = None
         self._subscribers: list = []
 
     # ------------------------------------------------------------ lifetime
@@ -91,8 +98,14 @@ class FleetBus:
                     keys.state_key(self.fleet, vid), congestion_control=zenoh.CongestionControl.DROP,
                     express=True)
                 self._tokens[vid] = s.liveliness().declare_token(keys.alive_key(self.fleet, vid))
-            self._formation_pub = s.declare_publisher(
-                keys.formation_key(self.fleet), congestion_control=zenoh.CongestionControl.DROP, express=True)
+                self._status_pubs[vid] = s.declare_publisher(
+                    keys.status_key(self.fleet, vid), congestion_control=zenoh.CongestionControl.DROP)
+            if self.own_ids:
+                self._events_pub = s.declare_publisher(
+                    keys.events_key(self.fleet, self.own_ids[0]), congestion_control=zenoh.CongestionControl.DROP)
+            if not self.read_only:
+                self._formation_pub = s.declare_publisher(
+                    keys.formation_key(self.fleet), congestion_control=zenoh.CongestionControl.DROP, express=True)
         except BaseException:
             self.close()
             raise
@@ -104,6 +117,8 @@ class FleetBus:
         self._tokens.clear()
         self._subscribers.clear()
         self._formation_pub = None
+        self._status_pubs.clear()
+        self._events_pub = None
         if session is not None:
             try:
                 session.close()
@@ -172,6 +187,21 @@ class FleetBus:
             self._publish_errors += 1
             return False
         return self._put(self._formation_pub, formation)
+
+    def publish_status(self, status: VesselStatus) -> bool:
+        """A vessel's status for the operator's picture (rate-limited by the caller)."""
+        pub = self._status_pubs.get(status.id)
+        if pub is None:
+            self._publish_errors += 1
+            return False
+        return self._put(pub, status)
+
+    def publish_events(self, log: EventLog) -> bool:
+        """This process's latest events (``log.process``: its first vessel's id)."""
+        if self._events_pub is None or not self.own_ids or log.process != self.own_ids[0]:
+            self._publish_errors += 1
+            return False
+        return self._put(self._events_pub, log)
 
     def publish_obstacle(self, obstacle: Obstacle) -> bool:
         """Publish an obstacle under its own key (e.g. the service's own sensors)."""

@@ -5,6 +5,9 @@
                                                   a DELETE on the key withdraws it before its TTL
     usvlink/<fleet>/formation                     Formation, by the process that drives the leader
     usvlink/<fleet>/alive/<vessel>                liveliness token, held while a process drives <vessel>
+    usvlink/<fleet>/vessels/<vessel>/status       VesselStatus (2 Hz), by whoever drives <vessel>: for `usvlink view`
+    usvlink/<fleet>/events/<process>              EventLog (2 Hz), a process's latest events; <process>: its
+                                                  first vessel's id. The control loops skip both
 
 Every segment (fleet, vessel, source, obstacle id) is 1-32 letters, digits, '_'
 or '-' — the rule of config ids — so no segment can smuggle a '/', a wildcard
@@ -49,6 +52,14 @@ def formation_key(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/formation"
 
 
+def status_key(fleet: str, vessel_id: str) -> str:
+    return f"{fleet_prefix(fleet)}/vessels/{_seg(vessel_id, 'vessel id')}/status"
+
+
+def events_key(fleet: str, process: str) -> str:
+    return f"{fleet_prefix(fleet)}/events/{_seg(process, 'process')}"
+
+
 def alive_key(fleet: str, vessel_id: str) -> str:
     return f"{fleet_prefix(fleet)}/alive/{_seg(vessel_id, 'vessel id')}"
 
@@ -69,8 +80,8 @@ def alive_selector(fleet: str) -> str:
 
 @dataclass(frozen=True)
 class ParsedKey:
-    kind: str           # "state", "obstacle", "formation" or "alive"
-    vessel_id: str = ""  # state, alive
+    kind: str           # "state", "obstacle", "formation", "alive", "status" or "events"
+    vessel_id: str = ""  # state, alive, status; events: the publishing process
     source: str = ""     # obstacle
     obstacle_id: str = ""  # obstacle
 
@@ -83,12 +94,12 @@ def parse_key(fleet: str, key: str) -> ParsedKey | None:
     parts = key[len(prefix):].split("/")
     if any(segment_problem(p) for p in parts):
         return None
-    if len(parts) == 3 and parts[0] == "vessels" and parts[2] == "state":
-        return ParsedKey("state", vessel_id=parts[1])
+    if len(parts) == 3 and parts[0] == "vessels" and parts[2] in ("state", "status"):
+        return ParsedKey(parts[2], vessel_id=parts[1])
     if len(parts) == 3 and parts[0] == "obstacles":
         return ParsedKey("obstacle", source=parts[1], obstacle_id=parts[2])
     if parts == ["formation"]:
         return ParsedKey("formation")
-    if len(parts) == 2 and parts[0] == "alive":
-        return ParsedKey("alive", vessel_id=parts[1])
+    if len(parts) == 2 and parts[0] in ("alive", "events"):
+        return ParsedKey(parts[0], vessel_id=parts[1])
     return None

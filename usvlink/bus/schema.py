@@ -26,6 +26,8 @@ from usvlink.bus.keys import segment_problem
 
 SCHEMA_VERSION = 1
 MAX_PAYLOAD_BYTES = 4096  # a state is ~250 bytes; anything this big is garbage or an attack
+EVENTS_MAX = 8            # an EventLog's latest events: 8 x 160 characters stay well inside the payload limit
+EVENT_TEXT_MAX = 160
 
 
 class SchemaError(ValueError):
@@ -74,6 +76,25 @@ def _short_text(v: str) -> str | None:
 
 def _non_negative_int(v: int) -> str | None:
     return None if 0 <= v < 2**31 else "must be in [0, 2^31)"
+
+
+def _age(v: float) -> str | None:
+    return None if 0.0 <= v <= 1e6 else "must be in [0, 1e6] s"
+
+
+def _reason(v: str) -> str | None:
+    return None if len(v) <= EVENT_TEXT_MAX else f"must be at most {EVENT_TEXT_MAX} characters"
+
+
+def _event_list(v: list) -> str | None:
+    if len(v) > EVENTS_MAX:
+        return f"at most {EVENTS_MAX} events"
+    for e in v:
+        if not (isinstance(e, list) and len(e) == 3 and isinstance(e[0], (int, float)) and not isinstance(e[0], bool)
+                and math.isfinite(e[0]) and isinstance(e[1], str) and (e[1] == "" or segment_problem(e[1]) is None)
+                and isinstance(e[2], str) and len(e[2]) <= EVENT_TEXT_MAX):
+            return "must be [t_s, vessel id or \"\", text] entries"
+    return None
 
 
 def _slot_map(v: dict) -> str | None:
@@ -137,7 +158,36 @@ class Formation:
     stamp_unix: float = _spec(default=0.0)
 
 
-MESSAGES = {cls.TYPE: cls for cls in (VesselState, Obstacle, Formation)}
+@dataclass(frozen=True)
+class VesselStatus:
+    """What the process driving a vessel knows of it beyond its state, for the operator's picture
+    (key usvlink/<fleet>/vessels/<id>/status, 2 Hz; `usvlink view` reads it, control loops skip it)."""
+
+    TYPE = "status"
+    id: str = _spec(segment_problem)
+    phase: str = _spec(_short_text, default="")   # its rules phase: waiting, arming, active, station, hands-off, ...
+    status: str = _spec(_short_text, default="")  # this tick: "row" (steered), else why it is an obstacle
+    mode: str = _spec(_short_text, default="")
+    link_age_s: Optional[float] = _spec(_age, default=None)  # its newest position's age, vessel seconds
+    slot_lat_deg: Optional[float] = _spec(_lat, default=None)  # where the planner wants it now
+    slot_lon_deg: Optional[float] = _spec(_lon, default=None)
+    reason: str = _spec(_reason, default="")      # why it is hands-off
+    stamp_unix: float = _spec(default=0.0)
+
+
+@dataclass(frozen=True)
+class EventLog:
+    """A process's latest events (key usvlink/<fleet>/events/<process>, 2 Hz while it runs): ``seq``
+    events so far, the last ``len(events)`` of them as [t_s (its mission clock), vessel or "", text]."""
+
+    TYPE = "events"
+    process: str = _spec(segment_problem)
+    seq: int = _spec(_non_negative_int, default=0)
+    events: list = _spec(_event_list, default_factory=list)
+    stamp_unix: float = _spec(default=0.0)
+
+
+MESSAGES = {cls.TYPE: cls for cls in (VesselState, Obstacle, Formation, VesselStatus, EventLog)}
 
 
 def encode(msg: Any) -> bytes:
@@ -172,6 +222,10 @@ def _check_value(tp: Any, name: str, value: Any) -> Any:
         if not isinstance(value, str):
             raise SchemaError("bad_field", f"{name}: expected a string")
         return value
+    if tp in (list, "list"):
+        if not isinstance(value, list):
+            raise SchemaError("bad_field", f"{name}: expected a list")
+        return list(value)
     if tp in (Optional[dict], "Optional[dict]"):
         if not isinstance(value, dict):
             raise SchemaError("bad_field", f"{name}: expected an object")
@@ -183,7 +237,7 @@ def _build(cls: type, body: dict) -> Any:
     kwargs = {}
     for f in dataclasses.fields(cls):
         if f.name not in body or body[f.name] is None:
-            if f.default is dataclasses.MISSING:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
                 raise SchemaError("missing_field", f.name)
             continue
         value = _check_value(f.type, f.name, body[f.name])

@@ -17,9 +17,10 @@ from types import MappingProxyType
 from typing import Mapping
 
 from usvlink.bus import keys
-from usvlink.bus.schema import Formation, Obstacle, SchemaError, VesselState, decode
+from usvlink.bus.schema import EventLog, Formation, Obstacle, SchemaError, VesselState, VesselStatus, decode
 
 MAX_OBSTACLES = 1000  # a flood of obstacle ids must not grow memory or planner cost without bound
+MAX_PICTURE_ENTRIES = 1000  # statuses and event logs a picture keeps, for the same reason
 
 
 @dataclass(frozen=True)
@@ -64,12 +65,18 @@ class BusSnapshot:
     formation_received_s: float | None
     alive: frozenset[str]                     # every vessel id with a liveliness token (own ones included)
     counters: Mapping[str, int] = field(default_factory=dict)
+    # with ``picture=True`` only (`usvlink view`): vessel id -> (VesselStatus, received_s), and
+    # process -> (EventLog, received_s)
+    statuses: Mapping[str, tuple] = field(default_factory=dict)
+    event_logs: Mapping[str, tuple] = field(default_factory=dict)
 
 
 class BusView:
-    """The bus as seen from one process. ``own_ids``: vessels this process drives (their states are not peers)."""
+    """The bus as seen from one process. ``own_ids``: vessels this process drives (their states are not peers).
+    ``picture``: keep the operator's picture too (statuses and event logs); a control loop skips them
+    undecoded."""
 
-    def __init__(self, fleet: str, own_ids=(), max_obstacles: int = MAX_OBSTACLES):
+    def __init__(self, fleet: str, own_ids=(), max_obstacles: int = MAX_OBSTACLES, picture: bool = False):
         keys.fleet_prefix(fleet)  # validates the name
         self.fleet = fleet
         self.own_ids = frozenset(own_ids)
@@ -79,6 +86,9 @@ class BusView:
         self._alive: set[str] = set()
         self._obstacles: dict[tuple[str, str], ActiveObstacle] = {}
         self._formation: tuple[Formation, float] | None = None
+        self.picture = picture
+        self._statuses: dict[str, tuple[VesselStatus, float]] = {}
+        self._event_logs: dict[str, tuple[EventLog, float]] = {}
 
     def _drop(self, reason: str) -> None:
         self.counters["dropped"] += 1
@@ -97,6 +107,10 @@ class BusView:
         parsed = keys.parse_key(self.fleet, key)
         if parsed is None or parsed.kind == "alive":
             raise SchemaError("unknown_key")
+        if parsed.kind in ("status", "events"):
+            if self.picture:
+                self._apply_picture(parsed, payload, deleted, now_s)
+            return
         if parsed.kind == "obstacle":
             k = (parsed.source, parsed.obstacle_id)
             if deleted:
@@ -129,6 +143,26 @@ class BusView:
         self._formation = (f, now_s)
         self.counters["formation.received"] += 1
 
+    def _apply_picture(self, parsed, payload: bytes, deleted: bool, now_s: float) -> None:
+        if deleted:
+            raise SchemaError("unexpected_delete")
+        if parsed.kind == "status":
+            st = decode(VesselStatus, payload)
+            if st.id != parsed.vessel_id:
+                raise SchemaError("key_mismatch")
+            if len(self._statuses) >= MAX_PICTURE_ENTRIES and st.id not in self._statuses:
+                raise SchemaError("status_limit")
+            self._statuses[st.id] = (st, now_s)
+            self.counters["statuses.received"] += 1
+            return
+        log = decode(EventLog, payload)
+        if log.process != parsed.vessel_id:
+            raise SchemaError("key_mismatch")
+        if len(self._event_logs) >= MAX_PICTURE_ENTRIES and log.process not in self._event_logs:
+            raise SchemaError("events_limit")
+        self._event_logs[log.process] = (log, now_s)
+        self.counters["events.received"] += 1
+
     def apply_liveliness(self, key: str, alive: bool) -> None:
         parsed = keys.parse_key(self.fleet, key)
         if parsed is None or parsed.kind != "alive":
@@ -157,4 +191,6 @@ class BusView:
             formation_received_s=self._formation[1] if self._formation else None,
             alive=frozenset(self._alive),
             counters=MappingProxyType(dict(self.counters)),
+            statuses=MappingProxyType(dict(self._statuses)) if self.picture else MappingProxyType({}),
+            event_logs=MappingProxyType(dict(self._event_logs)) if self.picture else MappingProxyType({}),
         )
