@@ -81,18 +81,18 @@ class LivePage:
                                             if cfg.origin is not None else None)
         self.trails = {m.id: deque(maxlen=TRAIL_POINTS) for m in self.members}
         self.events: deque = deque(maxlen=EVENTS_SHOWN)
-        self._seen_seq: dict[str, int] = {}
+        self._seen: dict[str, tuple] = {}  # process -> (seq, events) of its last event log
         self.margin_m = cfg.safety.margin_m if cfg.planner == "safe" else 0.0
 
     def _take_events(self, snap) -> None:
         for process, (log, _) in sorted(snap.event_logs.items()):
-            seen = self._seen_seq.get(process, 0)
-            if log.seq < seen:  # the process started again
+            seen, last = self._seen.get(process, (0, None))
+            if log.seq < seen or (log.seq == seen and log.events != last):  # the process started again
                 seen = 0
             new = min(log.seq - seen, len(log.events))
             for t_s, vessel, text in log.events[len(log.events) - new:]:
                 self.events.append({"t_s": t_s, "vessel": vessel, "text": text, "process": process})
-            self._seen_seq[process] = log.seq
+            self._seen[process] = (log.seq, log.events)
 
     def page(self, snap, now: float) -> dict:
         f = snap.formation
