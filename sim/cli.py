@@ -11,9 +11,9 @@ P and the others keep their offsets (usvlink.ports.with_base_port).
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import signal
-import sys
 
 from usvlink.config import BoatConfig, ConfigError, EmulatorConfig, FleetConfig, fixed_output_address, load_fleet
 from usvlink.geo import LocalFrame
@@ -21,6 +21,8 @@ from usvlink.mavlink.wire import LinkAddress, parse_link_url
 from usvlink.ports import ensure_free, with_base_port
 
 from sim.mavlink_io import read_key_file, serve_address
+
+log = logging.getLogger("usvlink.emulate")
 from sim.runner import Emulator, ObstacleTruth, ServedBoat
 from sim.vehicle import BoatSetup
 
@@ -116,15 +118,15 @@ def build(args) -> Emulator:
         if b.serve.kind in ("udp", "tcp"):
             ensure_free(b.serve.kind, b.serve.host, b.serve.port)
     return Emulator(boats, frame, emu, hull, obstacles, key=key, out_dir=args.out,
-                    control_port=args.control_port, duration_s=args.duration, quiet=args.quiet)
+                    control_port=args.control_port, duration_s=args.duration,
+                    quiet=args.quiet or not log.isEnabledFor(logging.INFO))
 
 
 def main(args) -> int:
     emulator = build(args)
-    if not args.quiet:
-        for b, link in zip(emulator.boats, emulator.links):
-            print(f"usvlink emulate: {b.vessel_id} sysid {b.sysid} on {link.describe()}"
-                  f"{' (signed)' if link.signing else ''}", file=sys.stderr)
+    for b, link in zip(emulator.boats, emulator.links):
+        log.info(f"{b.vessel_id} sysid {b.sysid} on {link.describe()}{' (signed)' if link.signing else ''}",
+                 extra={"vessel": b.vessel_id})
 
     def on_signal(signum, frame):
         emulator._stop.set()

@@ -22,19 +22,19 @@ from __future__ import annotations
 
 import heapq
 import json
+import logging
 import math
 import random
 import selectors
 import socket
-import sys
 import threading
 import time
-import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from usvlink import logs
 from usvlink.config import BoatConfig, ConfigError, EmulatorConfig, fixed_output_address
 from usvlink.geo import LocalFrame
 from usvlink.hull import hull_circumradius, rect_circle_clearance, rect_rect_clearance
@@ -43,6 +43,8 @@ from usvlink.mavlink.wire import LinkAddress
 from sim.faults import FaultSchedule
 from sim.mavlink_io import BoatLink
 from sim.vehicle import Boat, BoatSetup
+
+log = logging.getLogger("usvlink.emulate")
 
 SUMMARY_NAME = "emulator-summary.json"
 CONTACTS_NAME = "contacts.jsonl"
@@ -53,6 +55,7 @@ MAX_SIM_STEP_S = 0.09  # how late (sim s) an iteration may wake before the clock
 NEAR_M = 2.0        # pairs whose centre-distance bound is below this get exact clearances every check
 FULL_CHECK_S = 1.0  # and every pair once per sim second, for the minimum clearances
 MAX_REPLY_BYTES = 65507  # one UDP datagram on 127.0.0.1
+STATUS_EVERY_S = 10.0    # wall seconds between status lines in a log file (on a terminal: every second, in place)
 
 
 def _reply_datagram(reply: dict) -> bytes:
@@ -238,6 +241,7 @@ class Emulator:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self._contacts_file = open(self.out_dir / CONTACTS_NAME, "w")
         last_status = 0.0
+        status_every_s = 1.0 if logs.progress_in_place() else STATUS_EVERY_S  # a log file: now and then
         try:
             while not self._stop.is_set():
                 timeout, wake = self._wait_s()
@@ -254,7 +258,7 @@ class Emulator:
                 if self.duration_s is not None and now >= self.duration_s:
                     break
                 wall = time.monotonic()
-                if not self.quiet and wall - last_status >= 1.0:
+                if not self.quiet and wall - last_status >= status_every_s:
                     last_status = wall
                     self._status_line()
         finally:
@@ -303,7 +307,7 @@ class Emulator:
         """A bug must not take the other boats down: count it, print the first traceback."""
         self.internal_errors += 1
         if self.internal_errors <= 3:
-            print(f"usvlink emulate: internal error in {boat.vessel_id}:\n{traceback.format_exc()}", file=sys.stderr)
+            log.error(f"internal error in {boat.vessel_id}", exc_info=True, extra={"vessel": boat.vessel_id})
 
     def _due_boats(self, now: float) -> list[int]:
         full = now >= self._next_contact or self._due_all  # contact checks need every boat's position
@@ -431,9 +435,9 @@ class Emulator:
         if self._contacts_file is not None:
             self._contacts_file.write(json.dumps(ev) + "\n")
             self._contacts_file.flush()
-        if not self.quiet:
-            print(f"\nusvlink emulate: CONTACT t={ev['t_s']:.1f}s {ev['boat']} with {ev['with']} "
-                  f"(clearance {ev['min_clearance_m']:.2f} m)", file=sys.stderr)
+        log.warning(f"CONTACT t={ev['t_s']:.1f}s {ev['boat']} with {ev['with']} (clearance {ev['min_clearance_m']:.2f} m)",
+                    extra={"kind": "contact", "t_s": ev["t_s"], "vessel": ev["boat"], "with": ev["with"],
+                           "clearance_m": ev["min_clearance_m"]})
 
     # ------------------------------------------------------------ control port
 
@@ -481,8 +485,8 @@ class Emulator:
         if b0 is not None:
             s = b0.status()
             lead = f" | {s['id']} {s['mode']}{' armed' if s['armed'] else ''} {s['speed_mps']:.1f} m/s"
-        print(f"\rusvlink emulate: sim {self.now:8.1f} s (x{self.speedup:g}) | {len(self.boats)} boats{lead}"
-              f" | contacts {len(self.contacts)}   ", end="", file=sys.stderr, flush=True)
+        log.info(f"sim {self.now:8.1f} s (x{self.speedup:g}) | {len(self.boats)} boats{lead} | contacts {len(self.contacts)}",
+                 extra=logs.progress_extra(t_s=round(self.now, 3)))
 
     def summary(self) -> dict:
         def num(v: float):
@@ -539,7 +543,8 @@ class Emulator:
                 tmp.write_text(json.dumps(s, indent=2) + "\n")
                 tmp.replace(self.out_dir / SUMMARY_NAME)
             if not self.quiet:
-                print(f"\nusvlink emulate: stopped at sim {self.now:.1f} s, {len(self.contacts)} contacts"
-                      + (f"; summary in {self.out_dir / SUMMARY_NAME}" if self.out_dir else ""), file=sys.stderr)
+                logs.end_status()
+                log.info(f"stopped at sim {self.now:.1f} s, {len(self.contacts)} contacts"
+                         + (f"; summary in {self.out_dir / SUMMARY_NAME}" if self.out_dir else ""))
             self._finished = s
             return s

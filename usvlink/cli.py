@@ -15,7 +15,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from usvlink import __version__
+from usvlink import __version__, logs
 from usvlink.config import ConfigError
 from usvlink.ports import AddressInUse
 
@@ -90,7 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--control-port", type=int, metavar="PORT",
                    help="JSON-over-UDP control port on 127.0.0.1 for runtime faults and status")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S sim seconds (default: until Ctrl-C)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress and no events (as --log-level warning)")
+    logs.add_arguments(p)
 
     p = sub.add_parser("fleet", help="drive a fleet of boats in formation (the service)")
     p.add_argument("--config", required=True, help="fleet YAML")
@@ -107,13 +108,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="exit (boats to HOLD) once the formation keeps station at the final goal")
     p.add_argument("--max-duration-s", type=float, help="stop after this many vessel seconds")
     p.add_argument("--status-file", help="write a health status JSON here every second (Docker healthcheck)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress and no events (as --log-level warning)")
+    logs.add_arguments(p)
 
     p = sub.add_parser("demo", help="emulated boats + the service on configs/fleet.yaml, to the goal, with a report")
     p.add_argument("--out", default="runs/demo")
     p.add_argument("--speedup", type=float, default=5.0,
                    help="sim seconds per wall second (default 5: at 10 the service's ticks fall behind the boats)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress and no events (as --log-level warning)")
+    logs.add_arguments(p)
 
     p = sub.add_parser("report", help="figures and metrics.json from a run folder; a summary on stdout")
     p.add_argument("run_dir")
@@ -208,6 +211,8 @@ def _fleet_preflight(args, scratch: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     module_name, func_name = COMMANDS[args.command].split(":")
+    if hasattr(args, "log_level"):
+        logs.setup(args.command, args.log_level, args.log_json, quiet=args.quiet)
     try:
         if getattr(args, "config", None) and args.command != "config":
             from usvlink.bundled import resolve_config_arg

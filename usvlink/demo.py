@@ -12,6 +12,7 @@ every exit path (normal, error, Ctrl-C, SIGTERM).
 from __future__ import annotations
 
 import json
+import logging
 import signal
 import socket
 import subprocess
@@ -21,8 +22,11 @@ from pathlib import Path
 
 import yaml
 
+from usvlink import logs
 from usvlink.config import embedded_config_path, load_fleet
 from usvlink.ports import free_ports
+
+log = logging.getLogger("usvlink.demo")
 
 START_TIMEOUT_S = 60.0   # wall seconds for the whole demo beyond the mission's own time
 STOP_GRACE_S = 5.0
@@ -70,7 +74,9 @@ def _tail(path: Path, n: int = 15) -> str:
 def main(args) -> int:
     out = Path(getattr(args, "out", None) or "runs/demo")
     speedup = float(getattr(args, "speedup", 5.0) or 5.0)
-    quiet = getattr(args, "quiet", False)
+    quiet = getattr(args, "quiet", False) or not log.isEnabledFor(logging.INFO)
+    log_args = ["--log-level", getattr(args, "log_level", "info")]  # the children's logs alike
+    log_args += ["--log-json"] if getattr(args, "log_json", False) else []
     out.mkdir(parents=True, exist_ok=True)
     cfg_path = demo_config(embedded_config_path("fleet.yaml"), out / "fleet.yaml")
     run_dir, emu_dir = out / "run", out / "emulator"
@@ -90,19 +96,19 @@ def main(args) -> int:
     rc = 1
     try:
         emu = subprocess.Popen(py + ["emulate", "--config", str(cfg_path), "--speedup", str(speedup),
-                                     "--out", str(emu_dir), "--quiet"],
+                                     "--out", str(emu_dir), "--quiet"] + log_args,
                                stdout=emu_log, stderr=subprocess.STDOUT, start_new_session=True)
         svc = subprocess.Popen(py + ["fleet", "--config", str(cfg_path), "--speedup", str(speedup),
-                                     "--out", str(run_dir), "--exit-at-goal", "--status-file", str(status)],
+                                     "--out", str(run_dir), "--exit-at-goal", "--status-file", str(status)]
+                               + log_args,
                                stdout=svc_log, stderr=subprocess.STDOUT, start_new_session=True)
         last = ""
         while svc.poll() is None:
             if emu.poll() is not None:
-                print(f"usvlink demo: the emulator exited early ({emu.returncode}):\n{_tail(out / 'emulator.log')}",
-                      file=sys.stderr)
+                log.error(f"the emulator exited early ({emu.returncode}):\n{_tail(out / 'emulator.log')}")
                 return 1
             if time.monotonic() - t0 > START_TIMEOUT_S + 600 / speedup:
-                print("usvlink demo: the service did not reach the goal in time", file=sys.stderr)
+                log.error("the service did not reach the goal in time")
                 return 1
             if not quiet:
                 line = _progress_line(status, time.monotonic() - t0)
@@ -113,19 +119,20 @@ def main(args) -> int:
         svc_rc = svc.returncode
         emu_rc = _stop(emu)
         if not quiet:
-            _show(f"usvlink demo: service exited {svc_rc} after {time.monotonic() - t0:.1f} s; reporting", end=True)
+            _show(f"service exited {svc_rc} after {time.monotonic() - t0:.1f} s; reporting", end=True)
         if svc_rc != 0:
-            print(f"usvlink demo: the service failed:\n{_tail(out / 'service.log')}", file=sys.stderr)
+            log.error(f"the service failed:\n{_tail(out / 'service.log')}")
             return 1
         metrics, lines = _report(run_dir, out, emu_dir, emu_rc, time.monotonic() - t0, quiet)
         if not quiet:
             print("\n".join(lines))
-            print(f"usvlink demo: report in {out} (metrics.json, figures); run log {run_dir / 'run.jsonl'}, "
-                  f"tlogs in {run_dir / 'tlogs'}", file=sys.stderr)
+            log.info(f"report in {out} (metrics.json, figures); run log {run_dir / 'run.jsonl'}, "
+                     f"tlogs in {run_dir / 'tlogs'}")
         rc = 0 if metrics.get("reached_goal") else 1
         return rc
     except (KeyboardInterrupt, _Stop):
-        print("\nusvlink demo: interrupted; stopping the service (boats to HOLD) and the emulator", file=sys.stderr)
+        logs.end_status()
+        log.warning("interrupted; stopping the service (boats to HOLD) and the emulator")
         return 130
     finally:
         _stop(svc)  # first the service: it puts the boats in HOLD
@@ -136,21 +143,21 @@ def main(args) -> int:
 
 
 def _show(line: str, end: bool = False) -> None:
-    if sys.stderr.isatty():
-        print("\r\033[K" + line, end="\n" if end else "", file=sys.stderr, flush=True)
-    else:
-        print(line, file=sys.stderr, flush=True)
+    """A progress line; ``end``: the last of them, left standing."""
+    log.info(line, extra=logs.progress_extra())
+    if end:
+        logs.end_status()
 
 
 def _progress_line(status: Path, wall_s: float) -> str:
     try:
         s = json.loads(status.read_text())
     except (OSError, ValueError):
-        return f"usvlink demo: starting emulator and service ({wall_s:.0f} s)"
+        return f"starting emulator and service ({wall_s:.0f} s)"
     d = s.get("leader_to_goal_m")
     dist = f", leader {d:.0f} m from the goal" if isinstance(d, (int, float)) else ""
     steering = sum(1 for v in s.get("vessels", {}).values() if v.get("phase") in ("active", "station"))
-    return f"usvlink demo: {s.get('phase', '?')}, {steering} boats steered{dist}, t={s.get('vessel_s', 0):.0f} s"
+    return f"{s.get('phase', '?')}, {steering} boats steered{dist}, t={s.get('vessel_s', 0):.0f} s"
 
 
 def _report(run_dir: Path, out: Path, emu_dir: Path, emu_rc, wall_s: float, quiet: bool = False
@@ -175,9 +182,9 @@ def _report(run_dir: Path, out: Path, emu_dir: Path, emu_rc, wall_s: float, quie
     except (IndexError, ValueError):
         pass
     write_metrics(metrics, out)
-    write_figures(traj, out, metrics, progress=None if quiet else lambda text: _show(f"usvlink demo: {text}"))
+    write_figures(traj, out, metrics, progress=None if quiet else _show)
     if not quiet:
-        _show("usvlink demo: figures drawn", end=True)
+        _show("figures drawn", end=True)
     lines = summary_lines(metrics, traj)
     lines.append(f"hull contacts the emulator saw: {metrics.get('emulator_contacts')}; wall time {wall_s:.0f} s")
     errs = metrics.get("final_slot_error_m")

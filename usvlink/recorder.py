@@ -11,17 +11,20 @@ what the tick was computed from, see usvlink/tick.py), ``wall_unix``, ``trigger`
 from __future__ import annotations
 
 import json
+import logging
 import os
 import resource
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
+from usvlink import logs
 from usvlink.planner.model import Obstacles
 from usvlink.record import LOG_NAME, RunLogWriter, make_step, obstacles_rows
+
+log = logging.getLogger("usvlink.fleet")
 
 COMMAND_DIGITS = {"velocity": 4, "heading": 4, "position": 3}  # as the run log records each kind
 
@@ -53,7 +56,7 @@ def _pct(xs, q):
 class Recorder:
     def __init__(self, out_dir: Path, *, quiet: bool = False, status_file: Optional[str] = None):
         self.out = out_dir
-        self.quiet = quiet
+        self.quiet = quiet or not log.isEnabledFor(logging.INFO)  # no progress line to make
         self.status_file = status_file
         self.summary = Summary()
         self.log: Optional[RunLogWriter] = None
@@ -71,15 +74,8 @@ class Recorder:
         e = {"t_s": round(t_s, 3), "event": text, **({"vessel": vessel} if vessel else {}), **extra}
         self.summary.events.append(e)
         self._pending_events.append(e)
-        if not self.quiet:
-            self._clear_progress()
-            who = f" {vessel}" if vessel else ""
-            print(f"usvlink fleet: [{e['t_s']:8.1f} s]{who} {text}", file=sys.stderr, flush=True)
-
-    @staticmethod
-    def _clear_progress() -> None:
-        if sys.stderr.isatty():
-            print("\r\033[K", end="", file=sys.stderr)
+        log.info(text, extra={"kind": "event", "t_s": e["t_s"], "vessel": vessel,
+                              **{k: v for k, v in extra.items() if k in logs.FIELDS}})
 
     # ------------------------------------------------------------ the run log
 
@@ -181,20 +177,15 @@ class Recorder:
         except OSError:
             pass  # a full or read-only disk must not stop the boats being steered
 
-    def progress(self, line: str) -> None:
-        if self.quiet:
-            return
-        if sys.stderr.isatty():
-            print("\r\033[K" + line, end="", file=sys.stderr, flush=True)
-        else:
-            print(line, file=sys.stderr, flush=True)
+    def progress(self, line: str, **fields) -> None:
+        if not self.quiet:
+            log.info(line, extra=logs.progress_extra(**fields))
 
     def end_progress(self) -> None:
-        if not self.quiet and sys.stderr.isatty():
-            print(file=sys.stderr)
+        logs.end_status()
 
 
 def progress_line(*, t_s: float, phase: str, steering: int, own: int, leader_to_goal_m: Optional[float],
                   goal_number: int, ticks: int) -> str:
     dist = "" if leader_to_goal_m is None else f"  leader {leader_to_goal_m:6.1f} m to goal {goal_number}"
-    return f"usvlink fleet: t={t_s:7.1f} s  {phase:<11} steering {steering}/{own}{dist}  ticks {ticks}"
+    return f"t={t_s:7.1f} s  {phase:<11} steering {steering}/{own}{dist}  ticks {ticks}"

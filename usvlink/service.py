@@ -24,9 +24,9 @@ station keeping and freshness are in vessel seconds.
 from __future__ import annotations
 
 import gc
+import logging
 import math
 import signal
-import sys
 import time
 from pathlib import Path
 from typing import Optional
@@ -45,6 +45,8 @@ from usvlink.record import make_header, obstacles_rows
 from usvlink.tick import ROW, FleetMember, PlannerMemory, TickSetup, control_tick, warm_up
 from usvlink.tick_trigger import TickTrigger
 from usvlink.vessel_rules import STARTING_PHASES
+
+log = logging.getLogger("usvlink.fleet")
 
 STOP_DEADLINE_S = 1.2     # wall seconds to wait for HOLD acknowledgements at shutdown
 PROGRESS_EVERY_S = 1.0    # wall seconds between progress lines
@@ -103,7 +105,7 @@ class FleetService:
         """Do what a vessel's rules decided."""
         for d in decisions:
             if d.kind == "event":
-                self.event(now, d.value, v.id)
+                self.event(now, d.value, v.id, **({"reason": d.reason} if d.reason else {}))
             elif d.kind == "mode":
                 v.link.set_mode(d.value, now)
             elif d.kind == "arm":
@@ -241,7 +243,7 @@ class FleetService:
         if self.recorder.quiet:
             return
         if phase == "starting" and self.recorder.log is None:
-            self.recorder.progress(f"usvlink fleet: waiting for vessels: {self.startup_report(now)}")
+            self.recorder.progress(f"waiting for vessels: {self.startup_report(now)}")
         else:
             self.recorder.progress(progress_line(
                 t_s=self.vs(now), phase=phase, steering=sum(1 for v in self.own if v.member.was_row),
@@ -291,7 +293,7 @@ class FleetService:
                     self._start(now, snap)
                 elif now - started_wall > self.cfg.startup.wait_timeout_s:
                     self.event(now, f"start-up timed out after {self.cfg.startup.wait_timeout_s:g} s: "
-                                    f"{self.startup_report(now)}")
+                                    f"{self.startup_report(now)}", reason="start-up timeout")
                     self.exit_status = 1
                     self.stop_reason = "start-up timeout"
                     break
@@ -347,7 +349,8 @@ class FleetService:
         to_hold = [v for v in self.own if v.rules.stopping()]
         self.mission.phase = "stopping"
         if to_hold:
-            self.event(now, f"stopping ({self.stop_reason}): HOLD to {', '.join(v.id for v in to_hold)}")
+            self.event(now, f"stopping ({self.stop_reason}): HOLD to {', '.join(v.id for v in to_hold)}",
+                       reason=self.stop_reason)
         unconfirmed = self.links.hold(to_hold, HOLD, now + STOP_DEADLINE_S, self._on_read)
         for vid in unconfirmed:
             self.event(time.monotonic(), "HOLD not confirmed before the deadline", vid)
@@ -424,18 +427,13 @@ def _serve(svc: FleetService, cfg: FleetConfig, own: list[str], args, out: Path)
         if isinstance(e, ConfigError):
             svc.shutdown()
             raise
-        import traceback
-
-        traceback.print_exc()
+        log.critical("fatal error: every commanded vessel to HOLD", exc_info=True, extra={"reason": svc.stop_reason})
     else:
         svc.stop_reason = svc.stop_reason or "done"
     try:
         svc.shutdown()
     except Exception:  # closing must not mask the exit status
-        import traceback
-
-        traceback.print_exc()
+        log.error("shutdown failed", exc_info=True)
         rc = rc or 1
-    if not svc.recorder.quiet:
-        print(f"usvlink fleet: stopped ({svc.stop_reason}); run folder {out}", file=sys.stderr)
+    log.info(f"stopped ({svc.stop_reason}); run folder {out}", extra={"reason": svc.stop_reason})
     return rc

@@ -60,10 +60,11 @@ class Observation:
 class Decision(NamedTuple):
     """One thing for the shell to do: ("arm", force), ("mode", custom_mode), ("telemetry", None): ask for
     the control-rate streams, ("release", None): cancel every command in flight and leave the vessel
-    alone for good, ("event", text)."""
+    alone for good, ("event", text, reason): ``reason`` names the cause, for the log's field."""
 
     kind: str
     value: object = None
+    reason: str = ""
 
 
 NOTHING: tuple = ()  # the common answer, shared (no allocation)
@@ -178,7 +179,7 @@ class VesselRules:
             self.resume_phase = "station" if self.expected_mode != GUIDED else "active"
             self.next_mode_vt = -math.inf
             return [Decision("event", f"GCS failsafe: left {was} for {got} by itself; an obstacle until it "
-                                      f"clears, then back to {was}")]
+                                      f"clears, then back to {was}", "GCS failsafe")]
         if obs.critical:
             return self.hands_off(f"a failsafe of its own put it in {got} (CRITICAL heartbeat; "
                                   f"no failsafe STATUSTEXT received)")
@@ -250,7 +251,8 @@ class VesselRules:
         self.phase = "hands-off"
         self.hands_off_reason = reason
         self.commanded = False
-        return [Decision("release"), Decision("event", f"hands-off: {reason}; never commanded again, now an obstacle")]
+        return [Decision("release"),
+                Decision("event", f"hands-off: {reason}; never commanded again, now an obstacle", reason)]
 
     # ------------------------------------------------------------ each tick
 
