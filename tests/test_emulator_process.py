@@ -250,7 +250,7 @@ def test_the_emulator_never_imports_the_planner():
             "print(sorted(m for m in sys.modules if m.startswith('usvlink')))")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=30)
     loaded = set(eval(r.stdout))
-    assert loaded <= {"usvlink", "usvlink.config", "usvlink.geo", "usvlink.hull", "usvlink.mavlink",
+    assert loaded <= {"usvlink", "usvlink.config", "usvlink.geo", "usvlink.hull", "usvlink.logs", "usvlink.mavlink",
                       "usvlink.mavlink.wire", "usvlink.ports"}, loaded
 
 
