@@ -166,6 +166,9 @@ class FleetBus:
         return c
 
     def _put(self, pub, msg) -> bool:
+        if pub is None:  # not ours to publish (another vessel's, or a read-only participant)
+            self._publish_errors += 1
+            return False
         try:
             pub.put(encode(msg))
             return True
@@ -176,32 +179,18 @@ class FleetBus:
 
     def publish_state(self, state: VesselState) -> bool:
         """Publish the state of a vessel this process drives; False (and counted) if it failed."""
-        pub = self._state_pubs.get(state.id)
-        if pub is None:
-            self._publish_errors += 1
-            return False
-        return self._put(pub, state)
+        return self._put(self._state_pubs.get(state.id), state)
 
     def publish_formation(self, formation: Formation) -> bool:
-        if self._formation_pub is None:
-            self._publish_errors += 1
-            return False
         return self._put(self._formation_pub, formation)
 
     def publish_status(self, status: VesselStatus) -> bool:
         """A vessel's status for the operator's picture (rate-limited by the caller)."""
-        pub = self._status_pubs.get(status.id)
-        if pub is None:
-            self._publish_errors += 1
-            return False
-        return self._put(pub, status)
+        return self._put(self._status_pubs.get(status.id), status)
 
     def publish_events(self, log: EventLog) -> bool:
         """This process's latest events (``log.process``: its first vessel's id)."""
-        if self._events_pub is None or not self.own_ids or log.process != self.own_ids[0]:
-            self._publish_errors += 1
-            return False
-        return self._put(self._events_pub, log)
+        return self._put(self._events_pub if log.process == next(iter(self.own_ids), None) else None, log)
 
     def publish_obstacle(self, obstacle: Obstacle) -> bool:
         """Publish an obstacle under its own key (e.g. the service's own sensors)."""

@@ -144,24 +144,18 @@ class BusView:
         self.counters["formation.received"] += 1
 
     def _apply_picture(self, parsed, payload: bytes, deleted: bool, now_s: float) -> None:
+        """A vessel's status or a process's event log: the latest of each, by the key's name."""
         if deleted:
             raise SchemaError("unexpected_delete")
-        if parsed.kind == "status":
-            st = decode(VesselStatus, payload)
-            if st.id != parsed.vessel_id:
-                raise SchemaError("key_mismatch")
-            if len(self._statuses) >= MAX_PICTURE_ENTRIES and st.id not in self._statuses:
-                raise SchemaError("status_limit")
-            self._statuses[st.id] = (st, now_s)
-            self.counters["statuses.received"] += 1
-            return
-        log = decode(EventLog, payload)
-        if log.process != parsed.vessel_id:
+        cls, store, name = ((VesselStatus, self._statuses, "id") if parsed.kind == "status"
+                            else (EventLog, self._event_logs, "process"))
+        msg = decode(cls, payload)
+        if getattr(msg, name) != parsed.vessel_id:
             raise SchemaError("key_mismatch")
-        if len(self._event_logs) >= MAX_PICTURE_ENTRIES and log.process not in self._event_logs:
-            raise SchemaError("events_limit")
-        self._event_logs[log.process] = (log, now_s)
-        self.counters["events.received"] += 1
+        if len(store) >= MAX_PICTURE_ENTRIES and parsed.vessel_id not in store:
+            raise SchemaError(f"{parsed.kind}_limit")
+        store[parsed.vessel_id] = (msg, now_s)
+        self.counters[f"{parsed.kind}.received"] += 1
 
     def apply_liveliness(self, key: str, alive: bool) -> None:
         parsed = keys.parse_key(self.fleet, key)
