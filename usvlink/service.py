@@ -196,9 +196,10 @@ class FleetService:
         slots = {}
         if tr is not None and tr.result is not None:
             slots = {m.id: tuple(tr.result.slots[k]) for k, m in enumerate(tr.rows)}
-        for m in self.members:
-            if m.own and m.station_xy is not None and m.id not in slots:
-                slots[m.id] = m.station_xy
+        if self.mission.at_final_goal:  # stations, as the run log records them
+            for m in self.members:
+                if m.own and m.station_xy is not None and m.id not in slots:
+                    slots[m.id] = m.station_xy
         bus_bridge.publish_picture(self.bus, self.frame, self.own, slots, self.recorder.summary.events, now)
 
     # ------------------------------------------------------------ recording

@@ -66,6 +66,8 @@ def main(args) -> int:
         from usvlink.config import load_fleet
 
         cfg = load_fleet(args.config)
+        if not cfg.zenoh.enabled:
+            raise ConfigError("zenoh.enabled", "is false: the fleet has no bus to view")
         connect = args.zenoh_connect or fleet_endpoints(cfg.zenoh)
         if not connect and not cfg.zenoh.multicast_scouting:
             raise ConfigError("zenoh", "no fixed endpoint to reach the fleet at: give --zenoh-connect "
