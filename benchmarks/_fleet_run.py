@@ -61,15 +61,20 @@ def cpu_s(pid: int) -> float:
 
 
 def run_fleet(out: Path, n: int, seconds: float, rate_hz: float = 10.0, progress: bool = True,
-              planner: str | None = None, zenoh: bool = True) -> dict:
+              planner: str | None = None, zenoh: bool = True, view: bool = False) -> dict:
     """Emulate N boats, run the service, measure its CPU over ``seconds`` of formation control,
-    stop it with SIGINT; returns the service's summary.json plus the measured cpu share."""
+    stop it with SIGINT; returns the service's summary.json plus the measured cpu share.
+    ``view``: a `usvlink view` on the fleet's bus meanwhile (what watching the fleet costs it)."""
     cfg = write_config(out, n, rate_hz, planner, zenoh)
     emu = subprocess.Popen(PY + ["emulate", "--config", str(cfg), "--quiet", "--out", str(out / "emu")],
                            stderr=subprocess.DEVNULL, cwd=REPO, preexec_fn=_as_batch_job)
     status = out / "status.json"
     svc = subprocess.Popen(PY + ["fleet", "--config", str(cfg), "--out", str(out / "run"), "--quiet",
                                  "--status-file", str(status)], stderr=open(out / "service.log", "w"), cwd=REPO)
+    viewer = None
+    if view:
+        viewer = subprocess.Popen(PY + ["view", "--config", str(cfg), "--http", "127.0.0.1:0"],
+                                  stderr=open(out / "view.log", "w"), cwd=REPO)
     try:
         deadline = time.monotonic() + 120
         while True:  # wait until formation control runs
@@ -94,7 +99,7 @@ def run_fleet(out: Path, n: int, seconds: float, rate_hz: float = 10.0, progress
         svc.send_signal(signal.SIGINT)
         svc.wait(10)
     finally:
-        for p in (svc, emu):
+        for p in (svc, emu) + ((viewer,) if viewer else ()):
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
                 try:
@@ -108,7 +113,7 @@ def run_fleet(out: Path, n: int, seconds: float, rate_hz: float = 10.0, progress
 
 
 def median_run(n: int, seconds: float, repeat: int, key, planner: str | None = None, zenoh: bool = True,
-               prefix: str = "usvlink-bench-") -> tuple[dict, list[dict]]:
+               prefix: str = "usvlink-bench-", view: bool = False) -> tuple[dict, list[dict]]:
     """``repeat`` runs of run_fleet; the run whose ``key(summary)`` is the median, and all of them."""
     import statistics
     import tempfile
@@ -116,7 +121,7 @@ def median_run(n: int, seconds: float, repeat: int, key, planner: str | None = N
     runs = []
     for k in range(repeat):
         with tempfile.TemporaryDirectory(prefix=prefix) as d:
-            runs.append(run_fleet(Path(d), n, seconds, planner=planner, zenoh=zenoh))
+            runs.append(run_fleet(Path(d), n, seconds, planner=planner, zenoh=zenoh, view=view))
         if repeat > 1 and sys.stderr.isatty():
             print(f"  run {k + 1}/{repeat}: {key(runs[-1]):.3f}", file=sys.stderr, flush=True)
     med = statistics.median_low([key(r) for r in runs])

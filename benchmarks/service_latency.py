@@ -1,6 +1,6 @@
 """Telemetry datagram arrival -> the command it causes, in the real `usvlink fleet` process.
 
-    python benchmarks/service_latency.py [--boats 6] [--seconds 30] [--repeat 3] [--json]
+    python benchmarks/service_latency.py [--boats 6] [--seconds 30] [--repeat 3] [--view] [--json]
 
 Runs `usvlink emulate` (the paper scenario, configs/fleet.yaml, real time) and
 `usvlink fleet` at 10 Hz. The service ticks when every steered boat has reported a
@@ -29,11 +29,12 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--planner", choices=("paper", "safe"), help="override the config's planner (default: safe)")
     ap.add_argument("--no-zenoh", action="store_true", help="bus off, to see what it costs")
+    ap.add_argument("--view", action="store_true", help="a `usvlink view` on the bus meanwhile, to see what it costs")
     ap.add_argument("--repeat", type=int, default=1, help="runs; the one with the median p99 is reported")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     s, runs = median_run(a.boats, a.seconds, a.repeat, lambda r: r["latency_ms"]["p99"], planner=a.planner,
-                         zenoh=not a.no_zenoh, prefix="usvlink-latency-")
+                         zenoh=not a.no_zenoh, prefix="usvlink-latency-", view=a.view)
     res = {"boats": a.boats, "rate_hz": 10, "planner": a.planner or "safe", "ticks": s["ticks"],
            "deadline_ticks": s["deadline_ticks"], "latency_ms": s["latency_ms"],
            "telemetry_age_ms": s["telemetry_age_ms"], "planner_step_ms": s["planner_ms"],
