@@ -133,3 +133,11 @@ def test_fleet_logs_json_events_with_vessel_and_reason(tmp_path):
     assert stopping and stopping[0]["reason"] == "max duration"
     assert any(x.get("kind") == "progress" for x in records)
     assert records[-1]["message"].startswith("stopped (max duration)") and records[-1]["reason"] == "max duration"
+
+
+def test_the_start_up_report_quotes_a_refusal_to_arm_never_the_success_text():
+    from usvlink.links import arming_refusal
+
+    assert arming_refusal(["PreArm: Throttle below failsafe", "Throttle armed"]) == "PreArm: Throttle below failsafe"
+    assert arming_refusal(["Arm: EKF not ready", "PreArm: GPS 1: Bad fix"]) == "PreArm: GPS 1: Bad fix"
+    assert arming_refusal(["Throttle armed", "Throttle disarmed", "EKF3 IMU0 is using GPS"]) == ""

@@ -47,7 +47,13 @@ def observe(v: Vessel, now: float, arm_text: bool = False) -> Observation:
         failsafe_cleared_rx=link.failsafe_cleared_rx, failsafe_reports=tuple(link.failsafe_reports),
         heartbeat_gap_s=link.heartbeat_gap_s(v.rules.confirmed_rx, now), has_gps_fix=link.has_gps_fix,
         has_position=t is not None and t.x_m is not None,
-        arm_text=next((s for s in reversed(link.statustexts) if "arm" in s.lower()), "") if arm_text else "")
+        arm_text=arming_refusal(link.statustexts) if arm_text else "")
+
+
+def arming_refusal(statustexts) -> str:
+    """The autopilot's latest reason not to arm ("PreArm: ..." or "Arm: ..."), or "". "Throttle armed"
+    and "Throttle disarmed" say what happened, not why it did not: never a reason."""
+    return next((s for s in reversed(statustexts) if s.lower().startswith(("prearm:", "arm:"))), "")
 
 
 def open_vessels(cfg: FleetConfig, members: list, speedup: float, frame, tlog_path: Callable) -> list:
