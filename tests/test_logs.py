@@ -141,3 +141,12 @@ def test_the_start_up_report_quotes_a_refusal_to_arm_never_the_success_text():
     assert arming_refusal(["PreArm: Throttle below failsafe", "Throttle armed"]) == "PreArm: Throttle below failsafe"
     assert arming_refusal(["Arm: EKF not ready", "PreArm: GPS 1: Bad fix"]) == "PreArm: GPS 1: Bad fix"
     assert arming_refusal(["Throttle armed", "Throttle disarmed", "EKF3 IMU0 is using GPS"]) == ""
+
+
+def test_the_handler_writes_to_stderr_as_it_is_at_each_record(restore_logging, monkeypatch):
+    first, later = io.StringIO(), io.StringIO()
+    monkeypatch.setattr(sys, "stderr", first)
+    logs.setup("fleet")  # as `usvlink.cli.main` run in-process does, under one stderr ...
+    monkeypatch.setattr(sys, "stderr", later)
+    logging.getLogger("usvlink.fleet").warning("later")  # ... and a record under another
+    assert first.getvalue() == "" and later.getvalue() == "usvlink fleet: warning: later\n"

@@ -253,7 +253,7 @@ def serve_two_boats_in_process(tmp_path, max_duration_s: float) -> tuple:
             b.stop()
 
 
-def test_fatal_error_still_puts_every_commanded_vessel_in_hold(tmp_path, monkeypatch, capsys):
+def test_fatal_error_still_puts_every_commanded_vessel_in_hold(tmp_path, monkeypatch, caplog):
     """A crash inside the control loop (here: the planner raises) ends with HOLD to every boat, exit 1."""
     from usvlink import planner
 
@@ -269,7 +269,7 @@ def test_fatal_error_still_puts_every_commanded_vessel_in_hold(tmp_path, monkeyp
     monkeypatch.setattr(planner, "step", failing_step)
     rc, boats = serve_two_boats_in_process(tmp_path, 30.0)
     assert rc == 1 and calls["n"] == 11
-    assert "planner bug" in capsys.readouterr().err
+    assert "planner bug" in caplog.text and any(r.levelname == "CRITICAL" for r in caplog.records)
     for b in boats:
         assert b.received("SET_POSITION_TARGET_GLOBAL_INT")
         modes = [int(m.param2) for m in b.received("COMMAND_LONG") if m.command == MAV_CMD_DO_SET_MODE]

@@ -63,9 +63,18 @@ class StderrHandler(logging.StreamHandler):
 
     def __init__(self, stream, formatter: logging.Formatter):
         super().__init__(stream)
+        self._stream = stream  # None: whatever sys.stderr is at each record (as logging's last resort)
         self.setFormatter(formatter)
-        self.in_place = isinstance(formatter, Text) and stream.isatty()
+        self.in_place = isinstance(formatter, Text) and self.stream.isatty()
         self._status_shown = False
+
+    @property
+    def stream(self):
+        return sys.stderr if self._stream is None else self._stream
+
+    @stream.setter
+    def stream(self, value) -> None:
+        self._stream = value
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
@@ -93,7 +102,7 @@ class StderrHandler(logging.StreamHandler):
 def setup(command: str, level: str = "info", json_lines: bool = False, quiet: bool = False, stream=None) -> None:
     """The ``usvlink`` loggers (the emulator's is ``usvlink.emulate``) to ``stream`` (stderr), at
     ``level`` (``quiet``: at least warning)."""
-    handler = StderrHandler(stream or sys.stderr, JsonLines() if json_lines else Text(command))
+    handler = StderrHandler(stream, JsonLines() if json_lines else Text(command))
     log = logging.getLogger("usvlink")
     log.handlers = [handler]
     log.setLevel(logging.WARNING if quiet and level in ("debug", "info") else getattr(logging, level.upper()))
