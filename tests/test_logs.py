@@ -150,3 +150,29 @@ def test_the_handler_writes_to_stderr_as_it_is_at_each_record(restore_logging, m
     monkeypatch.setattr(sys, "stderr", later)
     logging.getLogger("usvlink.fleet").warning("later")  # ... and a record under another
     assert first.getvalue() == "" and later.getvalue() == "usvlink fleet: warning: later\n"
+
+
+def test_demo_logs_json_lines_and_gives_its_children_the_same(tmp_path):
+    """Interrupted once the service reports: the demo's own records and its children's logs are JSON lines."""
+    import signal
+    import time
+
+    out = tmp_path / "demo"
+    demo = subprocess.Popen(PY + ["demo", "--out", str(out), "--log-json"], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not ((out / "status.json").exists() and (out / "service.log").stat().st_size > 0):
+            assert demo.poll() is None and time.monotonic() < deadline, "the demo's service never reported"
+            time.sleep(0.1)
+        demo.send_signal(signal.SIGINT)
+        _, err = demo.communicate(timeout=120)
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.wait()
+    records = [json.loads(x) for x in err.splitlines()]
+    assert {r["logger"] for r in records} == {"usvlink.demo"} and "\r" not in err
+    assert records[-1]["level"] == "warning" and records[-1]["message"].startswith("interrupted")
+    service = [json.loads(x) for x in (out / "service.log").read_text().splitlines()]
+    assert service and all(r["logger"].startswith("usvlink") for r in service)
