@@ -21,10 +21,10 @@ from usvlink.mavlink.wire import LinkAddress, parse_link_url
 from usvlink.ports import ensure_free, with_base_port
 
 from sim.mavlink_io import read_key_file, serve_address
-
-log = logging.getLogger("usvlink.emulate")
 from sim.runner import Emulator, ObstacleTruth, ServedBoat
 from sim.vehicle import BoatSetup
+
+log = logging.getLogger("usvlink.emulate")
 
 DEFAULT_SPACING_M = 5.0
 DEFAULT_BASE_PORT = 14551

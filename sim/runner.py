@@ -304,7 +304,7 @@ class Emulator:
         self._touched.add(self._index[id(link)])
 
     def _internal_error(self, boat: Boat) -> None:
-        """A bug must not take the other boats down: count it, print the first traceback."""
+        """A bug must not take the other boats down: count it, log the first tracebacks."""
         self.internal_errors += 1
         if self.internal_errors <= 3:
             log.error(f"internal error in {boat.vessel_id}", exc_info=True, extra={"vessel": boat.vessel_id})
