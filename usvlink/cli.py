@@ -15,7 +15,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from usvlink import __version__
+from usvlink import __version__, logs
 from usvlink.config import ConfigError
 from usvlink.ports import AddressInUse
 
@@ -30,6 +30,7 @@ COMMANDS = {
     "obstacle": "usvlink.bus.inject:main",
     "config": "usvlink.bundled:main",
     "keygen": "usvlink.keygen:main",
+    "view": "usvlink.view:main",
 }
 
 
@@ -90,7 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--control-port", type=int, metavar="PORT",
                    help="JSON-over-UDP control port on 127.0.0.1 for runtime faults and status")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S sim seconds (default: until Ctrl-C)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress and no events (as --log-level warning)")
+    logs.add_arguments(p)
 
     p = sub.add_parser("fleet", help="drive a fleet of boats in formation (the service)")
     p.add_argument("--config", required=True, help="fleet YAML")
@@ -107,13 +109,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="exit (boats to HOLD) once the formation keeps station at the final goal")
     p.add_argument("--max-duration-s", type=float, help="stop after this many vessel seconds")
     p.add_argument("--status-file", help="write a health status JSON here every second (Docker healthcheck)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress and no events (as --log-level warning)")
+    logs.add_arguments(p)
 
     p = sub.add_parser("demo", help="emulated boats + the service on configs/fleet.yaml, to the goal, with a report")
     p.add_argument("--out", default="runs/demo")
     p.add_argument("--speedup", type=float, default=5.0,
                    help="sim seconds per wall second (default 5: at 10 the service's ticks fall behind the boats)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress and no events (as --log-level warning)")
+    logs.add_arguments(p)
 
     p = sub.add_parser("report", help="figures and metrics.json from a run folder; a summary on stdout")
     p.add_argument("run_dir")
@@ -146,6 +150,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("keygen", help="write a new MAVLink 2 signing key (64 hex digits, mode 0600) to FILE")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--force", action="store_true", help="replace FILE if it exists")
+    p = sub.add_parser("view", help="a live page of the fleet in the browser (from its bus), or a run's replay")
+    p.add_argument("run", nargs="?", metavar="RUN", help="a run folder or run.jsonl to replay (as --replay)")
+    p.add_argument("--config", help="fleet YAML: the live fleet (its name, Zenoh endpoints, obstacles, mission)")
+    p.add_argument("--replay", metavar="RUN", help="a run folder or run.jsonl to replay")
+    p.add_argument("--http", default="127.0.0.1:8080", metavar="HOST:PORT",
+                   help="where to serve the page (default 127.0.0.1:8080; port 0: any free port)")
+    p.add_argument("--speed", type=float, default=1.0, help="replay: mission seconds per second (default 1)")
+    p.add_argument("--zenoh-connect", action="append", help="fleet endpoint (default: from the config)")
+    p.add_argument("--zenoh-listen", action="append", help="own endpoint (default tcp/127.0.0.1:0)")
 
     p = sub.add_parser("config", help="the bundled configs: list, show, copy out; the config files' JSON Schema")
     csub = p.add_subparsers(dest="config_command", required=True, metavar="ACTION")
@@ -202,6 +215,8 @@ def _fleet_preflight(args, scratch: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     module_name, func_name = COMMANDS[args.command].split(":")
+    if hasattr(args, "log_level"):
+        logs.setup(args.command, args.log_level, args.log_json, quiet=args.quiet)
     try:
         if getattr(args, "config", None) and args.command != "config":
             from usvlink.bundled import resolve_config_arg

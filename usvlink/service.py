@@ -24,9 +24,9 @@ station keeping and freshness are in vessel seconds.
 from __future__ import annotations
 
 import gc
+import logging
 import math
 import signal
-import sys
 import time
 from pathlib import Path
 from typing import Optional
@@ -48,9 +48,12 @@ from usvlink.tick import ROW, FleetMember, PlannerMemory, TickSetup, control_tic
 from usvlink.tick_trigger import TickTrigger
 from usvlink.vessel_rules import STARTING_PHASES
 
+log = logging.getLogger("usvlink.fleet")
+
 STOP_DEADLINE_S = 1.2     # wall seconds to wait for HOLD acknowledgements at shutdown
 PROGRESS_EVERY_S = 1.0    # wall seconds between progress lines
 REPEAT_EVERY_S = 10.0     # wall seconds between two of the same event (or bus drop reason) in a row
+PICTURE_EVERY_S = 0.5     # wall seconds between the operator's picture samples on the bus (`usvlink view`)
 
 
 class FleetService:
@@ -81,6 +84,7 @@ class FleetService:
         self._repeats = RepeatLimiter(REPEAT_EVERY_S)  # the same event again and again: once in a while
         self._last_event: dict = {}  # vessel (None: the fleet) -> its newest event text
         self._drops = RepeatLimiter(REPEAT_EVERY_S)    # bus drops, per reason
+        self._last_picture = -math.inf
         self._tick_latency_ms: Optional[float] = None
         self._trigger = "none"
         self.own: list[Vessel] = open_vessels(cfg, [m for m in self.members if m.own], speedup, frame,
@@ -129,7 +133,7 @@ class FleetService:
         """Do what a vessel's rules decided."""
         for d in decisions:
             if d.kind == "event":
-                self.event(now, d.value, v.id)
+                self.event(now, d.value, v.id, **({"reason": d.reason} if d.reason else {}))
             elif d.kind == "mode":
                 v.link.set_mode(d.value, now)
             elif d.kind == "arm":
@@ -213,6 +217,22 @@ class FleetService:
             bus_bridge.publish(self.bus, self.frame, self.own, self.mission, self.leader, self.members, now)
         self._record(now, tr.goal, tr.obstacles, tr.result, tr.commands, formation,
                      step_ms=round(step_ms, 3) if tr.result is not None else None, planned=tr.planned)
+        self._publish_picture(now, tr)
+
+    def _publish_picture(self, now: float, tr=None) -> None:
+        """The operator's picture on the bus, at most every PICTURE_EVERY_S: after a tick's commands
+        are out (the next set of positions is a period away), or during start-up."""
+        if self.bus is None or now - self._last_picture < PICTURE_EVERY_S:
+            return
+        self._last_picture = now
+        slots = {}
+        if tr is not None and tr.result is not None:
+            slots = {m.id: tuple(tr.result.slots[k]) for k, m in enumerate(tr.planned)}
+        if self.mission.at_final_goal:  # stations, as the run log records them
+            for m in self.members:
+                if m.own and m.station_xy is not None:
+                    slots[m.id] = m.station_xy
+        bus_bridge.publish_picture(self.bus, self.frame, self.own, slots, self.recorder.summary.events, now)
 
     # ------------------------------------------------------------ recording
 
@@ -226,7 +246,8 @@ class FleetService:
             source="usvlink fleet", vessels=[m.id for m in self.members],
             own_vessels=[v.id for v in self.own], waypoints=[g.tolist() for g in self.mission.goals],
             origin=[self.frame.origin_lat_e7 * 1e-7, self.frame.origin_lon_e7 * 1e-7],
-            control_rate_hz=self.cfg.control_rate_hz, speedup=self.speedup, fleet=self.cfg.fleet)
+            control_rate_hz=self.cfg.control_rate_hz, speedup=self.speedup, fleet=self.cfg.fleet,
+            margin_m=self.cfg.safety.margin_m if self.cfg.planner == "safe" else 0.0)
         self.recorder.open_log(header)
 
     def _record(self, now: float, goal, obstacles, result, commands: dict, formation=None, step_ms=None,
@@ -256,7 +277,7 @@ class FleetService:
         if self.recorder.quiet:
             return
         if phase == "starting" and self.recorder.log is None:
-            self.recorder.progress(f"usvlink fleet: waiting for vessels: {self.startup_report(now)}")
+            self.recorder.progress(f"waiting for vessels: {self.startup_report(now)}")
         else:
             self.recorder.progress(progress_line(
                 t_s=self.vs(now), phase=phase, steering=sum(1 for v in self.own if v.member.was_row),
@@ -309,6 +330,7 @@ class FleetService:
                 if not ready or v.rules.phase in STARTING_PHASES:
                     self._carry_out(v, v.rules.startup(observe(v, now)), now)
             if not ready:
+                self._publish_picture(now)
                 self.picture.ensure_frame(now, snap)
                 phases = [v.rules.phase for v in self.own]
                 if all(p == "hands-off" for p in phases):  # found in someone else's hands
@@ -321,7 +343,7 @@ class FleetService:
                     self._start(now, snap)
                 elif now - started_wall > self.cfg.startup.wait_timeout_s:
                     self.event(now, f"start-up timed out after {self.cfg.startup.wait_timeout_s:g} s: "
-                                    f"{self.startup_report(now)}")
+                                    f"{self.startup_report(now)}", reason="start-up timeout")
                     self.exit_status = 1
                     self.stop_reason = "start-up timeout"
                     break
@@ -381,7 +403,8 @@ class FleetService:
         to_hold = [v for v in self.own if v.rules.stopping()]
         self.mission.phase = "stopping"
         if to_hold:
-            self.event(now, f"stopping ({self.stop_reason}): HOLD to {', '.join(v.id for v in to_hold)}")
+            self.event(now, f"stopping ({self.stop_reason}): HOLD to {', '.join(v.id for v in to_hold)}",
+                       reason=self.stop_reason)
         unconfirmed = self.links.hold(to_hold, HOLD, now + STOP_DEADLINE_S, self._on_read)
         for vid in unconfirmed:
             self.event(time.monotonic(), "HOLD not confirmed before the deadline", vid)
@@ -464,18 +487,13 @@ def _serve(svc: FleetService, cfg: FleetConfig, own: list[str], args, out: Path)
         if isinstance(e, ConfigError):
             svc.shutdown()
             raise
-        import traceback
-
-        traceback.print_exc()
+        log.critical("fatal error: every commanded vessel to HOLD", exc_info=True, extra={"reason": svc.stop_reason})
     else:
         svc.stop_reason = svc.stop_reason or "done"
     try:
         svc.shutdown()
     except Exception:  # closing must not mask the exit status
-        import traceback
-
-        traceback.print_exc()
+        log.error("shutdown failed", exc_info=True)
         rc = rc or 1
-    if not svc.recorder.quiet:
-        print(f"usvlink fleet: stopped ({svc.stop_reason}); run folder {out}", file=sys.stderr)
+    log.info(f"stopped ({svc.stop_reason}); run folder {out}", extra={"reason": svc.stop_reason})
     return rc

@@ -36,7 +36,7 @@ from typing import Sequence
 import zenoh
 
 from usvlink.bus import keys
-from usvlink.bus.schema import Formation, Obstacle, Refusal, VesselState, encode
+from usvlink.bus.schema import EventLog, Formation, Obstacle, Refusal, VesselState, VesselStatus, encode
 from usvlink.bus.session import open_session
 from usvlink.bus.view import MAX_OBSTACLE_RADIUS_M, BusSnapshot, BusView
 from usvlink.config import ZenohConfig
@@ -52,7 +52,13 @@ _DATA, _LIVELINESS = 0, 1
 class FleetBus:
     def __init__(self, cfg: ZenohConfig, fleet: str, own_ids: Sequence[str] = (), *,
                  listen: Sequence[str] | None = None, connect: Sequence[str] | None = None,
-                 queue_max: int = QUEUE_MAX, max_obstacle_radius_m: float = MAX_OBSTACLE_RADIUS_M):
+                 queue_max: int = QUEUE_MAX, max_obstacle_radius_m: float = MAX_OBSTACLE_RADIUS_M,
+                 read_only: bool = False):
+        """``read_only`` (`usvlink view`): no vessels, no publisher, no token; the snapshots keep the
+        operator's picture (statuses, event logs)."""
+        if read_only and own_ids:
+            raise ValueError("a read-only bus participant drives no vessel")
+        self.read_only = read_only
         self.cfg = cfg
         self.fleet = fleet
         self.own_ids = tuple(own_ids)
@@ -60,7 +66,8 @@ class FleetBus:
             keys.state_key(fleet, vid)  # a bad id is a ValueError now, not at the first publication
         self._listen = list(listen) if listen else None
         self._connect = list(connect) if connect else None
-        self.view = BusView(fleet, own_ids=self.own_ids, max_obstacle_radius_m=max_obstacle_radius_m)
+        self.view = BusView(fleet, own_ids=self.own_ids, max_obstacle_radius_m=max_obstacle_radius_m,
+                            picture=read_only)
         self._refused_at: dict[tuple[str, str], float] = {}  # (source, id) -> monotonic of our last answer
         self._queue: queue.Queue = queue.Queue(maxsize=queue_max)
         self._overflow = 0
@@ -70,6 +77,8 @@ class FleetBus:
         self._state_pubs: dict[str, zenoh.Publisher] = {}
         self._tokens: dict[str, zenoh.LivelinessToken] = {}
         self._formation_pub: zenoh.Publisher | None = None
+        self._status_pubs: dict[str, zenoh.Publisher] = {}
+        self._events_pub: zenoh.Publisher | None = None
         self._subscribers: list = []
 
     # ------------------------------------------------------------ lifetime
@@ -96,8 +105,14 @@ class FleetBus:
                     keys.state_key(self.fleet, vid), congestion_control=zenoh.CongestionControl.DROP,
                     express=True)
                 self._tokens[vid] = s.liveliness().declare_token(keys.alive_key(self.fleet, vid))
-            self._formation_pub = s.declare_publisher(
-                keys.formation_key(self.fleet), congestion_control=zenoh.CongestionControl.DROP, express=True)
+                self._status_pubs[vid] = s.declare_publisher(
+                    keys.status_key(self.fleet, vid), congestion_control=zenoh.CongestionControl.DROP)
+            if self.own_ids:
+                self._events_pub = s.declare_publisher(
+                    keys.events_key(self.fleet, self.own_ids[0]), congestion_control=zenoh.CongestionControl.DROP)
+            if not self.read_only:
+                self._formation_pub = s.declare_publisher(
+                    keys.formation_key(self.fleet), congestion_control=zenoh.CongestionControl.DROP, express=True)
         except BaseException:
             self.close()
             raise
@@ -109,6 +124,8 @@ class FleetBus:
         self._tokens.clear()
         self._subscribers.clear()
         self._formation_pub = None
+        self._status_pubs.clear()
+        self._events_pub = None
         if session is not None:
             try:
                 session.close()
@@ -157,6 +174,9 @@ class FleetBus:
         return c
 
     def _put(self, pub, msg) -> bool:
+        if pub is None:  # not ours to publish (another vessel's, or a read-only participant)
+            self._publish_errors += 1
+            return False
         try:
             pub.put(encode(msg))
             return True
@@ -167,17 +187,18 @@ class FleetBus:
 
     def publish_state(self, state: VesselState) -> bool:
         """Publish the state of a vessel this process drives; False (and counted) if it failed."""
-        pub = self._state_pubs.get(state.id)
-        if pub is None:
-            self._publish_errors += 1
-            return False
-        return self._put(pub, state)
+        return self._put(self._state_pubs.get(state.id), state)
 
     def publish_formation(self, formation: Formation) -> bool:
-        if self._formation_pub is None:
-            self._publish_errors += 1
-            return False
         return self._put(self._formation_pub, formation)
+
+    def publish_status(self, status: VesselStatus) -> bool:
+        """A vessel's status for the operator's picture (rate-limited by the caller)."""
+        return self._put(self._status_pubs.get(status.id), status)
+
+    def publish_events(self, log: EventLog) -> bool:
+        """This process's latest events (``log.process``: its first vessel's id)."""
+        return self._put(self._events_pub if log.process == next(iter(self.own_ids), None) else None, log)
 
     def publish_obstacle(self, obstacle: Obstacle) -> bool:
         """Publish an obstacle under its own key (e.g. the service's own sensors)."""

@@ -26,7 +26,7 @@ from types import MappingProxyType
 from typing import Callable, Mapping, Optional
 
 from usvlink.bus import keys
-from usvlink.bus.schema import Formation, Obstacle, SchemaError, VesselState, decode
+from usvlink.bus.schema import EventLog, Formation, Obstacle, SchemaError, VesselState, VesselStatus, decode
 
 MAX_OBSTACLES = 1000  # a flood of obstacle ids must not grow memory or planner cost without bound
 MAX_OBSTACLE_RADIUS_M = 300.0  # bus.max_obstacle_radius_m's default
@@ -34,6 +34,7 @@ MAX_NOTICES = 1000  # notices kept between two takes (the counters count every o
 
 # the shell's judgement of an obstacle: (distance from the fleet's path, m; why it is refused or None)
 Judge = Callable[[Obstacle], tuple[float, Optional[str]]]
+MAX_PICTURE_ENTRIES = 1000  # statuses and event logs a picture keeps, for the same reason
 
 
 @dataclass(frozen=True)
@@ -79,13 +80,20 @@ class BusSnapshot:
     formation_received_s: float | None
     alive: frozenset[str]                     # every vessel id with a liveliness token (own ones included)
     counters: Mapping[str, int] = field(default_factory=dict)
+    # with ``picture=True`` only (`usvlink view`): vessel id -> (VesselStatus, received_s), and
+    # process -> (EventLog, received_s)
+    statuses: Mapping[str, tuple] = field(default_factory=dict)
+    event_logs: Mapping[str, tuple] = field(default_factory=dict)
 
 
 class BusView:
-    """The bus as seen from one process. ``own_ids``: vessels this process drives (their states are not peers)."""
+    """The bus as seen from one process. ``own_ids``: vessels this process drives (their states are not peers).
+    ``picture``: keep the operator's picture too (statuses and event logs); a control loop skips them
+    undecoded."""
 
     def __init__(self, fleet: str, own_ids=(), max_obstacles: int = MAX_OBSTACLES,
-                 max_obstacle_radius_m: float = MAX_OBSTACLE_RADIUS_M, judge: Optional[Judge] = None):
+                 max_obstacle_radius_m: float = MAX_OBSTACLE_RADIUS_M, judge: Optional[Judge] = None,
+                 picture: bool = False):
         keys.fleet_prefix(fleet)  # validates the name
         self.fleet = fleet
         self.own_ids = frozenset(own_ids)
@@ -99,6 +107,9 @@ class BusView:
         self._alive: set[str] = set()
         self._obstacles: dict[tuple[str, str], ActiveObstacle] = {}
         self._formation: tuple[Formation, float] | None = None
+        self.picture = picture
+        self._statuses: dict[str, tuple[VesselStatus, float]] = {}
+        self._event_logs: dict[str, tuple[EventLog, float]] = {}
 
     def _drop(self, reason: str, what: str = "") -> None:
         self.counters["dropped"] += 1
@@ -137,6 +148,10 @@ class BusView:
             raise SchemaError("unknown_key")
         if parsed.kind == "refusal":  # another fleet process's answer to a publisher: not ours
             self.counters["refusals.seen"] += 1
+            return
+        if parsed.kind in ("status", "events"):
+            if self.picture:
+                self._apply_picture(parsed, payload, deleted, now_s)
             return
         if parsed.kind == "obstacle":
             self._apply_obstacle((parsed.source, parsed.obstacle_id), payload, deleted, now_s, publisher)
@@ -204,6 +219,20 @@ class BusView:
                                        f"dropped for {k[0]}/{k[1]} ({rank:.0f} m): {self.max_obstacles} held")
         return True
 
+    def _apply_picture(self, parsed, payload: bytes, deleted: bool, now_s: float) -> None:
+        """A vessel's status or a process's event log: the latest of each, by the key's name."""
+        if deleted:
+            raise SchemaError("unexpected_delete")
+        cls, store, name = ((VesselStatus, self._statuses, "id") if parsed.kind == "status"
+                            else (EventLog, self._event_logs, "process"))
+        msg = decode(cls, payload)
+        if getattr(msg, name) != parsed.vessel_id:
+            raise SchemaError("key_mismatch")
+        if len(store) >= MAX_PICTURE_ENTRIES and parsed.vessel_id not in store:
+            raise SchemaError(f"{parsed.kind}_limit")
+        store[parsed.vessel_id] = (msg, now_s)
+        self.counters[f"{parsed.kind}.received"] += 1
+
     def apply_liveliness(self, key: str, alive: bool) -> None:
         parsed = keys.parse_key(self.fleet, key)
         if parsed is None or parsed.kind != "alive":
@@ -232,4 +261,6 @@ class BusView:
             formation_received_s=self._formation[1] if self._formation else None,
             alive=frozenset(self._alive),
             counters=MappingProxyType(dict(self.counters)),
+            statuses=MappingProxyType(dict(self._statuses)) if self.picture else MappingProxyType({}),
+            event_logs=MappingProxyType(dict(self._event_logs)) if self.picture else MappingProxyType({}),
         )
