@@ -455,7 +455,7 @@ def main(args) -> int:
     asked = Path(args.out) if getattr(args, "out", None) else Path("runs") / time.strftime("fleet-%Y%m%d-%H%M%S")
     out = fresh_run_dir(asked)  # a restart onto the same --out never overwrites the run before it
     if out != asked and not getattr(args, "quiet", False):
-        print(f"usvlink fleet: {asked} holds an earlier run; this run's folder is {out}", file=sys.stderr)
+        log.info(f"{asked} holds an earlier run; this run's folder is {out}")
     svc = FleetService(cfg, own_ids=own, speedup=speedup, out_dir=out, quiet=getattr(args, "quiet", False),
                        exit_at_goal=getattr(args, "exit_at_goal", False),
                        max_duration_s=getattr(args, "max_duration_s", None),
