@@ -213,7 +213,7 @@ def metrics(trace: Trace, run: Run) -> dict:
         return _heading_zero(cmds, run)
     if kind == "position_astern":
         return _position_astern(trace, cmds, run)
-    if kind in ("creep_hold", "stop_hold", "position_hold"):
+    if kind in ("creep_hold", "stop_hold", "axis_hold", "position_hold"):
         return _hold(cmds, run)
     return _position(trace, cmds, run)
 
