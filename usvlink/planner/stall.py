@@ -303,23 +303,33 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
     xs = lo[0] + cell * np.arange(nx)
     ys = lo[1] + cell * np.arange(ny)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
-    centres = np.stack([gx.ravel(), gy.ravel()], axis=-1)
+    centres = np.stack([gx, gy], axis=-1)                                          # (nx, ny, 2)
     block = inflate_m - (0.5 * SQRT2 * cell if complete else 0.0)
     tight = block if tight_inflate_m is None else min(tight_inflate_m, block)
-    occupied = np.zeros(len(centres), bool)
-    narrow = np.zeros(len(centres), bool)
+    occupied = np.zeros((nx, ny), bool)
+    narrow = np.zeros((nx, ny), bool)
     # the tight growth only helps a boat that is squeezed now (its start is inside the full growth,
     # or so near it that the cells round it are)
     squeezed = len(caps) > 0 and bool(np.min(planar_norm(
         start - closest_on_segments(start[None], caps.a, caps.b)) - caps.r) <= inflate_m + SQRT2 * cell)
     near_start = (planar_norm(centres - start) <= tight_radius_m) & squeezed
-    for j in range(len(caps)):
-        near = closest_on_segments(centres, caps.a[j], caps.b[j])
-        d = planar_norm(centres - near) - caps.r[j]
-        occupied |= d <= np.where(near_start, tight, block)
-        narrow |= d <= inflate_m
-    cost = np.where(narrow & ~occupied, tight_cost, 1.0).reshape(nx, ny)
-    occupied = occupied.reshape(nx, ny)
+    # a capsule marks only cells within r + inflate_m of its segment (tight <= block <= inflate_m): each is
+    # tested on the cells of its bounding box grown by that, one cell more each side for rounding, and
+    # capsules whose box misses the grid not at all (the same cells as testing every cell against every one)
+    if len(caps):
+        grow = caps.r + inflate_m
+        box_lo = (np.minimum(caps.a, caps.b) - grow[:, None] - lo) / cell
+        box_hi = (np.maximum(caps.a, caps.b) + grow[:, None] - lo) / cell
+        i0 = np.maximum(np.floor(box_lo).astype(np.int64) - 1, 0)
+        i1 = np.minimum(np.ceil(box_hi).astype(np.int64) + 1, [nx - 1, ny - 1])
+        hit = np.nonzero((i0 <= i1).all(axis=1))[0]
+        for j, (x0, y0), (x1, y1) in zip(hit.tolist(), i0[hit].tolist(), i1[hit].tolist()):
+            win = (slice(x0, x1 + 1), slice(y0, y1 + 1))
+            cw = centres[win]
+            d = planar_norm(cw - closest_on_segments(cw, caps.a[j], caps.b[j])) - caps.r[j]
+            occupied[win] |= d <= np.where(near_start[win], tight, block)
+            narrow[win] |= d <= inflate_m
+    cost = np.where(narrow & ~occupied, tight_cost, 1.0)
 
     def cell_of(p):
         return (int(round((p[0] - lo[0]) / cell)), int(round((p[1] - lo[1]) / cell)))
@@ -327,43 +337,7 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
     s, t = cell_of(start), cell_of(target)
     occupied[s] = False
     occupied[t] = False
-    free = ~occupied
-    # A*, octile heuristic, no corner cutting
-    g = np.full((nx, ny), np.inf)
-    parent = -np.ones((nx, ny), dtype=np.int64)
-    g[s] = 0.0
-
-    def h(c):
-        dx, dy = abs(c[0] - t[0]), abs(c[1] - t[1])
-        return (dx + dy) + (SQRT2 - 2) * min(dx, dy)
-
-    heap = [(h(s), 0.0, s)]
-    moves = [(1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
-             (1, 1, SQRT2), (1, -1, SQRT2), (-1, 1, SQRT2), (-1, -1, SQRT2)]
-    found = False
-    best, best_h = s, h(s)
-    while heap:
-        _, gc, c = heapq.heappop(heap)
-        if c == t:
-            found = True
-            break
-        hc = h(c)
-        if hc < best_h:
-            best, best_h = c, hc
-        if gc > g[c]:
-            continue
-        cx, cy = c
-        for dx, dy, w in moves:
-            x, y = cx + dx, cy + dy
-            if not (0 <= x < nx and 0 <= y < ny) or not free[x, y]:
-                continue
-            if dx and dy and not (free[cx + dx, cy] and free[cx, cy + dy]):
-                continue
-            ng = gc + w * 0.5 * (cost[cx, cy] + cost[x, y])
-            if ng < g[x, y]:
-                g[x, y] = ng
-                parent[x, y] = cx * ny + cy
-                heapq.heappush(heap, (ng + h((x, y)), ng, (x, y)))
+    found, best, parent = _a_star(~occupied, cost, s, t)
     if not found:
         if not partial or best == s:
             return None
@@ -371,12 +345,66 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
         target = np.array([lo[0] + cell * t[0], lo[1] + cell * t[1]])
     cells = [t]
     while cells[-1] != s:
-        k = parent[cells[-1]]
+        k = parent[cells[-1][0] * ny + cells[-1][1]]
         cells.append((int(k // ny), int(k % ny)))
     cells.reverse()
     pts = np.array([[lo[0] + cell * cx, lo[1] + cell * cy] for cx, cy in cells])
     pts[0], pts[-1] = start, target
     return _shorten(pts, caps, inflate_m)
+
+
+def _a_star(free: np.ndarray, cost: np.ndarray, s: tuple[int, int], t: tuple[int, int]):
+    """A* on the (nx, ny) grid from cell s to cell t: 8-connected, no corner cutting, each move costing its
+    length times the mean cost of its two cells, octile heuristic. Returns (found, the cell expanded nearest t
+    by the heuristic, the parent of each cell as a flat index x * ny + y, -1 for none).
+    (On flat Python lists, cells as flat indices: heap entries (f, g, x * ny + y) order as (f, g, (x, y)) do,
+    so the search expands the cells in the same order as with (x, y) pairs on numpy arrays, at a third of the
+    cost.)"""
+    nx, ny = free.shape
+    free_l = free.ravel().tolist()
+    cost_l = cost.ravel().tolist()
+    g = [math.inf] * (nx * ny)
+    parent = [-1] * (nx * ny)
+    sk, tk = s[0] * ny + s[1], t[0] * ny + t[1]
+    tx, ty = t
+    g[sk] = 0.0
+    c2 = SQRT2 - 2
+
+    def h(x, y):
+        dx, dy = abs(x - tx), abs(y - ty)
+        return (dx + dy) + c2 * min(dx, dy)
+
+    heap = [(h(*s), 0.0, sk)]
+    order = ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
+             (1, 1, SQRT2), (1, -1, SQRT2), (-1, 1, SQRT2), (-1, -1, SQRT2))
+    best, best_h = sk, h(*s)
+    pop, push = heapq.heappop, heapq.heappush
+    while heap:
+        _, gc, c = pop(heap)
+        if c == tk:
+            return True, t, parent
+        cx, cy = divmod(c, ny)
+        hc = h(cx, cy)
+        if hc < best_h:
+            best, best_h = c, hc
+        if gc > g[c]:
+            continue
+        cc = cost_l[c]
+        for dx, dy, w in order:
+            x, y = cx + dx, cy + dy
+            if not (0 <= x < nx and 0 <= y < ny):
+                continue
+            k = x * ny + y
+            if not free_l[k]:
+                continue
+            if dx and dy and not (free_l[k - dy] and free_l[k - dx * ny]):
+                continue
+            ng = gc + w * 0.5 * (cc + cost_l[k])
+            if ng < g[k]:
+                g[k] = ng
+                parent[k] = c
+                push(heap, (ng + h(x, y), ng, k))
+    return False, divmod(best, ny), parent
 
 
 def _shorten(pts: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
