@@ -28,8 +28,9 @@ from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResu
 from usvlink.planner.neighbours import pairs_within
 from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
 from usvlink.planner.safety import SAMPLE_TOLERANCE_M, motion_filter, rudder_turn_limit
-from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, first_in_sight, grid_path,
-                                   line_of_sight, lookahead_point, path_to_go, push_out, stall_kind, update_progress)
+from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, first_in_sight, grid_path, line_of_sight,
+                                   line_of_sight_each, lookahead_point, lookahead_points, path_to_go, push_out,
+                                   stall_kind, update_progress)
 
 # Tangential (vortex) weight relative to the repulsion: how hard a boat slides round an
 # obstacle that stands between it and its attractor.
@@ -295,9 +296,9 @@ def _with_gap_fillers(caps: Capsules, min_gap_m: float, grid_min_pairs: int) -> 
     return Capsules(np.vstack([caps.a, mid]), np.vstack([caps.b, mid]), np.concatenate([r, fill_r]))
 
 
-def _with_boats(caps: Capsules, positions: np.ndarray, skip: int, radius_m: float) -> Capsules:
-    """The capsules and every boat's circle but boat ``skip``'s."""
-    others = np.delete(positions, skip, axis=0)
+def _with_boats(caps: Capsules, positions: np.ndarray, skip: int | None, radius_m: float) -> Capsules:
+    """The capsules and every boat's circle but boat ``skip``'s (None: every boat's)."""
+    others = positions if skip is None else np.delete(positions, skip, axis=0)
     return Capsules(np.concatenate([caps.a, others]), np.concatenate([caps.b, others]),
                     np.concatenate([caps.r, np.full(len(others), radius_m)]))
 
@@ -783,19 +784,27 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             if blocked.any():
                 pts = np.concatenate([trail, lead_new[None]])[::-1]                  # newest (leader) first
                 behind = np.concatenate([[0.0], np.cumsum(planar_norm(pts[1:] - pts[:-1]))])
-                for k in np.nonzero(blocked)[0]:
-                    j = _trail_point(pf[k], pts, behind, float(np.hypot(*offsets[k])), caps_f, inflate)
+                ks = np.nonzero(blocked)[0]
+                for k, j in zip(ks.tolist(), _trail_points(pf[ks], pts, behind, np.hypot(offsets[ks, 0], offsets[ks, 1]),
+                                                           caps_f, inflate)):
                     if j is not None:
                         targets[k] = pts[j]
                         reference[rows[k]] = "trail"
-        for k, i in enumerate(rows):
-            if paths[i] is not None:
-                seen_by = _with_boats(caps_apf, pos, i, st.hull_radius_m)
-                if line_of_sight(pf[k], slots[i][None], seen_by, inflate + st.influence_m)[0]:
-                    paths[i] = None
-                else:
-                    targets[k], _ = lookahead_point(pf[k], paths[i], seen_by, inflate)
-                    reference[i] = "subgoal"
+        escaping = [k for k, i in enumerate(rows) if paths[i] is not None]
+        if escaping:
+            # each escaping follower sees the obstacles and the other boats (where they are now): all of them
+            # at once, each sight line leaving out the boat's own circle
+            seen_by = _with_boats(caps_apf, pos, None, st.hull_radius_m)
+            ks = np.array(escaping)
+            own = len(caps_apf) + rows[ks]
+            free = line_of_sight_each(pf[ks], slots[rows[ks]], seen_by, inflate + st.influence_m, own)
+            for k in ks[free].tolist():
+                paths[rows[k]] = None
+            ks, own = ks[~free], own[~free]
+            for k, (point, _) in zip(ks.tolist(), lookahead_points(pf[ks], [paths[rows[k]] for k in ks.tolist()],
+                                                                     seen_by, inflate, own)):
+                targets[k] = point
+                reference[rows[k]] = "subgoal"
         others = np.concatenate([lead_new[None], pos[1:]])                      # ERRATA 12
         others_h = np.concatenate([new_head[:1], heads0[1:]])
         d_ref = planar_norm(targets - pf)
@@ -929,16 +938,29 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
 def _trail_point(p: np.ndarray, pts: np.ndarray, behind: np.ndarray, want: float, caps: Capsules,
                  inflate: float, batch: int = TRAIL_BATCH) -> int | None:
     """Index of the point of the leader's track (pts, ``behind`` metres behind the leader) in sight of p
-    whose distance behind is nearest ``want`` (the first such in track order on a tie); None if none is.
-    The points are looked at nearest first, a batch at a time: the nearest seen is nearly always in the
-    first batch, and sight is looked at for far fewer points than the whole track."""
-    by_fit = np.argsort(np.abs(behind - want), kind="stable")       # ties in track order, as argmin takes them
-    for lo in range(0, len(by_fit), batch):
-        near = by_fit[lo:lo + batch]
-        k = first_in_sight(p, pts[near], caps, inflate)
-        if k is not None:
-            return int(near[k])
-    return None
+    whose distance behind is nearest ``want`` (the first such in track order on a tie); None if none is."""
+    return _trail_points(np.asarray(p, float)[None], pts, behind, np.array([want]), caps, inflate, batch)[0]
+
+
+def _trail_points(ps: np.ndarray, pts: np.ndarray, behind: np.ndarray, wants: np.ndarray, caps: Capsules,
+                  inflate: float, batch: int = TRAIL_BATCH) -> list:
+    """_trail_point for boats at ps (B, 2), each with its own distance behind wanted (B,). The points are
+    looked at nearest first, a batch at a time, every boat's batch in one sight test: the nearest seen is
+    nearly always in the first batch, and sight is looked at for far fewer points than the whole track."""
+    by_fit = np.argsort(np.abs(behind[None, :] - wants[:, None]), axis=1, kind="stable")  # ties in track order
+    found: list = [None] * len(ps)
+    left = np.arange(len(ps))
+    for lo in range(0, len(pts), batch):
+        if not len(left):
+            break
+        near = by_fit[left, lo:lo + batch]                                 # (b, k)
+        k = near.shape[1]
+        seen = line_of_sight_each(np.repeat(ps[left], k, axis=0), pts[near.ravel()], caps, inflate).reshape(-1, k)
+        hit = seen.any(axis=1)
+        for b, first in zip(np.nonzero(hit)[0].tolist(), np.argmax(seen[hit], axis=1).tolist()):
+            found[int(left[b])] = int(near[b, first])
+        left = left[~hit]
+    return found
 
 
 def _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_att, f_rep, repelled, reference,

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from usvlink.hull import clip, einsum, planar_norm
+from usvlink.planner.neighbours import CellIndex, use_grid
 
 # The grid is at most this many cells a side; the cell grows for large areas.
 MAX_GRID_CELLS = 240
@@ -60,6 +61,11 @@ class Capsules:
     def static(self) -> bool:
         """Every segment has length 0 (a == b; closest points on them are their ends)."""
         return not (self.half > 0).any()
+
+    @functools.cached_property
+    def index(self) -> CellIndex:
+        """The segments' middles in a cell index (cells of twice the largest reach, at least 1 m)."""
+        return CellIndex(self.mid, max(1.0, 2.0 * self.reach))
 
     @functools.cached_property
     def reach(self) -> float:
@@ -126,7 +132,10 @@ SCALAR_PAIRS = 24
 
 def _sight_lines(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float):
     """line_of_sight's set-up: the targets (K, 2), the start(s), whether there is one start, the clearance each
-    capsule needs (M,), and the (K, M) sight-line/capsule pairs a lower bound leaves for the exact test."""
+    capsule needs (M,), and the (sight line, capsule) pairs (ki, mj) a lower bound leaves for the exact test,
+    in row-major order. With many pairs (neighbours.use_grid) the pairs come from the capsules' cell index:
+    only capsules whose segment may come within their clearance of a sight line (a pair left out is clear,
+    as the exact test would find it)."""
     targets = np.asarray(targets, float).reshape(-1, 2)
     p = np.asarray(p, float)
     if p.ndim != 1 and p.shape != targets.shape:
@@ -135,9 +144,35 @@ def _sight_lines(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: 
     need = caps.r + inflate_m
     # every point of a segment is within half its length of its middle: capsules farther than that
     # from a sight line cannot block it, and only the others need the exact segment distance
-    lower = (planar_norm(0.5 * (p + targets)[:, None, :] - caps.mid[None])
-             - 0.5 * planar_norm(targets - p)[:, None] - caps.half[None])
-    return targets, p, one, need, lower <= need[None, :]
+    if not use_grid(len(targets), len(caps)):
+        lower = (planar_norm(0.5 * (p + targets)[:, None, :] - caps.mid[None])
+                 - 0.5 * planar_norm(targets - p)[:, None] - caps.half[None])
+        ki, mj = np.nonzero(lower <= need[None, :])
+        return targets, p, one, need, ki, mj
+    ki, mj = _sight_candidates(p, targets, caps, inflate_m)
+    pk = p if one else p[ki]
+    lower = (planar_norm(0.5 * (pk + targets[ki]) - caps.mid[mj])
+             - 0.5 * planar_norm(targets[ki] - pk) - caps.half[mj])
+    keep = lower <= need[mj]
+    return targets, p, one, need, ki[keep], mj[keep]
+
+
+def _sight_candidates(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float):
+    """(ki, mj), row-major: every sight line p -> targets[k] and capsule j whose segment may come within
+    r_j + inflate_m of it. Each sight line is cut into pieces no longer than the index's cell; a capsule
+    that near has its middle within half a piece plus r + half + inflate_m of some piece's middle."""
+    index = caps.index
+    seg = targets - p
+    length = planar_norm(seg)
+    pieces = np.maximum(np.ceil(length / index.cell_m), 1.0).astype(np.int64)
+    line = np.repeat(np.arange(len(targets), dtype=np.int64), pieces)
+    local = np.arange(len(line), dtype=np.int64) - np.repeat(np.cumsum(pieces) - pieces, pieces)
+    frac = (local + 0.5) / pieces[line]
+    mids = (p if p.ndim == 1 else p[line]) + frac[:, None] * seg[line]
+    reach = 0.5 * length[line] / pieces[line] + caps.reach + inflate_m + 1e-6 * (1.0 + length[line])
+    qi, cj = index.near(mids, reach)
+    keys = np.unique(line[qi] * len(caps) + cj)
+    return keys // len(caps), keys % len(caps)
 
 
 def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
@@ -149,21 +184,54 @@ def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m:
 
 
 def _in_sight(caps: Capsules, targets: np.ndarray, p: np.ndarray, one: bool, need: np.ndarray,
-              near: np.ndarray) -> np.ndarray:
+              ki: np.ndarray, mj: np.ndarray) -> np.ndarray:
     """line_of_sight's answer from its set-up (_sight_lines): the exact test of the pairs left near."""
-    if not near.any():                   # no capsule near any sight line (the common case): all clear
-        return np.ones(len(targets), bool)
-    clear = np.ones(near.shape, bool)
-    ki, mj = np.nonzero(near)
+    clear = np.ones(len(targets), bool)
+    if not len(ki):                      # no capsule near any sight line (the common case): all clear
+        return clear
     if len(ki) <= SCALAR_PAIRS:
         starts = [p.tolist()] * len(ki) if one else p[ki].tolist()
-        clear[ki, mj] = [segment_distance_1(*pair) > r for *pair, r in
-                         zip(starts, targets[ki].tolist(), caps.a[mj].tolist(), caps.b[mj].tolist(),
-                             need[mj].tolist())]
+        ok = np.array([segment_distance_1(*pair) > r for *pair, r in
+                       zip(starts, targets[ki].tolist(), caps.a[mj].tolist(), caps.b[mj].tolist(),
+                           need[mj].tolist())])
     else:
         pk = np.broadcast_to(p, (len(ki), 2)) if one else p[ki]
-        clear[ki, mj] = segment_distance(pk, targets[ki], caps.a[mj], caps.b[mj]) > need[mj]
-    return clear.all(axis=1)
+        ok = segment_distance(pk, targets[ki], caps.a[mj], caps.b[mj]) > need[mj]
+    clear[ki[~ok]] = False
+    return clear
+
+
+def line_of_sight_each(starts: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float,
+                       skip: np.ndarray | None = None) -> np.ndarray:
+    """(K,) bool: line_of_sight(starts[k], targets[k][None], caps, inflate_m)[0] for every k at once, each
+    sight line leaving out capsule skip[k] (-1: none; a boat's own circle among the others'): the same
+    pairs tested, so the same answers."""
+    targets = np.asarray(targets, float).reshape(-1, 2)
+    starts = np.asarray(starts, float).reshape(-1, 2)
+    if len(caps) == 0 or len(targets) == 0:
+        return np.ones(len(targets), bool)
+    targets, p, one, need, ki, mj = _sight_lines(starts, targets, caps, inflate_m)
+    if skip is not None:
+        keep = mj != np.asarray(skip)[ki]
+        ki, mj = ki[keep], mj[keep]
+    return _in_sight(caps, targets, p, one, need, ki, mj)
+
+
+def lookahead_points(starts: np.ndarray, paths: list, caps: Capsules, inflate_m: float,
+                     skip: np.ndarray | None = None) -> list:
+    """lookahead_point(starts[k], paths[k], caps less capsule skip[k], inflate_m) for every k, the sight lines
+    of all of them tested at once."""
+    sizes = [len(path) for path in paths]
+    owner = np.repeat(np.arange(len(paths)), sizes)
+    pts = np.concatenate(paths) if paths else np.zeros((0, 2))
+    seen = line_of_sight_each(np.asarray(starts, float)[owner], pts, caps, inflate_m,
+                              None if skip is None else np.asarray(skip)[owner])
+    out = []
+    at = 0
+    for p, path, size in zip(starts, paths, sizes):
+        out.append(_lookahead_from(p, path, seen[at:at + size]))
+        at += size
+    return out
 
 
 def first_in_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float) -> int | None:
@@ -176,11 +244,10 @@ def first_in_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m
     if len(caps) == 0:
         return 0
     sight = _sight_lines(p, targets, caps, inflate_m)
-    targets, p, one, need, near = sight
-    if not one or near.sum() > SCALAR_PAIRS:
+    targets, p, one, need, ki, mj = sight
+    if not one or len(ki) > SCALAR_PAIRS:
         seen = _in_sight(caps, *sight)
         return int(np.argmax(seen)) if seen.any() else None
-    ki, mj = near.nonzero()
     start, ends = p.tolist(), targets.tolist()
     a, b, need_l = caps.a[mj].tolist(), caps.b[mj].tolist(), need[mj].tolist()
     pairs = [[] for _ in ends]           # each target's near pairs
@@ -202,15 +269,24 @@ def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: i
     # every point of a capsule's segment is within half its length of its middle: points farther than that
     # (with room for rounding) from every capsule are outside them all, as the exact test below would find
     if quick:
-        far = (planar_norm(pts[:, None, :] - caps.mid[None]) - caps.half[None] > caps.r[None, :] + inflate_m + 1e-6)
-        if far.all():
+        if use_grid(len(pts), len(caps)):
+            # (the pairs the cell index leaves out are farther still)
+            qi, cj = caps.index.near(pts, caps.reach + inflate_m + 1e-3)
+            close = ~(planar_norm(pts[qi] - caps.mid[cj]) - caps.half[cj] > caps.r[cj] + inflate_m + 1e-6)
+            rows = np.unique(qi[close])
+        else:
+            far = (planar_norm(pts[:, None, :] - caps.mid[None]) - caps.half[None] > caps.r[None, :] + inflate_m + 1e-6)
+            rows = np.nonzero(~far.all(axis=1))[0]
+        if not len(rows):
             return pts
         # a point pushed out of one capsule moves on its own: the others keep their places, the exact loop
-        # below leaves them alone; for a few points it runs on plain floats
-        rows = np.nonzero(~far.all(axis=1))[0]
+        # below leaves them alone (it is run on the rest only); for a few points it runs on plain floats
         if len(rows) * len(caps) <= SCALAR_PAIRS:
             pts[rows] = _push_out_1(pts[rows].tolist(), caps.a.tolist(), caps.b.tolist(),
                                     (caps.r + inflate_m).tolist(), iterations)
+            return pts
+        if len(rows) < len(pts):
+            pts[rows] = push_out(pts[rows], caps, inflate_m, iterations, quick=False)
             return pts
     for _ in range(iterations):
         near = closest_on_segments(pts[:, None, :], caps.a[None], caps.b[None])   # (K, M, 2)
@@ -423,7 +499,11 @@ def _shorten(pts: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
 
 def lookahead_point(p: np.ndarray, path: np.ndarray, caps: Capsules, inflate_m: float) -> tuple[np.ndarray, int]:
     """The furthest point of the path visible from p (the sub-goal) and its index."""
-    seen = line_of_sight(p, path, caps, inflate_m)
+    return _lookahead_from(p, path, line_of_sight(p, path, caps, inflate_m))
+
+
+def _lookahead_from(p: np.ndarray, path: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, int]:
+    """lookahead_point's choice, given which points of the path are in sight from p."""
     vis = np.nonzero(seen)[0]
     nearest = int(np.argmin(planar_norm(path - p)))
     k = int(vis.max()) if len(vis) else -1
