@@ -17,7 +17,7 @@ def _same(a, b) -> bool:
     if a is None or b is None:
         return a is None and b is None
     a, b = np.asarray(a), np.asarray(b)
-    return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
+    return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
 
 
 def _grid_path_as_first_written(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: float, cell_m: float,
@@ -166,3 +166,90 @@ def test_grid_path_with_capsule_windows_and_flat_a_star_is_the_first_written(sea
     start, target, caps, inflate, cell, kw = search
     assert _same(grid_path(start, target, caps, inflate, cell, **kw),
                  _grid_path_as_first_written(start, target, caps, inflate, cell, **kw))
+
+
+# ---------------------------------------------------------------- the whole step, grids against brute force
+
+from dataclasses import replace  # noqa: E402
+
+from usvlink.config import BoatConfig, FormationConfig, GainsConfig, LimitsConfig, SafetyConfig  # noqa: E402
+from usvlink.planner import FleetState, Obstacles, initial_state, neighbours, safe  # noqa: E402
+from usvlink.planner.params import build_params  # noqa: E402
+
+BRUTE_FORCE = 10**15
+
+
+@st.composite
+def scenes(draw):
+    """2-9 boats (skid or rudder steering, braking or not, a formation turn rate and feed forward or not) in a
+    formation among 0-14 circles (some moving, some close together: gap fillers), a goal beyond, followers
+    scattered round their slots; with fixed stations (station keeping at the goal) or without. Short stall
+    windows, so that escapes (searches, sub-goals, the leader's track) come within the steps run."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    n = draw(st.integers(2, 9))
+    m = draw(st.integers(0, 14))
+    rudder = draw(st.booleans())
+    safety = SafetyConfig(stall_window_s=draw(st.sampled_from([3.0, 6.0, 60.0])), give_up_s=20.0,
+                          brake_decel_mps2=draw(st.sampled_from([None, 0.5])),
+                          formation_turn_rate_dps=draw(st.sampled_from([None, 10.0])),
+                          slot_time_constant_s=draw(st.sampled_from([None, 2.0])))
+    params = build_params(dt_s=draw(st.sampled_from([0.5, 1.0])),
+                          limits=LimitsConfig(leader_speed_mps=0.3, follower_max_speed_mps=0.6, max_turn_rate_dps=20),
+                          gains=GainsConfig(),
+                          boat=BoatConfig(steering="rudder" if rudder else "skid", turn_radius_m=0.9,
+                                          steerage_speed_mps=0.2),
+                          formation=FormationConfig(shape=draw(st.sampled_from(["diamond", "line-abreast", "column", "wedge"])),
+                                                    spacing_m=draw(st.sampled_from([2.5, 3.0, 5.0]))),
+                          n_boats=n, safety=safety)
+    state = initial_state(params, 0.0, 0.0, float(rng.uniform(-math.pi, math.pi)))
+    jitter = rng.normal(size=(n, 2)) * draw(st.sampled_from([0.0, 0.5, 2.0]))
+    jitter[0] = 0.0
+    state = FleetState(state.positions + jitter, state.headings + rng.normal(size=n) * 0.3,
+                       rng.uniform(0, 0.3, n), state.formation_heading)
+    goal = rng.uniform(-25, 25, 2)
+    centres = rng.uniform(-20, 20, (m, 2))
+    if m > 1:
+        centres[1] = centres[0] + [rng.uniform(2.0, 4.5), 0.0]          # a narrow gap (a filler)
+    radii = rng.uniform(0.3, 2.5, m)
+    clear = np.array([(np.hypot(*(state.positions - c).T) > r + 1.2).all() for c, r in zip(centres, radii)], bool)
+    centres, radii = centres[clear].reshape(-1, 2), radii[clear]
+    vel = rng.normal(size=(len(radii), 2)) * 0.2 * rng.integers(0, 2, (len(radii), 1))
+    stations = None
+    if draw(st.booleans()):
+        stations = goal + rng.normal(size=(n, 2)) * 4.0
+        stations[0] = goal
+    return params, state, goal, Obstacles(centres, radii, vel), stations, draw(st.integers(4, 14))
+
+
+def _run(params, state, goal, obstacles, stations, steps, grid_min_pairs):
+    old = neighbours.GRID_MIN_PAIRS
+    neighbours.GRID_MIN_PAIRS = grid_min_pairs
+    params = replace(params, grid_min_pairs=grid_min_pairs)
+    out = []
+    try:
+        for _ in range(steps):
+            r = safe.step(params, state, goal, obstacles, None, stations)
+            state = r.state
+            mem = state.memory
+            out.append([state.positions, state.headings, state.speeds, np.array(state.formation_heading), r.slots,
+                        r.velocities, r.in_slot, r.repelled, r.reference, r.wanted_headings, r.forces["attraction"],
+                        r.forces["repulsion"], np.array(str(r.stall_reason)), mem.turn_sign, mem.trail,
+                        np.array([str(p) for p in mem.progress]), np.array(list(mem.escape_steps))]
+                       + [np.zeros(0) if p is None else p for p in mem.paths])
+            obstacles = obstacles.moved(params.dt_s)
+    finally:
+        neighbours.GRID_MIN_PAIRS = old
+    return out
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenes())
+def test_the_step_on_neighbour_grids_decides_as_on_every_pair(scene):
+    """Every output of every step, and what the planner carries from step to step, bit for bit."""
+    params, state, goal, obstacles, stations, steps = scene
+    dense = _run(params, state, goal, obstacles, stations, steps, BRUTE_FORCE)
+    grid = _run(params, state, goal, obstacles, stations, steps, 0)
+    for k, (a, b) in enumerate(zip(dense, grid)):
+        assert len(a) == len(b), k
+        for f, (x, y) in enumerate(zip(a, b)):
+            assert _same(x, y), (k, f)

@@ -203,9 +203,17 @@ def _all_pairs(n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _pairs(n: int, m: int, p: np.ndarray, q: np.ndarray, reach: float, grid_min_pairs: int):
+    """Candidate (row, column) pairs of p against q within reach: every pair below grid_min_pairs, else the
+    neighbour grid's, in the same (row-major) order, so that sums over them add up in the same order."""
     if n * m < grid_min_pairs:
         return _all_pairs(n, m)
-    return pairs_within(p, q, reach)
+    return _row_major(*pairs_within(p, q, reach), m)
+
+
+def _row_major(qi: np.ndarray, cj: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs sorted by row, then column (as np.nonzero and _all_pairs list them)."""
+    order = np.argsort(qi * m + cj, kind="stable")
+    return qi[order], cj[order]
 
 
 def _vortex(diff: np.ndarray, force: np.ndarray, to_target: np.ndarray, heading_u: np.ndarray,
@@ -283,7 +291,7 @@ def _with_gap_fillers(caps: Capsules, min_gap_m: float, grid_min_pairs: int) -> 
     else:
         i, j = pairs_within(c, c, reach)
         keep = i < j
-        i, j = i[keep], j[keep]
+        i, j = _row_major(i[keep], j[keep], m)       # in np.triu_indices' order: the fillers come in the same order
     d = planar_norm(c[j] - c[i])
     gap = d - r[i] - r[j]
     narrow = (gap > 0) & (gap < min_gap_m)
