@@ -7,6 +7,10 @@ larger cases are a diamond formation driving through a random obstacle field who
 area grows with N + M (constant density), so a cost linear in N + M shows as a
 constant time per boat-or-obstacle. Each step is timed on its own; the median is
 reported. Targets (2-core machine): <= 100 us for (6, 3), <= 3 ms for (200, 1000).
+
+With ``--planner safe`` the paper's planner is timed side by side in the same run (its step and the safe
+step taken in turn, each on its own run of the scene), and the ratio of the medians is printed: target
+<= 10 at every size.
 """
 from __future__ import annotations
 
@@ -28,6 +32,7 @@ from usvlink.planner.params import build_params, params_from_scenario  # noqa: E
 
 CASES = ((6, 3), (50, 100), (200, 1000))
 TARGETS_US = {(6, 3): 100.0, (200, 1000): 3000.0}
+RATIO_TARGET = 10.0          # the safe step's median over the paper step's, at every size
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "paper-obstacles.yaml"
 
 
@@ -60,17 +65,27 @@ def scene(n: int, m: int, planner: str, seed: int = 1):
 
 
 def median_step_us(n: int, m: int, planner: str, steps: int) -> float:
-    step = planner_step(planner)
-    params, state, goal, obstacles = scene(n, m, planner)
-    for _ in range(5):                             # warm up
-        step(params, state, goal, obstacles)
-    times = []
+    return median_steps_us(n, m, (planner,), steps)[0]
+
+
+def median_steps_us(n: int, m: int, planners: tuple[str, ...], steps: int) -> list[float]:
+    """Median step time (us) of each planner on the (n, m) scene, their steps taken in turn (so that a busy
+    moment of the machine falls on all of them alike), each planner on its own run of the scene."""
+    runs = []
+    for name in planners:
+        step = planner_step(name)
+        params, state, goal, obstacles = scene(n, m, name)
+        for _ in range(5):                         # warm up
+            step(params, state, goal, obstacles)
+        runs.append([step, params, state, goal, obstacles, []])
     for _ in range(steps):
-        t0 = time.perf_counter_ns()
-        result = step(params, state, goal, obstacles)
-        times.append(time.perf_counter_ns() - t0)
-        state = result.state
-    return float(np.median(times)) / 1000.0
+        for run in runs:
+            step, params, state, goal, obstacles, times = run
+            t0 = time.perf_counter_ns()
+            result = step(params, state, goal, obstacles)
+            times.append(time.perf_counter_ns() - t0)
+            run[2] = result.state
+    return [float(np.median(run[5])) / 1000.0 for run in runs]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,20 +95,33 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=300, help="steps timed per case")
     args = ap.parse_args(argv)
     rows = []
+    side = args.planner != "paper"                 # the paper's step timed alongside, for the ratio
     for n, m in CASES:
-        us = median_step_us(n, m, args.planner, args.steps)
-        rows.append({"planner": args.planner, "n_boats": n, "n_obstacles": m, "median_us": round(us, 1),
-                     "us_per_boat_or_obstacle": round(us / (n + m), 2),
-                     "target_us": TARGETS_US.get((n, m))})
+        times = median_steps_us(n, m, (args.planner, "paper") if side else (args.planner,), args.steps)
+        us = times[0]
+        row = {"planner": args.planner, "n_boats": n, "n_obstacles": m, "median_us": round(us, 1),
+               "us_per_boat_or_obstacle": round(us / (n + m), 2),
+               "target_us": TARGETS_US.get((n, m))}
+        if side:
+            row.update(paper_median_us=round(times[1], 1), ratio_to_paper=round(us / times[1], 2))
+        rows.append(row)
     if args.json:
         print(json.dumps(rows, indent=2))
         return 0
     print(f"planner {args.planner}: median time of one step ({args.steps} steps each)")
-    print(f"{'N boats':>8} {'M obst':>7} {'median us':>10} {'us/(N+M)':>9}  target")
-    for r in rows:
-        t = r["target_us"]
-        verdict = "" if t is None else (f"<= {t:.0f} us " + ("met" if r["median_us"] <= t else "MISSED"))
-        print(f"{r['n_boats']:>8} {r['n_obstacles']:>7} {r['median_us']:>10.1f} {r['us_per_boat_or_obstacle']:>9.2f}  {verdict}")
+    if side:
+        print(f"{'N boats':>8} {'M obst':>7} {'median us':>10} {'us/(N+M)':>9} {'paper us':>9} {'ratio':>6}  "
+              f"target ratio <= {RATIO_TARGET:g}")
+        for r in rows:
+            verdict = "met" if r["ratio_to_paper"] <= RATIO_TARGET else "MISSED"
+            print(f"{r['n_boats']:>8} {r['n_obstacles']:>7} {r['median_us']:>10.1f} {r['us_per_boat_or_obstacle']:>9.2f} "
+                  f"{r['paper_median_us']:>9.1f} {r['ratio_to_paper']:>6.2f}  {verdict}")
+    else:
+        print(f"{'N boats':>8} {'M obst':>7} {'median us':>10} {'us/(N+M)':>9}  target")
+        for r in rows:
+            t = r["target_us"]
+            verdict = "" if t is None else (f"<= {t:.0f} us " + ("met" if r["median_us"] <= t else "MISSED"))
+            print(f"{r['n_boats']:>8} {r['n_obstacles']:>7} {r['median_us']:>10.1f} {r['us_per_boat_or_obstacle']:>9.2f}  {verdict}")
     a, b = rows[1], rows[2]
     ratio = (b["median_us"] / a["median_us"]) / ((b["n_boats"] + b["n_obstacles"]) / (a["n_boats"] + a["n_obstacles"]))
     print(f"growth from (50, 100) to (200, 1000): time x{b['median_us'] / a['median_us']:.2f} for N+M x"
