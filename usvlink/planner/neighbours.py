@@ -70,7 +70,8 @@ class CellIndex:
         self.order = np.argsort(key, kind="stable")
         self.keys = key[self.order]
 
-    def near(self, q: np.ndarray, reach) -> tuple[np.ndarray, np.ndarray]:
+    def near(self, q: np.ndarray, reach, ordered: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """The candidate pairs (``ordered``: sorted by i, then j; else in no particular order)."""
         q = np.asarray(q, float).reshape(-1, 2)
         n = len(q)
         empty = np.zeros(0, np.int64)
@@ -100,5 +101,7 @@ class CellIndex:
         first = np.repeat(start - (np.cumsum(count) - count), count)
         pj = self.order[first + np.arange(hits, dtype=np.int64)]
         # a point sits in one cell, and each query visits each cell once: no pair comes twice
+        if not ordered:
+            return pi, pj
         rank = np.argsort(pi * self.m + pj, kind="stable")
         return pi[rank], pj[rank]

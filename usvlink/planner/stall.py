@@ -170,8 +170,10 @@ def _sight_candidates(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflat
     frac = (local + 0.5) / pieces[line]
     mids = (p if p.ndim == 1 else p[line]) + frac[:, None] * seg[line]
     reach = 0.5 * length[line] / pieces[line] + caps.reach + inflate_m + 1e-6 * (1.0 + length[line])
-    qi, cj = index.near(mids, reach)
-    keys = np.unique(line[qi] * len(caps) + cj)
+    qi, cj = index.near(mids, reach, ordered=False)
+    keys = np.sort(line[qi] * len(caps) + cj)
+    if len(keys) > 1:                     # the pieces of a line may find a capsule more than once
+        keys = keys[np.concatenate([[True], keys[1:] != keys[:-1]])]
     return keys // len(caps), keys % len(caps)
 
 
@@ -285,6 +287,9 @@ def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: i
             pts[rows] = _push_out_1(pts[rows].tolist(), caps.a.tolist(), caps.b.tolist(),
                                     (caps.r + inflate_m).tolist(), iterations)
             return pts
+        if use_grid(len(rows), len(caps)):
+            pts[rows] = _push_out_near(pts[rows], caps, inflate_m, iterations)
+            return pts
         if len(rows) < len(pts):
             pts[rows] = push_out(pts[rows], caps, inflate_m, iterations, quick=False)
             return pts
@@ -305,6 +310,33 @@ def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: i
             dd = d[row, m]
             u = diff[row, m] / dd if dd > 1e-9 else np.array([1.0, 0.0])
             pts[row] = near[row, m] + u * (need[0, m] + 1e-3)
+    return pts
+
+
+def _push_out_near(pts: np.ndarray, caps: Capsules, inflate_m: float, iterations: int) -> np.ndarray:
+    """push_out's exact loop on the (point, capsule) pairs of the capsules' cell index: each pass looks at the
+    points the last one moved (the others stay outside everything), a point's deepest capsule the first
+    deepest in capsule order as np.argmax takes it. The same points, bit for bit, as the loop over every pair."""
+    pts = pts.copy()
+    moving = np.arange(len(pts))
+    for _ in range(iterations):
+        qi, cj = caps.index.near(pts[moving], caps.reach + inflate_m + 1e-3)
+        pq = pts[moving][qi]
+        near = closest_on_segments(pq, caps.a[cj], caps.b[cj])
+        diff = pq - near
+        d = planar_norm(diff)
+        need = caps.r[cj] + inflate_m
+        inside = np.nonzero(d < need)[0]
+        if not len(inside):
+            break
+        depth = need[inside] - d[inside]
+        pick = inside[np.lexsort((cj[inside], -depth, qi[inside]))]
+        first = np.concatenate([[True], qi[pick][1:] != qi[pick][:-1]])
+        pick = pick[first]                                   # the deepest pair of each point inside
+        dd = d[pick]
+        u = np.divide(diff[pick], dd[:, None], out=np.tile([1.0, 0.0], (len(pick), 1)), where=dd[:, None] > 1e-9)
+        moving = moving[qi[pick]]
+        pts[moving] = near[pick] + u * (need[pick] + 1e-3)[:, None]
     return pts
 
 
