@@ -25,7 +25,7 @@ from usvlink.hull import (clip, einsum, hull_circumradius, planar_norm, planar_s
 from usvlink.planner.forces import _pair_forces, attraction, capped_attraction
 from usvlink.planner.formation import world_slots
 from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult, in_slot_flags
-from usvlink.planner.neighbours import pairs_within
+from usvlink.planner.neighbours import pairs_within, use_grid
 from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
 from usvlink.planner.safety import SAMPLE_TOLERANCE_M, motion_filter, rudder_turn_limit
 from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, first_in_sight, grid_path, line_of_sight,
@@ -472,6 +472,38 @@ class Room:
         d = planar_norm(diff)
         return d - self.reach[None] - floor_m, diff, d
 
+    def near_gaps(self, pos: np.ndarray, floor_m: float, travel_m: float) -> "RoomPairs":
+        """gaps for the (boat, circle) pairs that can matter to a boat going at most travel_m this step (its
+        circle within travel_m / share of the floor, a moving circle's own travel added), from a neighbour
+        grid; the others neither cap its speed nor turn it aside (room_to_turn_cap, slide_along)."""
+        move = float(np.maximum.reduce(planar_norm(self.end - self.now), initial=0.0))
+        reach = (float(self.reach.max()) + floor_m + (travel_m + move) / float(self.share.min())) * (1.0 + 1e-9) + 1e-6
+        qi, cj = _row_major(*pairs_within(pos, self.now, reach), len(self.reach))
+        keep = self.mask[qi, cj]
+        qi, cj = qi[keep], cj[keep]
+        diff = pos[qi] - self.now[cj]
+        d = planar_norm(diff)
+        near = d <= reach
+        qi, cj, diff, d = qi[near], cj[near], diff[near], d[near]
+        return RoomPairs(qi, cj, d - self.reach[cj] - floor_m, diff, d, travel_m)
+
+
+@dataclass(frozen=True)
+class RoomPairs:
+    """Room.gaps on the pairs (qi, cj) of a neighbour grid (row-major), for boats going at most travel_m."""
+
+    qi: np.ndarray
+    cj: np.ndarray
+    h: np.ndarray
+    diff: np.ndarray
+    d: np.ndarray
+    travel_m: float
+
+
+def _room_sparse(n: int, k: int) -> bool:
+    """Whether room_to_turn_cap and slide_along take their (boat, circle) pairs from a neighbour grid."""
+    return use_grid(n, k)
+
 
 def _units(diff: np.ndarray, d: np.ndarray) -> np.ndarray:
     """diff / d, zero where d is zero."""
@@ -509,6 +541,10 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
     if len(pos) == 0 or len(room.reach) == 0:
         return speeds
     u = planar_stack(np.cos(heads), np.sin(heads))
+    if isinstance(clear, RoomPairs) or (clear is None and _room_sparse(len(pos), len(room.reach))):
+        if not isinstance(clear, RoomPairs) or clear.travel_m < float(np.maximum.reduce(speeds, initial=0.0)) * dt:
+            clear = room.near_gaps(pos, floor_m, float(np.maximum.reduce(speeds, initial=0.0)) * dt)
+        return _room_to_turn_cap_pairs(pos, u, speeds, dt, room, floor_m, clear)
     w = pos[:, None, :] - room.end[None]
     b = einsum("nki,ni->nk", w, u)
     # only where the boat heads closer (b < 0), would come within want and is not inside now (c >= 0: at the
@@ -539,6 +575,10 @@ def slide_along(pos: np.ndarray, force: np.ndarray, room: Room, floor_m: float, 
     ``clear``: room.gaps(pos, floor_m) if the caller has it already."""
     if len(pos) == 0 or len(room.reach) == 0:
         return force
+    if isinstance(clear, RoomPairs) or (clear is None and _room_sparse(len(pos), len(room.reach))):
+        if not isinstance(clear, RoomPairs) or clear.travel_m < step_m:
+            clear = room.near_gaps(pos, floor_m, step_m)
+        return _slide_along_pairs(force, room, step_m, clear)
     h, diff, d = room.gaps(pos, floor_m) if clear is None else clear
     active = room.mask & (h < step_m / room.share[None])
     out = force.copy()
@@ -550,6 +590,52 @@ def slide_along(pos: np.ndarray, force: np.ndarray, room: Room, floor_m: float, 
             inward = float(f @ u[i, j])
             if inward < 0:
                 f = f - inward * u[i, j]
+        if np.hypot(*f) > 1e-9 * max(np.hypot(*force[i]), 1e-300):
+            out[i] = f
+    return out
+
+
+def _room_to_turn_cap_pairs(pos: np.ndarray, u: np.ndarray, speeds: np.ndarray, dt: float, room: Room,
+                            floor_m: float, pairs: RoomPairs) -> np.ndarray:
+    """room_to_turn_cap on a neighbour grid's pairs: the same operations pair by pair; a boat's cap is the
+    least over its pairs (a pair left out could only cap it above its speed, which changes nothing)."""
+    qi, cj = pairs.qi, pairs.cj
+    w = pos[qi] - room.end[cj]
+    b = einsum("ki,ki->k", w, u[qi])
+    limit = b < 0
+    if not limit.any():
+        return np.minimum(speeds, math.inf)
+    h = pairs.h
+    share = room.share[cj]
+    want = floor_m + np.where(h > 0, (1.0 - share) * h, h) + room.reach[cj]
+    c = einsum("ki,ki->k", w, w) - want ** 2
+    disc = b * b - c
+    limit &= (disc > 0) & (c >= -1e-9 * np.maximum(want, 1.0) ** 2)
+    if not limit.any():
+        return np.minimum(speeds, math.inf)
+    root = -b[limit] - np.sqrt(np.maximum(disc[limit], 0.0))
+    s_cap = np.full(len(speeds), np.inf)
+    np.minimum.at(s_cap, qi[limit], np.maximum(root, 0.0))
+    return np.minimum(speeds, s_cap / dt)
+
+
+def _slide_along_pairs(force: np.ndarray, room: Room, step_m: float, pairs: RoomPairs) -> np.ndarray:
+    """slide_along on a neighbour grid's pairs (row-major, so each boat's circles come in column order)."""
+    h = pairs.h
+    active = h < step_m / room.share[pairs.cj]
+    out = force.copy()
+    if not active.any():
+        return out
+    qi, cj, h = pairs.qi[active], pairs.cj[active], h[active]
+    u = _units(pairs.diff[active], pairs.d[active])
+    bounds = np.flatnonzero(np.concatenate([[True], qi[1:] != qi[:-1], [True]]))
+    for lo, hi in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
+        i = int(qi[lo])
+        f = force[i].copy()
+        for j in lo + np.argsort(h[lo:hi]):
+            inward = float(f @ u[j])
+            if inward < 0:
+                f = f - inward * u[j]
         if np.hypot(*f) > 1e-9 * max(np.hypot(*force[i]), 1e-300):
             out[i] = f
     return out
@@ -567,7 +653,10 @@ def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_he
                                          n_real, lane_index)
     att = capped_attraction(attraction(pos, targets, k_att), rep - tang, params.cap_weight, "when-repelled")  # Eqs 8, 17
     total = att + rep                                                           # Eqs 9, 18
-    clear = room.gaps(pos, room_floor) if len(pos) and len(room.reach) else None   # for both below
+    clear = None                                                                  # for both below
+    if len(pos) and len(room.reach):
+        clear = room.near_gaps(pos, room_floor, speed_cap * params.dt_s) if _room_sparse(len(pos), len(room.reach)) \
+            else room.gaps(pos, room_floor)
     steer = slide_along(pos, total, room, room_floor, speed_cap * params.dt_s, clear)
     want = desired_heading(steer, heads, "atan2")                               # Eqs 10-11, 19-20
     v_top = follower_speed(dist_for_speed, speed_cap, params.dt_s, "per-dt")    # Eq 25
