@@ -42,6 +42,7 @@ import numpy as np
 
 from usvlink.hull import hull_circumradius, planar_norm, planar_stack, rect_circle_clearance, rect_rect_clearance
 from usvlink.planner.paper import wrap_angle, wrap_angle1
+from usvlink.planner.neighbours import pairs_within, use_grid
 from usvlink.planner.stall import closest_on_segments, segment_distance_1
 
 # Sampling tolerance: path samples are at most this far apart (m of hull-point travel).
@@ -183,6 +184,41 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
                                                        quick_accept=quick_accept)
 
 
+def _near_lists(pos: np.ndarray, reach: np.ndarray, extra: float, centres: np.ndarray, radii: np.ndarray,
+                growth: np.ndarray, obs_speed: np.ndarray, rad: float, soft: float, braking: bool):
+    """motion_filter's broad phase on neighbour grids: for each boat the obstacles (ascending) and the other
+    boats (ascending) that could come within the soft margin this step, by the same tests as on every pair."""
+    n = len(pos)
+    obs_of = [np.zeros(0, np.int64)] * n
+    if len(radii):
+        far = float(reach.max()) + extra + float((radii + growth + obs_speed).max()) + rad + soft
+        qi, cj = pairs_within(pos, centres, far * (1.0 + 1e-9) + 1e-6)
+        order = np.argsort(qi * len(radii) + cj, kind="stable")
+        qi, cj = qi[order], cj[order]
+        gap = planar_norm(pos[qi] - centres[cj]) - radii[cj] - growth[cj] - rad
+        if braking:
+            near = gap <= reach[qi] + extra + obs_speed[cj] + soft + 1e-9
+        else:
+            near = gap <= reach[qi] + obs_speed[cj] + soft + 1e-9
+        obs_of = _split_by_row(qi[near], cj[near], n)
+    far = 2.0 * float(reach.max()) + 2.0 * extra + soft + 2 * rad
+    qi, cj = pairs_within(pos, pos, far * (1.0 + 1e-9) + 1e-6)
+    order = np.argsort(qi * n + cj, kind="stable")
+    qi, cj = qi[order], cj[order]
+    gap = planar_norm(pos[qi] - pos[cj]) - 2 * rad
+    if braking:
+        near = gap <= reach[qi] + reach[cj] + 2 * extra + soft + 1e-9
+    else:
+        near = gap <= reach[qi] + reach[cj] + soft + 1e-9
+    near &= qi != cj
+    return obs_of, _split_by_row(qi[near], cj[near], n)
+
+
+def _split_by_row(qi: np.ndarray, cj: np.ndarray, n: int) -> list:
+    """The columns of row-major pairs, one array per row 0..n-1."""
+    return np.split(cj, np.searchsorted(qi, np.arange(1, n)))
+
+
 def motion_filter(positions: np.ndarray, headings: np.ndarray,
                   *, dt_s: float, length_m: float, width_m: float,
                   obstacle_centres: np.ndarray, obstacle_radii: np.ndarray, obstacle_velocities: np.ndarray,
@@ -240,20 +276,30 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
         v_now = np.zeros(n) if current_speeds is None else np.abs(np.asarray(current_speeds, float).reshape(-1))
         longest = float(max(vmax_top, float(np.maximum.reduce(v_now, initial=0.0)))) ** 2 / (2.0 * brake_decel_mps2)
         k_ro = max(2, int(math.ceil(longest / RUNOUT_SPACING_M)) + 1)
-    if len(radii):
-        gap_obs = planar_norm(pos[:, None, :] - centres[None, :, :]) - radii[None, :] - growth[None, :] - rad
-        if brake_decel_mps2:
-            near_obs = gap_obs <= reach[:, None] + longest + obs_speed[None, :] + soft + 1e-9
+    extra = longest if brake_decel_mps2 else 0.0
+    if use_grid(n, len(radii)) or use_grid(n, n):
+        # the same tests on a neighbour grid's pairs (row-major, so each boat's lists come in index order)
+        obs_of, boats_of = _near_lists(pos, reach, extra, centres, radii, growth, obs_speed, rad, soft,
+                                       bool(brake_decel_mps2))
+        near_any = [len(a) > 0 or len(b) > 0 for a, b in zip(obs_of, boats_of)]
+    else:
+        if len(radii):
+            gap_obs = planar_norm(pos[:, None, :] - centres[None, :, :]) - radii[None, :] - growth[None, :] - rad
+            if brake_decel_mps2:
+                near_obs = gap_obs <= reach[:, None] + longest + obs_speed[None, :] + soft + 1e-9
+            else:
+                near_obs = gap_obs <= reach[:, None] + obs_speed[None, :] + soft + 1e-9
         else:
-            near_obs = gap_obs <= reach[:, None] + obs_speed[None, :] + soft + 1e-9
-    else:
-        near_obs = np.zeros((n, 0), bool)
-    gap_boat = planar_norm(pos[:, None, :] - pos[None, :, :]) - 2 * rad
-    if brake_decel_mps2:
-        near_boat = gap_boat <= reach[:, None] + reach[None, :] + 2 * longest + soft + 1e-9
-    else:
-        near_boat = gap_boat <= reach[:, None] + reach[None, :] + soft + 1e-9
-    near_boat.flat[::n + 1] = False          # the diagonal (np.fill_diagonal, without its Python)
+            near_obs = np.zeros((n, 0), bool)
+        gap_boat = planar_norm(pos[:, None, :] - pos[None, :, :]) - 2 * rad
+        if brake_decel_mps2:
+            near_boat = gap_boat <= reach[:, None] + reach[None, :] + 2 * longest + soft + 1e-9
+        else:
+            near_boat = gap_boat <= reach[:, None] + reach[None, :] + soft + 1e-9
+        near_boat.flat[::n + 1] = False          # the diagonal (np.fill_diagonal, without its Python)
+        near_any = (near_obs.any(axis=1) | near_boat.any(axis=1)).tolist()
+        obs_of = [row.nonzero()[0] for row in near_obs]
+        boats_of = [row.nonzero()[0] for row in near_boat]
 
     # Quick acceptance. A boat's centre sweeps one straight segment over the step and its run-out (it
     # turns on the spot, then goes straight, then brakes straight on); another boat's sweeps one too
@@ -272,10 +318,10 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
     pos_l, h0_l, rad2 = pos.tolist(), h0.tolist(), 2 * rad
     v_still = v_now.tolist() if brake_decel_mps2 else [0.0] * n
     still_sweeps = [sweep(*pos_l[j], h0_l[j], 0.0, v_still[j]) for j in range(n)]
-    obs_sweeps = [((cx, cy), (cx + ux * dt_s, cy + uy * dt_s)) for (cx, cy), (ux, uy) in zip(centres.tolist(), ovel.tolist())]
-    obs_rg = [(r, max(g, 0.0)) for r, g in zip(radii.tolist(), growth.tolist())]
+    # (each obstacle's swept segment and its radius and growth, as plain floats, where a boat's check asks for it)
+    obs_a, obs_b = centres.tolist(), (centres + ovel * dt_s).tolist()
+    radii_l, growth_l = radii.tolist(), growth.tolist()
     slack = SAMPLE_TOLERANCE_M + RUNOUT_SPACING_M + 0.5 * float(np.maximum.reduce(obs_speed, initial=0.0)) / (n_samples - 1) + 1e-6
-    near_any = (near_obs.any(axis=1) | near_boat.any(axis=1)).tolist()
 
     def decide(new_headings: np.ndarray, speeds: np.ndarray, *, order: np.ndarray | None = None,
                committed: np.ndarray | None = None, quick_accept: bool = True) -> FilterResult:
@@ -325,15 +371,15 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
         for i in order:
             if not near_any[i]:
                 continue
-            jo = near_obs[i].nonzero()[0]        # (what np.nonzero calls)
-            jb = near_boat[i].nonzero()[0]
+            jo = obs_of[i]
+            jb = boats_of[i]
             vi, h1i = float(v[i]), float(h1[i])
             if quick_accept and 0.0 <= vi <= vmax[i] and abs(wrap_angle1(h1i - h0_l[i])) <= max_turn_rad + 1e-12:
                 mine = sweep(*pos_l[i], h1i, abs(vi) * dt_s, vi)
                 worst = math.inf
                 for j in jo.tolist():
-                    r, g = obs_rg[j]
-                    worst = min(worst, segment_distance_1(*mine, *obs_sweeps[j]) - r - g - rad)
+                    r, g = radii_l[j], max(growth_l[j], 0.0)
+                    worst = min(worst, segment_distance_1(*mine, obs_a[j], obs_b[j]) - r - g - rad)
                 for j in jb.tolist():
                     worst = min(worst, segment_distance_1(*mine, *sweeps[j]) - rad2)
                 if worst - slack >= soft:
