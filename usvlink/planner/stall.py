@@ -445,17 +445,12 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
     s, t = cell_of(start), cell_of(target)
     occupied[s] = False
     occupied[t] = False
-    found, best, parent = _a_star(~occupied, cost, s, t)
+    found, cells = _a_star(~occupied, cost, s, t)
     if not found:
-        if not partial or best == s:
+        if not partial or cells[-1] == s:
             return None
-        t = best
+        t = cells[-1]
         target = np.array([lo[0] + cell * t[0], lo[1] + cell * t[1]])
-    cells = [t]
-    while cells[-1] != s:
-        k = parent[cells[-1][0] * ny + cells[-1][1]]
-        cells.append((int(k // ny), int(k % ny)))
-    cells.reverse()
     pts = np.array([[lo[0] + cell * cx, lo[1] + cell * cy] for cx, cy in cells])
     pts[0], pts[-1] = start, target
     return _shorten(pts, caps, inflate_m)
@@ -463,18 +458,24 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
 
 def _a_star(free: np.ndarray, cost: np.ndarray, s: tuple[int, int], t: tuple[int, int]):
     """A* on the (nx, ny) grid from cell s to cell t: 8-connected, no corner cutting, each move costing its
-    length times the mean cost of its two cells, octile heuristic. Returns (found, the cell expanded nearest t
-    by the heuristic, the parent of each cell as a flat index x * ny + y, -1 for none).
-    (On flat Python lists, cells as flat indices: heap entries (f, g, x * ny + y) order as (f, g, (x, y)) do,
-    so the search expands the cells in the same order as with (x, y) pairs on numpy arrays, at a third of the
-    cost.)"""
+    length times the mean cost of its two cells, octile heuristic. Returns (found, the cells from s to t),
+    or (False, the cells from s to the cell expanded nearest t by the heuristic).
+    (On flat Python lists with a blocked border, cells as flat indices: heap entries (f, g, index) order as
+    (f, g, (x, y)) do, so the search expands the cells in the same order as with (x, y) pairs on numpy arrays,
+    at a fraction of the cost.)"""
     nx, ny = free.shape
-    free_l = free.ravel().tolist()
-    cost_l = cost.ravel().tolist()
-    g = [math.inf] * (nx * ny)
-    parent = [-1] * (nx * ny)
-    sk, tk = s[0] * ny + s[1], t[0] * ny + t[1]
-    tx, ty = t
+    width = ny + 2
+    free_l = [False] * ((nx + 2) * width)
+    cost_l = [1.0] * ((nx + 2) * width)
+    flat_free, flat_cost = free.tolist(), cost.tolist()
+    for x in range(nx):
+        at = (x + 1) * width + 1
+        free_l[at:at + ny] = flat_free[x]
+        cost_l[at:at + ny] = flat_cost[x]
+    g = [math.inf] * len(free_l)
+    parent = [-1] * len(free_l)
+    tx, ty = t[0] + 1, t[1] + 1
+    sk, tk = (s[0] + 1) * width + s[1] + 1, tx * width + ty
     g[sk] = 0.0
     c2 = SQRT2 - 2
 
@@ -482,37 +483,46 @@ def _a_star(free: np.ndarray, cost: np.ndarray, s: tuple[int, int], t: tuple[int
         dx, dy = abs(x - tx), abs(y - ty)
         return (dx + dy) + c2 * min(dx, dy)
 
-    heap = [(h(*s), 0.0, sk)]
-    order = ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
-             (1, 1, SQRT2), (1, -1, SQRT2), (-1, 1, SQRT2), (-1, -1, SQRT2))
-    best, best_h = sk, h(*s)
+    heap = [(h(s[0] + 1, s[1] + 1), 0.0, sk)]
+    moves = [(dx, dy, w * 0.5, dx * width + dy, dx and dy) for dx, dy, w in
+             ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
+              (1, 1, SQRT2), (1, -1, SQRT2), (-1, 1, SQRT2), (-1, -1, SQRT2))]
+    best, best_h = sk, heap[0][0]
     pop, push = heapq.heappop, heapq.heappush
+    found = False
     while heap:
         _, gc, c = pop(heap)
         if c == tk:
-            return True, t, parent
-        cx, cy = divmod(c, ny)
-        hc = h(cx, cy)
+            found = True
+            break
+        cx, cy = divmod(c, width)
+        dx, dy = abs(cx - tx), abs(cy - ty)
+        hc = (dx + dy) + c2 * min(dx, dy)
         if hc < best_h:
             best, best_h = c, hc
         if gc > g[c]:
             continue
         cc = cost_l[c]
-        for dx, dy, w in order:
-            x, y = cx + dx, cy + dy
-            if not (0 <= x < nx and 0 <= y < ny):
-                continue
-            k = x * ny + y
+        for mx, my, half_w, off, diagonal in moves:
+            k = c + off
             if not free_l[k]:
                 continue
-            if dx and dy and not (free_l[k - dy] and free_l[k - dx * ny]):
+            if diagonal and not (free_l[k - my] and free_l[k - mx * width]):
                 continue
-            ng = gc + w * 0.5 * (cc + cost_l[k])
+            ng = gc + half_w * (cc + cost_l[k])
             if ng < g[k]:
                 g[k] = ng
                 parent[k] = c
-                push(heap, (ng + h(x, y), ng, k))
-    return False, divmod(best, ny), parent
+                dx, dy = abs(cx + mx - tx), abs(cy + my - ty)
+                push(heap, (ng + ((dx + dy) + c2 * min(dx, dy)), ng, k))
+    k = tk if found else best
+    cells = []
+    while k != -1:
+        x, y = divmod(k, width)
+        cells.append((x - 1, y - 1))
+        k = parent[k] if k != sk else -1
+    cells.reverse()
+    return found, cells
 
 
 def _shorten(pts: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
