@@ -20,6 +20,23 @@ def _same(a, b) -> bool:
     return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
 
 
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 300), st.integers(0, 40), st.sampled_from([1.0, 100.0]))
+def test_cell_index_gives_every_pair_within_reach_once_in_row_major_order(seed, m, n, spread):
+    """Points spread wide (the box much larger than the points: looked up in the sorted keys) or not (a
+    table of every cell), queries of any reach, inside the points' box or off it."""
+    from usvlink.planner.neighbours import CellIndex
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-50, 50, (m, 2)) * spread
+    q = rng.uniform(-60, 60, (n, 2)) * spread ** 0.5
+    reach = rng.uniform(0, 20, n)
+    qi, cj = CellIndex(pts, float(rng.uniform(0.5, 10))).near(q, reach)
+    within = planar_norm(q[:, None, :] - pts[None]) <= reach[:, None]
+    got = set(zip(qi.tolist(), cj.tolist()))
+    assert set(zip(*(x.tolist() for x in np.nonzero(within)))) <= got and len(got) == len(qi)
+    assert (np.diff(qi * max(m, 1) + cj) > 0).all()
+
+
 def _grid_path_as_first_written(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: float, cell_m: float,
               pad_m: float | None = None, tight_inflate_m: float | None = None,
               tight_cost: float = 10.0, partial: bool = False, tight_radius_m: float = 1.5,

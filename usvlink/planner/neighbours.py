@@ -69,6 +69,11 @@ class CellIndex:
         key = (c[:, 0] - self.lo[0]) * self.width + (c[:, 1] - self.lo[1])
         self.order = np.argsort(key, kind="stable")
         self.keys = key[self.order]
+        # where each cell's points start in the sorted order, for every cell of the points' box (when the box
+        # is not much larger than the points: else each query cell is looked up in the sorted keys)
+        cells = int(self.hi[0] - self.lo[0] + 1) * self.width
+        self.first = (np.searchsorted(self.keys, np.arange(cells + 1, dtype=np.int64))
+                      if cells <= 16 * self.m + 4096 else None)
 
     def near(self, q: np.ndarray, reach, ordered: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """The candidate pairs (``ordered``: sorted by i, then j; else in no particular order)."""
@@ -92,8 +97,12 @@ class CellIndex:
         cx = c0[qi, 0] + local // ny
         cy = c0[qi, 1] + local % ny
         key = (cx - self.lo[0]) * self.width + (cy - self.lo[1])
-        start = np.searchsorted(self.keys, key, side="left")
-        count = np.searchsorted(self.keys, key, side="right") - start
+        if self.first is not None:
+            start = self.first[key]
+            count = self.first[key + 1] - start
+        else:
+            start = np.searchsorted(self.keys, key, side="left")
+            count = np.searchsorted(self.keys, key, side="right") - start
         hits = int(count.sum())
         if hits == 0:
             return empty, empty
