@@ -270,3 +270,69 @@ def test_the_step_on_neighbour_grids_decides_as_on_every_pair(scene):
         assert len(a) == len(b), k
         for f, (x, y) in enumerate(zip(a, b)):
             assert _same(x, y), (k, f)
+
+
+# ---------------------------------------------------------------- per-boat work done for all boats at once
+
+def _capsules(rng, m):
+    a = rng.uniform(0, 12, (m, 2))
+    return Capsules(a, a + rng.normal(size=(m, 2)) * rng.integers(0, 2, (m, 1)), rng.uniform(0.2, 2.0, m))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans())
+def test_sight_and_look_ahead_for_all_boats_at_once_are_each_boats_own(seed, grid):
+    """line_of_sight_each and lookahead_points (each boat's own circle left out) give what line_of_sight and
+    lookahead_point give boat by boat against the capsules and the other boats' circles (safe._with_boats),
+    with the grids or on every pair; paths with ties in distance, boats on a path point."""
+    from usvlink.planner import safe as safe_planner
+    from usvlink.planner.stall import line_of_sight, line_of_sight_each, lookahead_point, lookahead_points
+    rng = np.random.default_rng(seed)
+    caps = _capsules(rng, int(rng.integers(0, 9)))
+    n = int(rng.integers(1, 7))
+    pos = rng.uniform(0, 12, (n, 2))
+    paths = [np.round(rng.uniform(0, 12, (int(rng.integers(1, 8)), 2)) * 2) / 2 for _ in range(n)]
+    if n > 1:
+        paths[1][0] = paths[1][-1]                  # two points as near as each other
+        pos[0] = paths[0][0]
+    targets = rng.uniform(0, 12, (n, 2))
+    old = neighbours.GRID_MIN_PAIRS
+    neighbours.GRID_MIN_PAIRS = 0 if grid else BRUTE_FORCE
+    try:
+        every = safe_planner._with_boats(caps, pos, None, 0.64)
+        own = len(caps) + np.arange(n)
+        seen = line_of_sight_each(pos, targets, every, 0.5, own)
+        ahead = lookahead_points(pos, paths, every, 0.5, own)
+        for i in range(n):
+            mine = safe_planner._with_boats(caps, pos, i, 0.64)
+            assert seen[i] == line_of_sight(pos[i], targets[i][None], mine, 0.5)[0]
+            point, k = lookahead_point(pos[i], paths[i], mine, 0.5)
+            assert ahead[i][1] == k and _same(ahead[i][0], point)
+    finally:
+        neighbours.GRID_MIN_PAIRS = old
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans())
+def test_trail_points_for_all_boats_at_once_are_the_argmin_over_each_boats_seen_points(seed, grid):
+    from usvlink.planner import safe as safe_planner
+    from usvlink.planner.stall import line_of_sight
+    rng = np.random.default_rng(seed)
+    caps = _capsules(rng, int(rng.integers(1, 6)))
+    pts = np.cumsum(rng.normal(size=(int(rng.integers(2, 60)), 2)) * 0.4, axis=0) + 6.0
+    behind = np.concatenate([[0.0], np.cumsum(planar_norm(pts[1:] - pts[:-1]))])
+    if seed % 3 == 0:
+        behind = np.round(behind)                                      # ties: the first in track order wins
+    ps = rng.uniform(0, 12, (int(rng.integers(1, 8)), 2))
+    wants = rng.uniform(0, behind[-1] + 1.0, len(ps))
+    old = neighbours.GRID_MIN_PAIRS
+    neighbours.GRID_MIN_PAIRS = 0 if grid else BRUTE_FORCE
+    try:
+        for batch in (1, 3, 12):
+            got = safe_planner._trail_points(ps, pts, behind, wants, caps, 0.5, batch)
+            for p, want, j in zip(ps, wants, got):
+                seen = line_of_sight(p, pts, caps, 0.5)
+                expected = int(np.nonzero(seen)[0][np.argmin(np.abs(behind[seen] - want))]) if seen.any() else None
+                assert j == expected
+    finally:
+        neighbours.GRID_MIN_PAIRS = old

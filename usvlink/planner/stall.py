@@ -228,12 +228,19 @@ def lookahead_points(starts: np.ndarray, paths: list, caps: Capsules, inflate_m:
     pts = np.concatenate(paths) if paths else np.zeros((0, 2))
     seen = line_of_sight_each(np.asarray(starts, float)[owner], pts, caps, inflate_m,
                               None if skip is None else np.asarray(skip)[owner])
-    out = []
-    at = 0
-    for p, path, size in zip(starts, paths, sizes):
-        out.append(_lookahead_from(p, path, seen[at:at + size]))
-        at += size
-    return out
+    if not paths:
+        return []
+    # _lookahead_from for every path at once: the nearest point (the first on a tie, as np.argmin takes it)
+    # and the furthest in sight
+    sizes = np.array(sizes)
+    first = np.cumsum(sizes) - sizes
+    local = np.arange(len(pts)) - first[owner]
+    dist = planar_norm(pts - np.asarray(starts, float)[owner])
+    at_min = np.flatnonzero(dist == np.minimum.reduceat(dist, first)[owner])
+    nearest = local[at_min[np.searchsorted(owner[at_min], np.arange(len(paths)))]]
+    k = np.maximum.reduceat(np.where(seen, local, -1), first)
+    k = np.where(k <= nearest, np.minimum(nearest + 1, sizes - 1), k)
+    return [(path[j], j) for path, j in zip(paths, k.tolist())]
 
 
 def first_in_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float) -> int | None:
