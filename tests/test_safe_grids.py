@@ -37,6 +37,25 @@ def test_cell_index_gives_every_pair_within_reach_once_in_row_major_order(seed, 
     assert (np.diff(qi * max(m, 1) + cj) > 0).all()
 
 
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(0, 300), st.integers(0, 30), st.sampled_from([0.0, 3.0, 40.0]))
+def test_cell_index_along_a_segment_gives_every_point_within_reach_of_it_once(seed, m, n, length):
+    """Segments of any length and direction (vertical and horizontal ones too), points near and far."""
+    from usvlink.planner.neighbours import CellIndex
+    from usvlink.planner.stall import segment_distance
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-50, 50, (m, 2)) * (30.0 if seed % 4 == 0 else 1.0)
+    a = rng.uniform(-60, 60, (n, 2))
+    b = a + rng.normal(size=(n, 2)) * length
+    if n > 1:
+        b[0, 0], b[1, 1] = a[0, 0], a[1, 1]
+    reach = rng.uniform(0, 10, n)
+    qi, cj = CellIndex(pts, float(rng.uniform(0.5, 10))).along(a, b, reach)
+    got = set(zip(qi.tolist(), cj.tolist()))
+    within = segment_distance(a[:, None], b[:, None], pts[None], pts[None]) <= reach[:, None]
+    assert set(zip(*(x.tolist() for x in np.nonzero(within)))) <= got and len(got) == len(qi)
+
+
 def _grid_path_as_first_written(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: float, cell_m: float,
               pad_m: float | None = None, tight_inflate_m: float | None = None,
               tight_cost: float = 10.0, partial: bool = False, tight_radius_m: float = 1.5,

@@ -79,38 +79,75 @@ class CellIndex:
         """The candidate pairs (``ordered``: sorted by i, then j; else in no particular order)."""
         q = np.asarray(q, float).reshape(-1, 2)
         n = len(q)
-        empty = np.zeros(0, np.int64)
         if n == 0 or self.m == 0:
-            return empty, empty
+            return _no_pairs()
         reach = np.broadcast_to(np.asarray(reach, float), (n,))
         s = self.cell_m
-        c0 = np.maximum(np.floor((q - reach[:, None]) / s).astype(np.int64), self.lo)
-        c1 = np.minimum(np.floor((q + reach[:, None]) / s).astype(np.int64), self.hi)
-        span = np.maximum(c1 - c0 + 1, 0)                          # cells per axis (0: off the points' box)
-        per = span[:, 0] * span[:, 1]
-        total = int(per.sum())
-        if total == 0:
-            return empty, empty
-        qi = np.repeat(np.arange(n, dtype=np.int64), per)
-        local = np.arange(total, dtype=np.int64) - np.repeat(np.cumsum(per) - per, per)
-        ny = span[qi, 1]
-        cx = c0[qi, 0] + local // ny
-        cy = c0[qi, 1] + local % ny
-        key = (cx - self.lo[0]) * self.width + (cy - self.lo[1])
+        c0 = np.floor((q - reach[:, None]) / s).astype(np.int64)
+        c1 = np.floor((q + reach[:, None]) / s).astype(np.int64)
+        x0, x1 = np.maximum(c0[:, 0], self.lo[0]), np.minimum(c1[:, 0], self.hi[0])
+        cols = np.maximum(x1 - x0 + 1, 0)
+        owner = np.repeat(np.arange(n, dtype=np.int64), cols)
+        cx = x0[owner] + (np.arange(len(owner), dtype=np.int64) - np.repeat(np.cumsum(cols) - cols, cols))
+        return self._in_columns(owner, cx, c0[owner, 1], c1[owner, 1], ordered)
+
+    def along(self, a: np.ndarray, b: np.ndarray, reach) -> tuple[np.ndarray, np.ndarray]:
+        """Candidate pairs (i, j), unordered: every point j within reach[i] of the segment a[i] -> b[i]. Each
+        segment looks in each column of cells it comes within reach of, in the rows the segment (grown by
+        reach) spans over that column."""
+        a = np.asarray(a, float).reshape(-1, 2)
+        b = np.asarray(b, float).reshape(-1, 2)
+        n = len(a)
+        if n == 0 or self.m == 0:
+            return _no_pairs()
+        reach = np.broadcast_to(np.asarray(reach, float), (n,))
+        s = self.cell_m
+        lo_x, hi_x = np.minimum(a[:, 0], b[:, 0]), np.maximum(a[:, 0], b[:, 0])
+        x0 = np.maximum(np.floor((lo_x - reach) / s).astype(np.int64), self.lo[0])
+        x1 = np.minimum(np.floor((hi_x + reach) / s).astype(np.int64), self.hi[0])
+        cols = np.maximum(x1 - x0 + 1, 0)
+        owner = np.repeat(np.arange(n, dtype=np.int64), cols)
+        cx = x0[owner] + (np.arange(len(owner), dtype=np.int64) - np.repeat(np.cumsum(cols) - cols, cols))
+        r = reach[owner]
+        # the part of the segment over the column's x range (grown by reach), and its y range
+        xa = np.maximum(cx * s - r, lo_x[owner])
+        xb = np.minimum((cx + 1) * s + r, hi_x[owner])
+        ax, ay, bx, by = a[owner, 0], a[owner, 1], b[owner, 0], b[owner, 1]
+        dx = bx - ax
+        steep = np.abs(dx) <= 1e-12 * (1.0 + np.abs(ax) + np.abs(bx))
+        slope = np.divide(by - ay, dx, out=np.zeros_like(dx), where=~steep)
+        ya = np.where(steep, ay, ay + (xa - ax) * slope)
+        yb = np.where(steep, by, ay + (xb - ax) * slope)
+        pad = r + 1e-9 * (1.0 + np.abs(ya) + np.abs(yb))
+        y0 = np.floor((np.minimum(ya, yb) - pad) / s).astype(np.int64)
+        y1 = np.floor((np.maximum(ya, yb) + pad) / s).astype(np.int64)
+        return self._in_columns(owner, cx, y0, y1, False)
+
+    def _in_columns(self, owner, cx, y0, y1, ordered: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The pairs (owner[k], j) for the points j in column cx[k], rows y0[k]..y1[k] (consecutive keys: one
+        range of the sorted points per column)."""
+        y0, y1 = np.maximum(y0, self.lo[1]), np.minimum(y1, self.hi[1])
+        ok = y0 <= y1
+        owner, cx, y0, y1 = owner[ok], cx[ok], y0[ok], y1[ok]
+        key0 = (cx - self.lo[0]) * self.width + (y0 - self.lo[1])
+        key1 = key0 + (y1 - y0)
         if self.first is not None:
-            start = self.first[key]
-            count = self.first[key + 1] - start
+            start, end = self.first[key0], self.first[key1 + 1]
         else:
-            start = np.searchsorted(self.keys, key, side="left")
-            count = np.searchsorted(self.keys, key, side="right") - start
+            start = np.searchsorted(self.keys, key0, side="left")
+            end = np.searchsorted(self.keys, key1, side="right")
+        count = end - start
         hits = int(count.sum())
         if hits == 0:
-            return empty, empty
-        pi = np.repeat(qi, count)
-        first = np.repeat(start - (np.cumsum(count) - count), count)
-        pj = self.order[first + np.arange(hits, dtype=np.int64)]
-        # a point sits in one cell, and each query visits each cell once: no pair comes twice
+            return _no_pairs()
+        pi = np.repeat(owner, count)
+        pj = self.order[np.repeat(start - (np.cumsum(count) - count), count) + np.arange(hits, dtype=np.int64)]
         if not ordered:
             return pi, pj
+        # a point sits in one cell, and each query visits each cell once: no pair comes twice
         rank = np.argsort(pi * self.m + pj, kind="stable")
         return pi[rank], pj[rank]
+
+
+def _no_pairs() -> tuple[np.ndarray, np.ndarray]:
+    return np.zeros(0, np.int64), np.zeros(0, np.int64)

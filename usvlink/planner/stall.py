@@ -159,21 +159,12 @@ def _sight_lines(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: 
 
 def _sight_candidates(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float):
     """(ki, mj), row-major: every sight line p -> targets[k] and capsule j whose segment may come within
-    r_j + inflate_m of it. Each sight line is cut into pieces no longer than the index's cell; a capsule
-    that near has its middle within half a piece plus r + half + inflate_m of some piece's middle."""
+    r_j + inflate_m of it (its middle within r + half + inflate_m of the sight line), from the index."""
     index = caps.index
-    seg = targets - p
-    length = planar_norm(seg)
-    pieces = np.maximum(np.ceil(length / index.cell_m), 1.0).astype(np.int64)
-    line = np.repeat(np.arange(len(targets), dtype=np.int64), pieces)
-    local = np.arange(len(line), dtype=np.int64) - np.repeat(np.cumsum(pieces) - pieces, pieces)
-    frac = (local + 0.5) / pieces[line]
-    mids = (p if p.ndim == 1 else p[line]) + frac[:, None] * seg[line]
-    reach = 0.5 * length[line] / pieces[line] + caps.reach + inflate_m + 1e-6 * (1.0 + length[line])
-    qi, cj = index.near(mids, reach, ordered=False)
-    keys = np.sort(line[qi] * len(caps) + cj)
-    if len(keys) > 1:                     # the pieces of a line may find a capsule more than once
-        keys = keys[np.concatenate([[True], keys[1:] != keys[:-1]])]
+    starts = np.broadcast_to(p, targets.shape)
+    length = planar_norm(targets - starts)
+    qi, cj = index.along(starts, targets, caps.reach + inflate_m + 1e-6 * (1.0 + length))
+    keys = np.sort(qi * len(caps) + cj)
     return keys // len(caps), keys % len(caps)
 
 
