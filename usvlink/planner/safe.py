@@ -25,7 +25,7 @@ from usvlink.hull import (clip, einsum, hull_circumradius, planar_norm, planar_s
 from usvlink.planner.forces import _pair_forces, attraction, capped_attraction
 from usvlink.planner.formation import world_slots
 from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult, in_slot_flags
-from usvlink.planner.neighbours import pairs_within, use_grid
+from usvlink.planner.neighbours import CellIndex, pairs_within, use_grid
 from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
 from usvlink.planner.safety import SAMPLE_TOLERANCE_M, motion_filter, rudder_turn_limit
 from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, first_in_sight, grid_path, line_of_sight,
@@ -132,6 +132,11 @@ class _Scene:
     filter_growth: np.ndarray    # (M,) the filter's growth of each obstacle
     room_end: np.ndarray         # (M, 2) the obstacles' centres at the end of the step (Room)
     room_reach: np.ndarray       # (M,) centre distance at which a hull's circle touches each obstacle (Room)
+
+    @functools.cached_property
+    def obstacle_index(self) -> CellIndex:
+        """The obstacles' centres in a cell index (Room's neighbour grid)."""
+        return CellIndex(self.caps.a, max(1.0, 2.0 * float(self.room_reach.max(initial=0.0))))
 
 
 # _scene() of the last few obstacle sets: the obstacles of a run seldom change from one step to the next
@@ -381,7 +386,7 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
     if len(caps) and n:
         mid, half = caps.mid, caps.half
         reach = reach_extra + caps.reach
-        qi, cj = _pairs(n, len(caps), pos, mid, reach, params.grid_min_pairs)
+        qi, cj = _all_pairs(n, len(caps)) if n * len(caps) < params.grid_min_pairs else caps.index.near(pos, reach)
         if len(qi):
             # a lower bound of the gap from the capsule's middle: pairs out of range by it need no exact gap
             d_mid = planar_norm(pos[qi] - mid[cj])
@@ -443,6 +448,7 @@ class Room:
     reach: np.ndarray    # (k,) centre distance at which the circles touch
     share: np.ndarray    # (k,) share of the room above the floor a step may close
     mask: np.ndarray     # (n, k) which circles count for which boat (not its own)
+    index: CellIndex | None = None   # a cell index of the first len(index.points) circles (the obstacles), if any
 
     @classmethod
     def of(cls, n: int, obstacles: Obstacles, dt: float, hull_r: float, others: np.ndarray,
@@ -452,13 +458,14 @@ class Room:
 
     @classmethod
     def of_parts(cls, n: int, centres: np.ndarray, centres_end: np.ndarray, reach_obs: np.ndarray, hull_r: float,
-                 others: np.ndarray, others_self: np.ndarray | None) -> "Room":
-        """Room.of, given the obstacles' centres now and at the end of the step and their reach (radius + hull_r)."""
+                 others: np.ndarray, others_self: np.ndarray | None, index: CellIndex | None = None) -> "Room":
+        """Room.of, given the obstacles' centres now and at the end of the step and their reach (radius + hull_r);
+        ``index``: a cell index of the centres, if the caller keeps one."""
         others = np.asarray(others, float).reshape(-1, 2)
         mask, share, reach_boats = _room_consts(n, len(reach_obs), len(others), hull_r,
                                                 None if others_self is None else np.asarray(others_self, np.int64).tobytes())
         return cls(np.concatenate([centres, others]), np.concatenate([centres_end, others]),
-                   np.concatenate([reach_obs, reach_boats]), share, mask)
+                   np.concatenate([reach_obs, reach_boats]), share, mask, index)
 
     def above_floor(self, pos: np.ndarray, floor_m: float) -> tuple[np.ndarray, np.ndarray]:
         """(n, k) clearance of each boat's circle above floor_m now, and the unit vectors from the circles."""
@@ -478,7 +485,14 @@ class Room:
         grid; the others neither cap its speed nor turn it aside (room_to_turn_cap, slide_along)."""
         move = float(np.maximum.reduce(planar_norm(self.end - self.now), initial=0.0))
         reach = (float(self.reach.max()) + floor_m + (travel_m + move) / float(self.share.min())) * (1.0 + 1e-9) + 1e-6
-        qi, cj = _row_major(*pairs_within(pos, self.now, reach), len(self.reach))
+        if self.index is None:
+            qi, cj = pairs_within(pos, self.now, reach)
+        else:       # the obstacles from their index, the boats from a grid of their own
+            k_obs = len(self.index.points)
+            qo, co = self.index.near(pos, reach, ordered=False)
+            qb, cb = pairs_within(pos, self.now[k_obs:], reach)
+            qi, cj = np.concatenate([qo, qb]), np.concatenate([co, cb + k_obs])
+        qi, cj = _row_major(qi, cj, len(self.reach))
         keep = self.mask[qi, cj]
         qi, cj = qi[keep], cj[keep]
         diff = pos[qi] - self.now[cj]
@@ -776,7 +790,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         # (the leader's lane below) and the filter keeps the hulls apart; a leader pushed about by
         # followers packed round it in a pocket can be held in an equilibrium it never leaves.
         lead_room = Room.of_parts(1, obstacles.centres, scene.room_end, scene.room_reach, st.hull_radius_m,
-                                  pos[1:], None)
+                                  pos[1:], None, scene.obstacle_index if use_grid(1, len(pos) + len(caps)) else None)
 
         def lead(h0, max_turn=None):
             return _propose(params, st, pos[:1], np.array([h0]), target[None], params.k_goal, caps_apf,
@@ -910,7 +924,9 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         h, v, a, r, rep_f, want_f = _propose(params, st, pf, heads0[rows], targets, params.k_slot, caps_f, others, others_h,
                                      rows, params.follower_max_speed_mps, d_ref,
                                      Room.of_parts(n - 1, obstacles.centres, scene.room_end, scene.room_reach, st.hull_radius_m,
-                                                   others, rows), room_floor,
+                                                   others, rows,
+                                                   scene.obstacle_index if use_grid(n - 1, n + len(caps)) else None),
+                                     room_floor,
                                      n_real=len(caps), turn_sign=turn_sign[rows], lane_index=lane_index)
         settled = d_slot <= params.slot_tolerance_m                             # Algorithm 1 line 9
         if st.slot_tau_s is not None:  # in a slot that moves, a follower moves with it
