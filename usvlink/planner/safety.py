@@ -189,7 +189,7 @@ def _near_lists(pos: np.ndarray, reach: np.ndarray, extra: float, centres: np.nd
     """motion_filter's broad phase on neighbour grids: for each boat the obstacles (ascending) and the other
     boats (ascending) that could come within the soft margin this step, by the same tests as on every pair."""
     n = len(pos)
-    obs_of = [np.zeros(0, np.int64)] * n
+    obs_of = [_NONE] * n
     if len(radii):
         far = float(reach.max()) + extra + float((radii + growth + obs_speed).max()) + rad + soft
         qi, cj = pairs_within(pos, centres, far * (1.0 + 1e-9) + 1e-6)
@@ -216,7 +216,16 @@ def _near_lists(pos: np.ndarray, reach: np.ndarray, extra: float, centres: np.nd
 
 def _split_by_row(qi: np.ndarray, cj: np.ndarray, n: int) -> list:
     """The columns of row-major pairs, one array per row 0..n-1."""
-    return np.split(cj, np.searchsorted(qi, np.arange(1, n)))
+    rows = [_NONE] * n
+    if len(qi):
+        bounds = np.flatnonzero(np.concatenate([[True], qi[1:] != qi[:-1], [True]])).tolist()
+        for lo, hi in zip(bounds[:-1], bounds[1:]):
+            rows[int(qi[lo])] = cj[lo:hi]
+    return rows
+
+
+_NONE = np.zeros(0, np.int64)
+_NONE.flags.writeable = False
 
 
 def motion_filter(positions: np.ndarray, headings: np.ndarray,
@@ -319,8 +328,7 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
     v_still = v_now.tolist() if brake_decel_mps2 else [0.0] * n
     still_sweeps = [sweep(*pos_l[j], h0_l[j], 0.0, v_still[j]) for j in range(n)]
     # (each obstacle's swept segment and its radius and growth, as plain floats, where a boat's check asks for it)
-    obs_a, obs_b = centres.tolist(), (centres + ovel * dt_s).tolist()
-    radii_l, growth_l = radii.tolist(), growth.tolist()
+    obs_end = centres + ovel * dt_s
     slack = SAMPLE_TOLERANCE_M + RUNOUT_SPACING_M + 0.5 * float(np.maximum.reduce(obs_speed, initial=0.0)) / (n_samples - 1) + 1e-6
 
     def decide(new_headings: np.ndarray, speeds: np.ndarray, *, order: np.ndarray | None = None,
@@ -377,9 +385,8 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
             if quick_accept and 0.0 <= vi <= vmax[i] and abs(wrap_angle1(h1i - h0_l[i])) <= max_turn_rad + 1e-12:
                 mine = sweep(*pos_l[i], h1i, abs(vi) * dt_s, vi)
                 worst = math.inf
-                for j in jo.tolist():
-                    r, g = radii_l[j], max(growth_l[j], 0.0)
-                    worst = min(worst, segment_distance_1(*mine, obs_a[j], obs_b[j]) - r - g - rad)
+                for a, b, r, g in zip(centres[jo].tolist(), obs_end[jo].tolist(), radii[jo].tolist(), growth[jo].tolist()):
+                    worst = min(worst, segment_distance_1(*mine, a, b) - r - max(g, 0.0) - rad)
                 for j in jb.tolist():
                     worst = min(worst, segment_distance_1(*mine, *sweeps[j]) - rad2)
                 if worst - slack >= soft:
