@@ -421,7 +421,8 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
     near_start = (planar_norm(centres - start) <= tight_radius_m) & squeezed
     # a capsule marks only cells within r + inflate_m of its segment (tight <= block <= inflate_m): each is
     # tested on the cells of its bounding box grown by that, one cell more each side for rounding, and
-    # capsules whose box misses the grid not at all (the same cells as testing every cell against every one)
+    # capsules whose box misses the grid not at all (the same cells as testing every cell against every one),
+    # all the (cell, capsule) pairs at once
     if len(caps):
         grow = caps.r + inflate_m
         box_lo = (np.minimum(caps.a, caps.b) - grow[:, None] - lo) / cell
@@ -429,12 +430,19 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
         i0 = np.maximum(np.floor(box_lo).astype(np.int64) - 1, 0)
         i1 = np.minimum(np.ceil(box_hi).astype(np.int64) + 1, [nx - 1, ny - 1])
         hit = np.nonzero((i0 <= i1).all(axis=1))[0]
-        for j, (x0, y0), (x1, y1) in zip(hit.tolist(), i0[hit].tolist(), i1[hit].tolist()):
-            win = (slice(x0, x1 + 1), slice(y0, y1 + 1))
-            cw = centres[win]
+        if len(hit):
+            # every (cell, capsule) pair of the windows at once
+            x0, y0 = i0[hit, 0], i0[hit, 1]
+            wy = i1[hit, 1] - y0 + 1
+            per = (i1[hit, 0] - x0 + 1) * wy
+            j = np.repeat(hit, per)
+            local = np.arange(int(per.sum()), dtype=np.int64) - np.repeat(np.cumsum(per) - per, per)
+            k = np.repeat(np.arange(len(hit)), per)
+            flat = (x0[k] + local // wy[k]) * ny + (y0[k] + local % wy[k])
+            cw = centres.reshape(-1, 2)[flat]
             d = planar_norm(cw - closest_on_segments(cw, caps.a[j], caps.b[j])) - caps.r[j]
-            occupied[win] |= d <= np.where(near_start[win], tight, block)
-            narrow[win] |= d <= inflate_m
+            occupied.ravel()[flat[d <= np.where(near_start.ravel()[flat], tight, block)]] = True
+            narrow.ravel()[flat[d <= inflate_m]] = True
     cost = np.where(narrow & ~occupied, tight_cost, 1.0)
 
     def cell_of(p):
