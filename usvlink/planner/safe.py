@@ -28,9 +28,8 @@ from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResu
 from usvlink.planner.neighbours import CellIndex, pairs_within, use_grid
 from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
 from usvlink.planner.safety import SAMPLE_TOLERANCE_M, motion_filter, rudder_turn_limit
-from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, first_in_sight, grid_path, line_of_sight,
-                                   line_of_sight_each, lookahead_point, lookahead_points, path_to_go, push_out,
-                                   stall_kind, update_progress)
+from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, grid_path, line_of_sight, line_of_sight_each,
+                                   lookahead_point, lookahead_points, path_to_go, push_out, stall_kind, update_progress)
 
 # Tangential (vortex) weight relative to the repulsion: how hard a boat slides round an
 # obstacle that stands between it and its attractor.
@@ -514,11 +513,6 @@ class RoomPairs:
     travel_m: float
 
 
-def _room_sparse(n: int, k: int) -> bool:
-    """Whether room_to_turn_cap and slide_along take their (boat, circle) pairs from a neighbour grid."""
-    return use_grid(n, k)
-
-
 def _units(diff: np.ndarray, d: np.ndarray) -> np.ndarray:
     """diff / d, zero where d is zero."""
     return np.divide(diff, d[..., None], out=np.zeros_like(diff), where=d[..., None] > 0)
@@ -555,7 +549,7 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
     if len(pos) == 0 or len(room.reach) == 0:
         return speeds
     u = planar_stack(np.cos(heads), np.sin(heads))
-    if isinstance(clear, RoomPairs) or (clear is None and _room_sparse(len(pos), len(room.reach))):
+    if isinstance(clear, RoomPairs) or (clear is None and use_grid(len(pos), len(room.reach))):
         if not isinstance(clear, RoomPairs) or clear.travel_m < float(np.maximum.reduce(speeds, initial=0.0)) * dt:
             clear = room.near_gaps(pos, floor_m, float(np.maximum.reduce(speeds, initial=0.0)) * dt)
         return _room_to_turn_cap_pairs(pos, u, speeds, dt, room, floor_m, clear)
@@ -589,7 +583,7 @@ def slide_along(pos: np.ndarray, force: np.ndarray, room: Room, floor_m: float, 
     ``clear``: room.gaps(pos, floor_m) if the caller has it already."""
     if len(pos) == 0 or len(room.reach) == 0:
         return force
-    if isinstance(clear, RoomPairs) or (clear is None and _room_sparse(len(pos), len(room.reach))):
+    if isinstance(clear, RoomPairs) or (clear is None and use_grid(len(pos), len(room.reach))):
         if not isinstance(clear, RoomPairs) or clear.travel_m < step_m:
             clear = room.near_gaps(pos, floor_m, step_m)
         return _slide_along_pairs(force, room, step_m, clear)
@@ -640,7 +634,7 @@ def _slide_along_pairs(force: np.ndarray, room: Room, step_m: float, pairs: Room
     out = force.copy()
     if not active.any():
         return out
-    qi, cj, h = pairs.qi[active], pairs.cj[active], h[active]
+    qi, h = pairs.qi[active], h[active]
     u = _units(pairs.diff[active], pairs.d[active])
     bounds = np.flatnonzero(np.concatenate([[True], qi[1:] != qi[:-1], [True]]))
     for lo, hi in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
@@ -669,7 +663,7 @@ def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_he
     total = att + rep                                                           # Eqs 9, 18
     clear = None                                                                  # for both below
     if len(pos) and len(room.reach):
-        clear = room.near_gaps(pos, room_floor, speed_cap * params.dt_s) if _room_sparse(len(pos), len(room.reach)) \
+        clear = room.near_gaps(pos, room_floor, speed_cap * params.dt_s) if use_grid(len(pos), len(room.reach)) \
             else room.gaps(pos, room_floor)
     steer = slide_along(pos, total, room, room_floor, speed_cap * params.dt_s, clear)
     want = desired_heading(steer, heads, "atan2")                               # Eqs 10-11, 19-20
