@@ -25,11 +25,11 @@ from usvlink.hull import (clip, einsum, hull_circumradius, planar_norm, planar_s
 from usvlink.planner.forces import _pair_forces, attraction, capped_attraction
 from usvlink.planner.formation import world_slots
 from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult, in_slot_flags
-from usvlink.planner.neighbours import pairs_within
+from usvlink.planner.neighbours import CellIndex, pairs_within, use_grid
 from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
 from usvlink.planner.safety import SAMPLE_TOLERANCE_M, motion_filter, rudder_turn_limit
-from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, first_in_sight, grid_path,
-                                   line_of_sight, lookahead_point, path_to_go, push_out, stall_kind, update_progress)
+from usvlink.planner.stall import (Capsules, Progress, closest_on_segments, grid_path, line_of_sight, line_of_sight_each,
+                                   lookahead_point, lookahead_points, path_to_go, push_out, stall_kind, update_progress)
 
 # Tangential (vortex) weight relative to the repulsion: how hard a boat slides round an
 # obstacle that stands between it and its attractor.
@@ -132,6 +132,11 @@ class _Scene:
     room_end: np.ndarray         # (M, 2) the obstacles' centres at the end of the step (Room)
     room_reach: np.ndarray       # (M,) centre distance at which a hull's circle touches each obstacle (Room)
 
+    @functools.cached_property
+    def obstacle_index(self) -> CellIndex:
+        """The obstacles' centres in a cell index (Room's neighbour grid)."""
+        return CellIndex(self.caps.a, max(1.0, 2.0 * float(self.room_reach.max(initial=0.0))))
+
 
 # _scene() of the last few obstacle sets: the obstacles of a run seldom change from one step to the next
 _SCENE_CACHE: dict[tuple, tuple[PlannerParams, _Scene]] = {}
@@ -202,9 +207,17 @@ def _all_pairs(n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _pairs(n: int, m: int, p: np.ndarray, q: np.ndarray, reach: float, grid_min_pairs: int):
+    """Candidate (row, column) pairs of p against q within reach: every pair below grid_min_pairs, else the
+    neighbour grid's, in the same (row-major) order, so that sums over them add up in the same order."""
     if n * m < grid_min_pairs:
         return _all_pairs(n, m)
-    return pairs_within(p, q, reach)
+    return _row_major(*pairs_within(p, q, reach), m)
+
+
+def _row_major(qi: np.ndarray, cj: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs sorted by row, then column (as np.nonzero and _all_pairs list them)."""
+    order = np.argsort(qi * m + cj, kind="stable")
+    return qi[order], cj[order]
 
 
 def _vortex(diff: np.ndarray, force: np.ndarray, to_target: np.ndarray, heading_u: np.ndarray,
@@ -282,7 +295,7 @@ def _with_gap_fillers(caps: Capsules, min_gap_m: float, grid_min_pairs: int) -> 
     else:
         i, j = pairs_within(c, c, reach)
         keep = i < j
-        i, j = i[keep], j[keep]
+        i, j = _row_major(i[keep], j[keep], m)       # in np.triu_indices' order: the fillers come in the same order
     d = planar_norm(c[j] - c[i])
     gap = d - r[i] - r[j]
     narrow = (gap > 0) & (gap < min_gap_m)
@@ -295,9 +308,9 @@ def _with_gap_fillers(caps: Capsules, min_gap_m: float, grid_min_pairs: int) -> 
     return Capsules(np.vstack([caps.a, mid]), np.vstack([caps.b, mid]), np.concatenate([r, fill_r]))
 
 
-def _with_boats(caps: Capsules, positions: np.ndarray, skip: int, radius_m: float) -> Capsules:
-    """The capsules and every boat's circle but boat ``skip``'s."""
-    others = np.delete(positions, skip, axis=0)
+def _with_boats(caps: Capsules, positions: np.ndarray, skip: int | None, radius_m: float) -> Capsules:
+    """The capsules and every boat's circle but boat ``skip``'s (None: every boat's)."""
+    others = positions if skip is None else np.delete(positions, skip, axis=0)
     return Capsules(np.concatenate([caps.a, others]), np.concatenate([caps.b, others]),
                     np.concatenate([caps.r, np.full(len(others), radius_m)]))
 
@@ -372,7 +385,7 @@ def hull_repulsion(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
     if len(caps) and n:
         mid, half = caps.mid, caps.half
         reach = reach_extra + caps.reach
-        qi, cj = _pairs(n, len(caps), pos, mid, reach, params.grid_min_pairs)
+        qi, cj = _all_pairs(n, len(caps)) if n * len(caps) < params.grid_min_pairs else caps.index.near(pos, reach)
         if len(qi):
             # a lower bound of the gap from the capsule's middle: pairs out of range by it need no exact gap
             d_mid = planar_norm(pos[qi] - mid[cj])
@@ -434,6 +447,7 @@ class Room:
     reach: np.ndarray    # (k,) centre distance at which the circles touch
     share: np.ndarray    # (k,) share of the room above the floor a step may close
     mask: np.ndarray     # (n, k) which circles count for which boat (not its own)
+    index: CellIndex | None = None   # a cell index of the first len(index.points) circles (the obstacles), if any
 
     @classmethod
     def of(cls, n: int, obstacles: Obstacles, dt: float, hull_r: float, others: np.ndarray,
@@ -443,13 +457,14 @@ class Room:
 
     @classmethod
     def of_parts(cls, n: int, centres: np.ndarray, centres_end: np.ndarray, reach_obs: np.ndarray, hull_r: float,
-                 others: np.ndarray, others_self: np.ndarray | None) -> "Room":
-        """Room.of, given the obstacles' centres now and at the end of the step and their reach (radius + hull_r)."""
+                 others: np.ndarray, others_self: np.ndarray | None, index: CellIndex | None = None) -> "Room":
+        """Room.of, given the obstacles' centres now and at the end of the step and their reach (radius + hull_r);
+        ``index``: a cell index of the centres, if the caller keeps one."""
         others = np.asarray(others, float).reshape(-1, 2)
         mask, share, reach_boats = _room_consts(n, len(reach_obs), len(others), hull_r,
                                                 None if others_self is None else np.asarray(others_self, np.int64).tobytes())
         return cls(np.concatenate([centres, others]), np.concatenate([centres_end, others]),
-                   np.concatenate([reach_obs, reach_boats]), share, mask)
+                   np.concatenate([reach_obs, reach_boats]), share, mask, index)
 
     def above_floor(self, pos: np.ndarray, floor_m: float) -> tuple[np.ndarray, np.ndarray]:
         """(n, k) clearance of each boat's circle above floor_m now, and the unit vectors from the circles."""
@@ -462,6 +477,40 @@ class Room:
         diff = pos[:, None, :] - self.now[None]
         d = planar_norm(diff)
         return d - self.reach[None] - floor_m, diff, d
+
+    def near_gaps(self, pos: np.ndarray, floor_m: float, travel_m: float) -> "RoomPairs":
+        """gaps for the (boat, circle) pairs that can matter to a boat going at most travel_m this step (its
+        circle within travel_m / share of the floor, a moving circle's own travel added), from a neighbour
+        grid; the others neither cap its speed nor turn it aside (room_to_turn_cap, slide_along)."""
+        move = float(np.maximum.reduce(planar_norm(self.end - self.now), initial=0.0))
+        reach = (float(self.reach.max()) + floor_m + (travel_m + move) / float(self.share.min())) * (1.0 + 1e-9) + 1e-6
+        if self.index is None:
+            qi, cj = pairs_within(pos, self.now, reach)
+        else:       # the obstacles from their index, the boats from a grid of their own
+            k_obs = len(self.index.points)
+            qo, co = self.index.near(pos, reach, ordered=False)
+            qb, cb = pairs_within(pos, self.now[k_obs:], reach)
+            qi, cj = np.concatenate([qo, qb]), np.concatenate([co, cb + k_obs])
+        qi, cj = _row_major(qi, cj, len(self.reach))
+        keep = self.mask[qi, cj]
+        qi, cj = qi[keep], cj[keep]
+        diff = pos[qi] - self.now[cj]
+        d = planar_norm(diff)
+        near = d <= reach
+        qi, cj, diff, d = qi[near], cj[near], diff[near], d[near]
+        return RoomPairs(qi, cj, d - self.reach[cj] - floor_m, diff, d, travel_m)
+
+
+@dataclass(frozen=True)
+class RoomPairs:
+    """Room.gaps on the pairs (qi, cj) of a neighbour grid (row-major), for boats going at most travel_m."""
+
+    qi: np.ndarray
+    cj: np.ndarray
+    h: np.ndarray
+    diff: np.ndarray
+    d: np.ndarray
+    travel_m: float
 
 
 def _units(diff: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -500,6 +549,10 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
     if len(pos) == 0 or len(room.reach) == 0:
         return speeds
     u = planar_stack(np.cos(heads), np.sin(heads))
+    if isinstance(clear, RoomPairs) or (clear is None and use_grid(len(pos), len(room.reach))):
+        if not isinstance(clear, RoomPairs) or clear.travel_m < float(np.maximum.reduce(speeds, initial=0.0)) * dt:
+            clear = room.near_gaps(pos, floor_m, float(np.maximum.reduce(speeds, initial=0.0)) * dt)
+        return _room_to_turn_cap_pairs(pos, u, speeds, dt, room, floor_m, clear)
     w = pos[:, None, :] - room.end[None]
     b = einsum("nki,ni->nk", w, u)
     # only where the boat heads closer (b < 0), would come within want and is not inside now (c >= 0: at the
@@ -530,6 +583,10 @@ def slide_along(pos: np.ndarray, force: np.ndarray, room: Room, floor_m: float, 
     ``clear``: room.gaps(pos, floor_m) if the caller has it already."""
     if len(pos) == 0 or len(room.reach) == 0:
         return force
+    if isinstance(clear, RoomPairs) or (clear is None and use_grid(len(pos), len(room.reach))):
+        if not isinstance(clear, RoomPairs) or clear.travel_m < step_m:
+            clear = room.near_gaps(pos, floor_m, step_m)
+        return _slide_along_pairs(force, room, step_m, clear)
     h, diff, d = room.gaps(pos, floor_m) if clear is None else clear
     active = room.mask & (h < step_m / room.share[None])
     out = force.copy()
@@ -541,6 +598,52 @@ def slide_along(pos: np.ndarray, force: np.ndarray, room: Room, floor_m: float, 
             inward = float(f @ u[i, j])
             if inward < 0:
                 f = f - inward * u[i, j]
+        if np.hypot(*f) > 1e-9 * max(np.hypot(*force[i]), 1e-300):
+            out[i] = f
+    return out
+
+
+def _room_to_turn_cap_pairs(pos: np.ndarray, u: np.ndarray, speeds: np.ndarray, dt: float, room: Room,
+                            floor_m: float, pairs: RoomPairs) -> np.ndarray:
+    """room_to_turn_cap on a neighbour grid's pairs: the same operations pair by pair; a boat's cap is the
+    least over its pairs (a pair left out could only cap it above its speed, which changes nothing)."""
+    qi, cj = pairs.qi, pairs.cj
+    w = pos[qi] - room.end[cj]
+    b = einsum("ki,ki->k", w, u[qi])
+    limit = b < 0
+    if not limit.any():
+        return np.minimum(speeds, math.inf)
+    h = pairs.h
+    share = room.share[cj]
+    want = floor_m + np.where(h > 0, (1.0 - share) * h, h) + room.reach[cj]
+    c = einsum("ki,ki->k", w, w) - want ** 2
+    disc = b * b - c
+    limit &= (disc > 0) & (c >= -1e-9 * np.maximum(want, 1.0) ** 2)
+    if not limit.any():
+        return np.minimum(speeds, math.inf)
+    root = -b[limit] - np.sqrt(np.maximum(disc[limit], 0.0))
+    s_cap = np.full(len(speeds), np.inf)
+    np.minimum.at(s_cap, qi[limit], np.maximum(root, 0.0))
+    return np.minimum(speeds, s_cap / dt)
+
+
+def _slide_along_pairs(force: np.ndarray, room: Room, step_m: float, pairs: RoomPairs) -> np.ndarray:
+    """slide_along on a neighbour grid's pairs (row-major, so each boat's circles come in column order)."""
+    h = pairs.h
+    active = h < step_m / room.share[pairs.cj]
+    out = force.copy()
+    if not active.any():
+        return out
+    qi, h = pairs.qi[active], h[active]
+    u = _units(pairs.diff[active], pairs.d[active])
+    bounds = np.flatnonzero(np.concatenate([[True], qi[1:] != qi[:-1], [True]]))
+    for lo, hi in zip(bounds[:-1].tolist(), bounds[1:].tolist()):
+        i = int(qi[lo])
+        f = force[i].copy()
+        for j in lo + np.argsort(h[lo:hi]):
+            inward = float(f @ u[j])
+            if inward < 0:
+                f = f - inward * u[j]
         if np.hypot(*f) > 1e-9 * max(np.hypot(*force[i]), 1e-300):
             out[i] = f
     return out
@@ -558,7 +661,10 @@ def _propose(params, st, pos, heads, targets, k_att, caps, others_pos, others_he
                                          n_real, lane_index)
     att = capped_attraction(attraction(pos, targets, k_att), rep - tang, params.cap_weight, "when-repelled")  # Eqs 8, 17
     total = att + rep                                                           # Eqs 9, 18
-    clear = room.gaps(pos, room_floor) if len(pos) and len(room.reach) else None   # for both below
+    clear = None                                                                  # for both below
+    if len(pos) and len(room.reach):
+        clear = room.near_gaps(pos, room_floor, speed_cap * params.dt_s) if use_grid(len(pos), len(room.reach)) \
+            else room.gaps(pos, room_floor)
     steer = slide_along(pos, total, room, room_floor, speed_cap * params.dt_s, clear)
     want = desired_heading(steer, heads, "atan2")                               # Eqs 10-11, 19-20
     v_top = follower_speed(dist_for_speed, speed_cap, params.dt_s, "per-dt")    # Eq 25
@@ -678,7 +784,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         # (the leader's lane below) and the filter keeps the hulls apart; a leader pushed about by
         # followers packed round it in a pocket can be held in an equilibrium it never leaves.
         lead_room = Room.of_parts(1, obstacles.centres, scene.room_end, scene.room_reach, st.hull_radius_m,
-                                  pos[1:], None)
+                                  pos[1:], None, scene.obstacle_index if use_grid(1, len(pos) + len(caps)) else None)
 
         def lead(h0, max_turn=None):
             return _propose(params, st, pos[:1], np.array([h0]), target[None], params.k_goal, caps_apf,
@@ -783,19 +889,27 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             if blocked.any():
                 pts = np.concatenate([trail, lead_new[None]])[::-1]                  # newest (leader) first
                 behind = np.concatenate([[0.0], np.cumsum(planar_norm(pts[1:] - pts[:-1]))])
-                for k in np.nonzero(blocked)[0]:
-                    j = _trail_point(pf[k], pts, behind, float(np.hypot(*offsets[k])), caps_f, inflate)
+                ks = np.nonzero(blocked)[0]
+                for k, j in zip(ks.tolist(), _trail_points(pf[ks], pts, behind, np.hypot(offsets[ks, 0], offsets[ks, 1]),
+                                                           caps_f, inflate)):
                     if j is not None:
                         targets[k] = pts[j]
                         reference[rows[k]] = "trail"
-        for k, i in enumerate(rows):
-            if paths[i] is not None:
-                seen_by = _with_boats(caps_apf, pos, i, st.hull_radius_m)
-                if line_of_sight(pf[k], slots[i][None], seen_by, inflate + st.influence_m)[0]:
-                    paths[i] = None
-                else:
-                    targets[k], _ = lookahead_point(pf[k], paths[i], seen_by, inflate)
-                    reference[i] = "subgoal"
+        escaping = [k for k, i in enumerate(rows) if paths[i] is not None]
+        if escaping:
+            # each escaping follower sees the obstacles and the other boats (where they are now): all of them
+            # at once, each sight line leaving out the boat's own circle
+            seen_by = _with_boats(caps_apf, pos, None, st.hull_radius_m)
+            ks = np.array(escaping)
+            own = len(caps_apf) + rows[ks]
+            free = line_of_sight_each(pf[ks], slots[rows[ks]], seen_by, inflate + st.influence_m, own)
+            for k in ks[free].tolist():
+                paths[rows[k]] = None
+            ks, own = ks[~free], own[~free]
+            for k, (point, _) in zip(ks.tolist(), lookahead_points(pf[ks], [paths[rows[k]] for k in ks.tolist()],
+                                                                     seen_by, inflate, own)):
+                targets[k] = point
+                reference[rows[k]] = "subgoal"
         others = np.concatenate([lead_new[None], pos[1:]])                      # ERRATA 12
         others_h = np.concatenate([new_head[:1], heads0[1:]])
         d_ref = planar_norm(targets - pf)
@@ -804,7 +918,9 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         h, v, a, r, rep_f, want_f = _propose(params, st, pf, heads0[rows], targets, params.k_slot, caps_f, others, others_h,
                                      rows, params.follower_max_speed_mps, d_ref,
                                      Room.of_parts(n - 1, obstacles.centres, scene.room_end, scene.room_reach, st.hull_radius_m,
-                                                   others, rows), room_floor,
+                                                   others, rows,
+                                                   scene.obstacle_index if use_grid(n - 1, n + len(caps)) else None),
+                                     room_floor,
                                      n_real=len(caps), turn_sign=turn_sign[rows], lane_index=lane_index)
         settled = d_slot <= params.slot_tolerance_m                             # Algorithm 1 line 9
         if st.slot_tau_s is not None:  # in a slot that moves, a follower moves with it
@@ -929,16 +1045,29 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
 def _trail_point(p: np.ndarray, pts: np.ndarray, behind: np.ndarray, want: float, caps: Capsules,
                  inflate: float, batch: int = TRAIL_BATCH) -> int | None:
     """Index of the point of the leader's track (pts, ``behind`` metres behind the leader) in sight of p
-    whose distance behind is nearest ``want`` (the first such in track order on a tie); None if none is.
-    The points are looked at nearest first, a batch at a time: the nearest seen is nearly always in the
-    first batch, and sight is looked at for far fewer points than the whole track."""
-    by_fit = np.argsort(np.abs(behind - want), kind="stable")       # ties in track order, as argmin takes them
-    for lo in range(0, len(by_fit), batch):
-        near = by_fit[lo:lo + batch]
-        k = first_in_sight(p, pts[near], caps, inflate)
-        if k is not None:
-            return int(near[k])
-    return None
+    whose distance behind is nearest ``want`` (the first such in track order on a tie); None if none is."""
+    return _trail_points(np.asarray(p, float)[None], pts, behind, np.array([want]), caps, inflate, batch)[0]
+
+
+def _trail_points(ps: np.ndarray, pts: np.ndarray, behind: np.ndarray, wants: np.ndarray, caps: Capsules,
+                  inflate: float, batch: int = TRAIL_BATCH) -> list:
+    """_trail_point for boats at ps (B, 2), each with its own distance behind wanted (B,). The points are
+    looked at nearest first, a batch at a time, every boat's batch in one sight test: the nearest seen is
+    nearly always in the first batch, and sight is looked at for far fewer points than the whole track."""
+    by_fit = np.argsort(np.abs(behind[None, :] - wants[:, None]), axis=1, kind="stable")  # ties in track order
+    found: list = [None] * len(ps)
+    left = np.arange(len(ps))
+    for lo in range(0, len(pts), batch):
+        if not len(left):
+            break
+        near = by_fit[left, lo:lo + batch]                                 # (b, k)
+        k = near.shape[1]
+        seen = line_of_sight_each(np.repeat(ps[left], k, axis=0), pts[near.ravel()], caps, inflate).reshape(-1, k)
+        hit = seen.any(axis=1)
+        for b, first in zip(np.nonzero(hit)[0].tolist(), np.argmax(seen[hit], axis=1).tolist()):
+            found[int(left[b])] = int(near[b, first])
+        left = left[~hit]
+    return found
 
 
 def _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_att, f_rep, repelled, reference,

@@ -42,6 +42,7 @@ import numpy as np
 
 from usvlink.hull import hull_circumradius, planar_norm, planar_stack, rect_circle_clearance, rect_rect_clearance
 from usvlink.planner.paper import wrap_angle, wrap_angle1
+from usvlink.planner.neighbours import pairs_within, use_grid
 from usvlink.planner.stall import closest_on_segments, segment_distance_1
 
 # Sampling tolerance: path samples are at most this far apart (m of hull-point travel).
@@ -206,6 +207,52 @@ def filter_motions(positions: np.ndarray, headings: np.ndarray, new_headings: np
                                                        quick_accept=quick_accept)
 
 
+def _near_lists(pos: np.ndarray, reach: np.ndarray, extra: float, centres: np.ndarray, radii: np.ndarray,
+                growth: np.ndarray, obs_speed: np.ndarray, rad: float, soft: float, braking: bool,
+                turn_reach: float = 0.0):
+    """motion_filter's broad phase on neighbour grids: for each boat the obstacles (ascending) and the other
+    boats (ascending) that could come within the soft margin this step, by the same tests as on every pair
+    (``turn_reach``: how much further a rudder boat's turning circles look for obstacles)."""
+    n = len(pos)
+    obs_of = [_NONE] * n
+    if len(radii):
+        far = float(reach.max()) + extra + float((radii + growth + obs_speed).max()) + rad + soft + turn_reach
+        qi, cj = pairs_within(pos, centres, far * (1.0 + 1e-9) + 1e-6)
+        order = np.argsort(qi * len(radii) + cj, kind="stable")
+        qi, cj = qi[order], cj[order]
+        gap = planar_norm(pos[qi] - centres[cj]) - radii[cj] - growth[cj] - rad - turn_reach
+        if braking:
+            near = gap <= reach[qi] + extra + obs_speed[cj] + soft + 1e-9
+        else:
+            near = gap <= reach[qi] + obs_speed[cj] + soft + 1e-9
+        obs_of = _split_by_row(qi[near], cj[near], n)
+    far = 2.0 * float(reach.max()) + 2.0 * extra + soft + 2 * rad
+    qi, cj = pairs_within(pos, pos, far * (1.0 + 1e-9) + 1e-6)
+    order = np.argsort(qi * n + cj, kind="stable")
+    qi, cj = qi[order], cj[order]
+    gap = planar_norm(pos[qi] - pos[cj]) - 2 * rad
+    if braking:
+        near = gap <= reach[qi] + reach[cj] + 2 * extra + soft + 1e-9
+    else:
+        near = gap <= reach[qi] + reach[cj] + soft + 1e-9
+    near &= qi != cj
+    return obs_of, _split_by_row(qi[near], cj[near], n)
+
+
+def _split_by_row(qi: np.ndarray, cj: np.ndarray, n: int) -> list:
+    """The columns of row-major pairs, one array per row 0..n-1."""
+    rows = [_NONE] * n
+    if len(qi):
+        bounds = np.flatnonzero(np.concatenate([[True], qi[1:] != qi[:-1], [True]])).tolist()
+        for lo, hi in zip(bounds[:-1], bounds[1:]):
+            rows[int(qi[lo])] = cj[lo:hi]
+    return rows
+
+
+_NONE = np.zeros(0, np.int64)
+_NONE.flags.writeable = False
+
+
 def motion_filter(positions: np.ndarray, headings: np.ndarray,
                   *, dt_s: float, length_m: float, width_m: float,
                   obstacle_centres: np.ndarray, obstacle_radii: np.ndarray, obstacle_velocities: np.ndarray,
@@ -263,22 +310,32 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
         v_now = np.zeros(n) if current_speeds is None else np.abs(np.asarray(current_speeds, float).reshape(-1))
         longest = float(max(vmax_top, float(np.maximum.reduce(v_now, initial=0.0)))) ** 2 / (2.0 * brake_decel_mps2)
         k_ro = max(2, int(math.ceil(longest / RUNOUT_SPACING_M)) + 1)
-    if len(radii):
-        gap_obs = planar_norm(pos[:, None, :] - centres[None, :, :]) - radii[None, :] - growth[None, :] - rad
-        if turn_radius_m > 0:
-            gap_obs = gap_obs - 2.0 * turn_radius_m   # a rudder boat's turning circles reach that much further
-        if brake_decel_mps2:
-            near_obs = gap_obs <= reach[:, None] + longest + obs_speed[None, :] + soft + 1e-9
+    extra = longest if brake_decel_mps2 else 0.0
+    turn_reach = 2.0 * turn_radius_m  # a rudder boat's turning circles (its room to turn) reach that much further
+    if use_grid(n, len(radii)) or use_grid(n, n):
+        # the same tests on a neighbour grid's pairs (row-major, so each boat's lists come in index order)
+        obs_of, boats_of = _near_lists(pos, reach, extra, centres, radii, growth, obs_speed, rad, soft,
+                                       bool(brake_decel_mps2), turn_reach)
+        near_any = [len(a) > 0 or len(b) > 0 for a, b in zip(obs_of, boats_of)]
+    else:
+        if len(radii):
+            gap_obs = (planar_norm(pos[:, None, :] - centres[None, :, :]) - radii[None, :] - growth[None, :] - rad
+                       - turn_reach)
+            if brake_decel_mps2:
+                near_obs = gap_obs <= reach[:, None] + longest + obs_speed[None, :] + soft + 1e-9
+            else:
+                near_obs = gap_obs <= reach[:, None] + obs_speed[None, :] + soft + 1e-9
         else:
-            near_obs = gap_obs <= reach[:, None] + obs_speed[None, :] + soft + 1e-9
-    else:
-        near_obs = np.zeros((n, 0), bool)
-    gap_boat = planar_norm(pos[:, None, :] - pos[None, :, :]) - 2 * rad
-    if brake_decel_mps2:
-        near_boat = gap_boat <= reach[:, None] + reach[None, :] + 2 * longest + soft + 1e-9
-    else:
-        near_boat = gap_boat <= reach[:, None] + reach[None, :] + soft + 1e-9
-    near_boat.flat[::n + 1] = False          # the diagonal (np.fill_diagonal, without its Python)
+            near_obs = np.zeros((n, 0), bool)
+        gap_boat = planar_norm(pos[:, None, :] - pos[None, :, :]) - 2 * rad
+        if brake_decel_mps2:
+            near_boat = gap_boat <= reach[:, None] + reach[None, :] + 2 * longest + soft + 1e-9
+        else:
+            near_boat = gap_boat <= reach[:, None] + reach[None, :] + soft + 1e-9
+        near_boat.flat[::n + 1] = False          # the diagonal (np.fill_diagonal, without its Python)
+        near_any = (near_obs.any(axis=1) | near_boat.any(axis=1)).tolist()
+        obs_of = [row.nonzero()[0] for row in near_obs]
+        boats_of = [row.nonzero()[0] for row in near_boat]
 
     # Quick acceptance. A boat's centre sweeps one straight segment over the step and its run-out (it
     # turns on the spot, then goes straight, then brakes straight on); another boat's sweeps one too
@@ -297,11 +354,9 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
     pos_l, h0_l, rad2 = pos.tolist(), h0.tolist(), 2 * rad
     v_still = v_now.tolist() if brake_decel_mps2 else [0.0] * n
     still_sweeps = [sweep(*pos_l[j], h0_l[j], 0.0, v_still[j]) for j in range(n)]
-    obs_sweeps = [((cx, cy), (cx + ux * dt_s, cy + uy * dt_s)) for (cx, cy), (ux, uy) in zip(centres.tolist(), ovel.tolist())]
-    obs_rg = [(r, max(g, 0.0)) for r, g in zip(radii.tolist(), growth.tolist())]
+    # (each obstacle's swept segment and its radius and growth, as plain floats, where a boat's check asks for it)
+    obs_end = centres + ovel * dt_s
     slack = SAMPLE_TOLERANCE_M + RUNOUT_SPACING_M + 0.5 * float(np.maximum.reduce(obs_speed, initial=0.0)) / (n_samples - 1) + 1e-6
-    near_any = (near_obs.any(axis=1) | near_boat.any(axis=1)).tolist()
-    obs_path_end = centres + ovel * dt_s
 
     def decide(new_headings: np.ndarray, speeds: np.ndarray, *, order: np.ndarray | None = None,
                committed: np.ndarray | None = None, quick_accept: bool = True) -> FilterResult:
@@ -351,22 +406,21 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
         for i in order:
             if not near_any[i]:
                 continue
-            jo = near_obs[i].nonzero()[0]        # (what np.nonzero calls)
-            jb = near_boat[i].nonzero()[0]
+            jo = obs_of[i]
+            jb = boats_of[i]
             vi, h1i = float(v[i]), float(h1[i])
             if quick_accept and 0.0 <= vi <= vmax[i] and abs(wrap_angle1(h1i - h0_l[i])) <= max_turn_rad + 1e-12:
                 mine = sweep(*pos_l[i], h1i, abs(vi) * dt_s, vi)
                 worst = math.inf
-                for j in jo.tolist():
-                    r, g = obs_rg[j]
-                    worst = min(worst, segment_distance_1(*mine, *obs_sweeps[j]) - r - g - rad)
+                for a, b, r, g in zip(centres[jo].tolist(), obs_end[jo].tolist(), radii[jo].tolist(), growth[jo].tolist()):
+                    worst = min(worst, segment_distance_1(*mine, a, b) - r - max(g, 0.0) - rad)
                 for j in jb.tolist():
                     worst = min(worst, segment_distance_1(*mine, *sweeps[j]) - rad2)
                 if turn_radius_m > 0 and len(jo) and worst - slack >= soft:
                     # and it ends the step, and its run-out, with room to turn (exact, not sampled)
                     way = np.array([math.cos(h1i), math.sin(h1i)])
                     ends = pos[i] + np.outer([abs(vi) * dt_s, abs(vi) * dt_s + run_out_m(vi)], way)
-                    room = turning_room(ends, np.full(2, h1i), turn_radius_m, rad, obs_path_end[jo], radii[jo])
+                    room = turning_room(ends, np.full(2, h1i), turn_radius_m, rad, obs_end[jo], radii[jo])
                     worst = min(worst, float(room.min()) + slack)
                 if worst - slack >= soft:
                     sweeps[i] = mine

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from usvlink.hull import clip, einsum, planar_norm
+from usvlink.planner.neighbours import CellIndex, use_grid
 
 # The grid is at most this many cells a side; the cell grows for large areas.
 MAX_GRID_CELLS = 240
@@ -60,6 +61,11 @@ class Capsules:
     def static(self) -> bool:
         """Every segment has length 0 (a == b; closest points on them are their ends)."""
         return not (self.half > 0).any()
+
+    @functools.cached_property
+    def index(self) -> CellIndex:
+        """The segments' middles in a cell index (cells of twice the largest reach, at least 1 m)."""
+        return CellIndex(self.mid, max(1.0, 2.0 * self.reach))
 
     @functools.cached_property
     def reach(self) -> float:
@@ -126,7 +132,10 @@ SCALAR_PAIRS = 24
 
 def _sight_lines(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float):
     """line_of_sight's set-up: the targets (K, 2), the start(s), whether there is one start, the clearance each
-    capsule needs (M,), and the (K, M) sight-line/capsule pairs a lower bound leaves for the exact test."""
+    capsule needs (M,), and the (sight line, capsule) pairs (ki, mj) a lower bound leaves for the exact test,
+    in row-major order. With many pairs (neighbours.use_grid) the pairs come from the capsules' cell index:
+    only capsules whose segment may come within their clearance of a sight line (a pair left out is clear,
+    as the exact test would find it)."""
     targets = np.asarray(targets, float).reshape(-1, 2)
     p = np.asarray(p, float)
     if p.ndim != 1 and p.shape != targets.shape:
@@ -135,9 +144,28 @@ def _sight_lines(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: 
     need = caps.r + inflate_m
     # every point of a segment is within half its length of its middle: capsules farther than that
     # from a sight line cannot block it, and only the others need the exact segment distance
-    lower = (planar_norm(0.5 * (p + targets)[:, None, :] - caps.mid[None])
-             - 0.5 * planar_norm(targets - p)[:, None] - caps.half[None])
-    return targets, p, one, need, lower <= need[None, :]
+    if not use_grid(len(targets), len(caps)):
+        lower = (planar_norm(0.5 * (p + targets)[:, None, :] - caps.mid[None])
+                 - 0.5 * planar_norm(targets - p)[:, None] - caps.half[None])
+        ki, mj = np.nonzero(lower <= need[None, :])
+        return targets, p, one, need, ki, mj
+    ki, mj = _sight_candidates(p, targets, caps, inflate_m)
+    pk = p if one else p[ki]
+    lower = (planar_norm(0.5 * (pk + targets[ki]) - caps.mid[mj])
+             - 0.5 * planar_norm(targets[ki] - pk) - caps.half[mj])
+    keep = lower <= need[mj]
+    return targets, p, one, need, ki[keep], mj[keep]
+
+
+def _sight_candidates(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float):
+    """(ki, mj), row-major: every sight line p -> targets[k] and capsule j whose segment may come within
+    r_j + inflate_m of it (its middle within r + half + inflate_m of the sight line), from the index."""
+    index = caps.index
+    starts = np.broadcast_to(p, targets.shape)
+    length = planar_norm(targets - starts)
+    qi, cj = index.along(starts, targets, caps.reach + inflate_m + 1e-6 * (1.0 + length))
+    keys = np.sort(qi * len(caps) + cj)
+    return keys // len(caps), keys % len(caps)
 
 
 def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
@@ -149,21 +177,61 @@ def line_of_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m:
 
 
 def _in_sight(caps: Capsules, targets: np.ndarray, p: np.ndarray, one: bool, need: np.ndarray,
-              near: np.ndarray) -> np.ndarray:
+              ki: np.ndarray, mj: np.ndarray) -> np.ndarray:
     """line_of_sight's answer from its set-up (_sight_lines): the exact test of the pairs left near."""
-    if not near.any():                   # no capsule near any sight line (the common case): all clear
-        return np.ones(len(targets), bool)
-    clear = np.ones(near.shape, bool)
-    ki, mj = np.nonzero(near)
+    clear = np.ones(len(targets), bool)
+    if not len(ki):                      # no capsule near any sight line (the common case): all clear
+        return clear
     if len(ki) <= SCALAR_PAIRS:
         starts = [p.tolist()] * len(ki) if one else p[ki].tolist()
-        clear[ki, mj] = [segment_distance_1(*pair) > r for *pair, r in
-                         zip(starts, targets[ki].tolist(), caps.a[mj].tolist(), caps.b[mj].tolist(),
-                             need[mj].tolist())]
+        ok = np.array([segment_distance_1(*pair) > r for *pair, r in
+                       zip(starts, targets[ki].tolist(), caps.a[mj].tolist(), caps.b[mj].tolist(),
+                           need[mj].tolist())])
     else:
         pk = np.broadcast_to(p, (len(ki), 2)) if one else p[ki]
-        clear[ki, mj] = segment_distance(pk, targets[ki], caps.a[mj], caps.b[mj]) > need[mj]
-    return clear.all(axis=1)
+        ok = segment_distance(pk, targets[ki], caps.a[mj], caps.b[mj]) > need[mj]
+    clear[ki[~ok]] = False
+    return clear
+
+
+def line_of_sight_each(starts: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float,
+                       skip: np.ndarray | None = None) -> np.ndarray:
+    """(K,) bool: line_of_sight(starts[k], targets[k][None], caps, inflate_m)[0] for every k at once, each
+    sight line leaving out capsule skip[k] (-1: none; a boat's own circle among the others'): the same
+    pairs tested, so the same answers."""
+    targets = np.asarray(targets, float).reshape(-1, 2)
+    starts = np.asarray(starts, float).reshape(-1, 2)
+    if len(caps) == 0 or len(targets) == 0:
+        return np.ones(len(targets), bool)
+    targets, p, one, need, ki, mj = _sight_lines(starts, targets, caps, inflate_m)
+    if skip is not None:
+        keep = mj != np.asarray(skip)[ki]
+        ki, mj = ki[keep], mj[keep]
+    return _in_sight(caps, targets, p, one, need, ki, mj)
+
+
+def lookahead_points(starts: np.ndarray, paths: list, caps: Capsules, inflate_m: float,
+                     skip: np.ndarray | None = None) -> list:
+    """lookahead_point(starts[k], paths[k], caps less capsule skip[k], inflate_m) for every k, the sight lines
+    of all of them tested at once."""
+    sizes = [len(path) for path in paths]
+    owner = np.repeat(np.arange(len(paths)), sizes)
+    pts = np.concatenate(paths) if paths else np.zeros((0, 2))
+    seen = line_of_sight_each(np.asarray(starts, float)[owner], pts, caps, inflate_m,
+                              None if skip is None else np.asarray(skip)[owner])
+    if not paths:
+        return []
+    # _lookahead_from for every path at once: the nearest point (the first on a tie, as np.argmin takes it)
+    # and the furthest in sight
+    sizes = np.array(sizes)
+    first = np.cumsum(sizes) - sizes
+    local = np.arange(len(pts)) - first[owner]
+    dist = planar_norm(pts - np.asarray(starts, float)[owner])
+    at_min = np.flatnonzero(dist == np.minimum.reduceat(dist, first)[owner])
+    nearest = local[at_min[np.searchsorted(owner[at_min], np.arange(len(paths)))]]
+    k = np.maximum.reduceat(np.where(seen, local, -1), first)
+    k = np.where(k <= nearest, np.minimum(nearest + 1, sizes - 1), k)
+    return [(path[j], j) for path, j in zip(paths, k.tolist())]
 
 
 def first_in_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m: float) -> int | None:
@@ -176,11 +244,10 @@ def first_in_sight(p: np.ndarray, targets: np.ndarray, caps: Capsules, inflate_m
     if len(caps) == 0:
         return 0
     sight = _sight_lines(p, targets, caps, inflate_m)
-    targets, p, one, need, near = sight
-    if not one or near.sum() > SCALAR_PAIRS:
+    targets, p, one, need, ki, mj = sight
+    if not one or len(ki) > SCALAR_PAIRS:
         seen = _in_sight(caps, *sight)
         return int(np.argmax(seen)) if seen.any() else None
-    ki, mj = near.nonzero()
     start, ends = p.tolist(), targets.tolist()
     a, b, need_l = caps.a[mj].tolist(), caps.b[mj].tolist(), need[mj].tolist()
     pairs = [[] for _ in ends]           # each target's near pairs
@@ -202,15 +269,27 @@ def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: i
     # every point of a capsule's segment is within half its length of its middle: points farther than that
     # (with room for rounding) from every capsule are outside them all, as the exact test below would find
     if quick:
-        far = (planar_norm(pts[:, None, :] - caps.mid[None]) - caps.half[None] > caps.r[None, :] + inflate_m + 1e-6)
-        if far.all():
+        if use_grid(len(pts), len(caps)):
+            # (the pairs the cell index leaves out are farther still)
+            qi, cj = caps.index.near(pts, caps.reach + inflate_m + 1e-3)
+            close = ~(planar_norm(pts[qi] - caps.mid[cj]) - caps.half[cj] > caps.r[cj] + inflate_m + 1e-6)
+            rows = np.unique(qi[close])
+        else:
+            far = (planar_norm(pts[:, None, :] - caps.mid[None]) - caps.half[None] > caps.r[None, :] + inflate_m + 1e-6)
+            rows = np.nonzero(~far.all(axis=1))[0]
+        if not len(rows):
             return pts
         # a point pushed out of one capsule moves on its own: the others keep their places, the exact loop
-        # below leaves them alone; for a few points it runs on plain floats
-        rows = np.nonzero(~far.all(axis=1))[0]
+        # below leaves them alone (it is run on the rest only); for a few points it runs on plain floats
         if len(rows) * len(caps) <= SCALAR_PAIRS:
             pts[rows] = _push_out_1(pts[rows].tolist(), caps.a.tolist(), caps.b.tolist(),
                                     (caps.r + inflate_m).tolist(), iterations)
+            return pts
+        if use_grid(len(rows), len(caps)):
+            pts[rows] = _push_out_near(pts[rows], caps, inflate_m, iterations)
+            return pts
+        if len(rows) < len(pts):
+            pts[rows] = push_out(pts[rows], caps, inflate_m, iterations, quick=False)
             return pts
     for _ in range(iterations):
         near = closest_on_segments(pts[:, None, :], caps.a[None], caps.b[None])   # (K, M, 2)
@@ -229,6 +308,33 @@ def push_out(points: np.ndarray, caps: Capsules, inflate_m: float, iterations: i
             dd = d[row, m]
             u = diff[row, m] / dd if dd > 1e-9 else np.array([1.0, 0.0])
             pts[row] = near[row, m] + u * (need[0, m] + 1e-3)
+    return pts
+
+
+def _push_out_near(pts: np.ndarray, caps: Capsules, inflate_m: float, iterations: int) -> np.ndarray:
+    """push_out's exact loop on the (point, capsule) pairs of the capsules' cell index: each pass looks at the
+    points the last one moved (the others stay outside everything), a point's deepest capsule the first
+    deepest in capsule order as np.argmax takes it. The same points, bit for bit, as the loop over every pair."""
+    pts = pts.copy()
+    moving = np.arange(len(pts))
+    for _ in range(iterations):
+        qi, cj = caps.index.near(pts[moving], caps.reach + inflate_m + 1e-3)
+        pq = pts[moving][qi]
+        near = closest_on_segments(pq, caps.a[cj], caps.b[cj])
+        diff = pq - near
+        d = planar_norm(diff)
+        need = caps.r[cj] + inflate_m
+        inside = np.nonzero(d < need)[0]
+        if not len(inside):
+            break
+        depth = need[inside] - d[inside]
+        pick = inside[np.lexsort((cj[inside], -depth, qi[inside]))]
+        first = np.concatenate([[True], qi[pick][1:] != qi[pick][:-1]])
+        pick = pick[first]                                   # the deepest pair of each point inside
+        dd = d[pick]
+        u = np.divide(diff[pick], dd[:, None], out=np.tile([1.0, 0.0], (len(pick), 1)), where=dd[:, None] > 1e-9)
+        moving = moving[qi[pick]]
+        pts[moving] = near[pick] + u * (need[pick] + 1e-3)[:, None]
     return pts
 
 
@@ -303,23 +409,41 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
     xs = lo[0] + cell * np.arange(nx)
     ys = lo[1] + cell * np.arange(ny)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
-    centres = np.stack([gx.ravel(), gy.ravel()], axis=-1)
+    centres = np.stack([gx, gy], axis=-1)                                          # (nx, ny, 2)
     block = inflate_m - (0.5 * SQRT2 * cell if complete else 0.0)
     tight = block if tight_inflate_m is None else min(tight_inflate_m, block)
-    occupied = np.zeros(len(centres), bool)
-    narrow = np.zeros(len(centres), bool)
+    occupied = np.zeros((nx, ny), bool)
+    narrow = np.zeros((nx, ny), bool)
     # the tight growth only helps a boat that is squeezed now (its start is inside the full growth,
     # or so near it that the cells round it are)
     squeezed = len(caps) > 0 and bool(np.min(planar_norm(
         start - closest_on_segments(start[None], caps.a, caps.b)) - caps.r) <= inflate_m + SQRT2 * cell)
     near_start = (planar_norm(centres - start) <= tight_radius_m) & squeezed
-    for j in range(len(caps)):
-        near = closest_on_segments(centres, caps.a[j], caps.b[j])
-        d = planar_norm(centres - near) - caps.r[j]
-        occupied |= d <= np.where(near_start, tight, block)
-        narrow |= d <= inflate_m
-    cost = np.where(narrow & ~occupied, tight_cost, 1.0).reshape(nx, ny)
-    occupied = occupied.reshape(nx, ny)
+    # a capsule marks only cells within r + inflate_m of its segment (tight <= block <= inflate_m): each is
+    # tested on the cells of its bounding box grown by that, one cell more each side for rounding, and
+    # capsules whose box misses the grid not at all (the same cells as testing every cell against every one),
+    # all the (cell, capsule) pairs at once
+    if len(caps):
+        grow = caps.r + inflate_m
+        box_lo = (np.minimum(caps.a, caps.b) - grow[:, None] - lo) / cell
+        box_hi = (np.maximum(caps.a, caps.b) + grow[:, None] - lo) / cell
+        i0 = np.maximum(np.floor(box_lo).astype(np.int64) - 1, 0)
+        i1 = np.minimum(np.ceil(box_hi).astype(np.int64) + 1, [nx - 1, ny - 1])
+        hit = np.nonzero((i0 <= i1).all(axis=1))[0]
+        if len(hit):
+            # every (cell, capsule) pair of the windows at once
+            x0, y0 = i0[hit, 0], i0[hit, 1]
+            wy = i1[hit, 1] - y0 + 1
+            per = (i1[hit, 0] - x0 + 1) * wy
+            j = np.repeat(hit, per)
+            local = np.arange(int(per.sum()), dtype=np.int64) - np.repeat(np.cumsum(per) - per, per)
+            k = np.repeat(np.arange(len(hit)), per)
+            flat = (x0[k] + local // wy[k]) * ny + (y0[k] + local % wy[k])
+            cw = centres.reshape(-1, 2)[flat]
+            d = planar_norm(cw - closest_on_segments(cw, caps.a[j], caps.b[j])) - caps.r[j]
+            occupied.ravel()[flat[d <= np.where(near_start.ravel()[flat], tight, block)]] = True
+            narrow.ravel()[flat[d <= inflate_m]] = True
+    cost = np.where(narrow & ~occupied, tight_cost, 1.0)
 
     def cell_of(p):
         return (int(round((p[0] - lo[0]) / cell)), int(round((p[1] - lo[1]) / cell)))
@@ -327,56 +451,84 @@ def grid_path(start: np.ndarray, target: np.ndarray, caps: Capsules, inflate_m: 
     s, t = cell_of(start), cell_of(target)
     occupied[s] = False
     occupied[t] = False
-    free = ~occupied
-    # A*, octile heuristic, no corner cutting
-    g = np.full((nx, ny), np.inf)
-    parent = -np.ones((nx, ny), dtype=np.int64)
-    g[s] = 0.0
+    found, cells = _a_star(~occupied, cost, s, t)
+    if not found:
+        if not partial or cells[-1] == s:
+            return None
+        t = cells[-1]
+        target = np.array([lo[0] + cell * t[0], lo[1] + cell * t[1]])
+    pts = np.array([[lo[0] + cell * cx, lo[1] + cell * cy] for cx, cy in cells])
+    pts[0], pts[-1] = start, target
+    return _shorten(pts, caps, inflate_m)
 
-    def h(c):
-        dx, dy = abs(c[0] - t[0]), abs(c[1] - t[1])
-        return (dx + dy) + (SQRT2 - 2) * min(dx, dy)
 
-    heap = [(h(s), 0.0, s)]
-    moves = [(1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
-             (1, 1, SQRT2), (1, -1, SQRT2), (-1, 1, SQRT2), (-1, -1, SQRT2)]
+def _a_star(free: np.ndarray, cost: np.ndarray, s: tuple[int, int], t: tuple[int, int]):
+    """A* on the (nx, ny) grid from cell s to cell t: 8-connected, no corner cutting, each move costing its
+    length times the mean cost of its two cells, octile heuristic. Returns (found, the cells from s to t),
+    or (False, the cells from s to the cell expanded nearest t by the heuristic).
+    (On flat Python lists with a blocked border, cells as flat indices: heap entries (f, g, index) order as
+    (f, g, (x, y)) do, so the search expands the cells in the same order as with (x, y) pairs on numpy arrays,
+    at a fraction of the cost.)"""
+    nx, ny = free.shape
+    width = ny + 2
+    free_l = [False] * ((nx + 2) * width)
+    cost_l = [1.0] * ((nx + 2) * width)
+    flat_free, flat_cost = free.tolist(), cost.tolist()
+    for x in range(nx):
+        at = (x + 1) * width + 1
+        free_l[at:at + ny] = flat_free[x]
+        cost_l[at:at + ny] = flat_cost[x]
+    g = [math.inf] * len(free_l)
+    parent = [-1] * len(free_l)
+    tx, ty = t[0] + 1, t[1] + 1
+    sk, tk = (s[0] + 1) * width + s[1] + 1, tx * width + ty
+    g[sk] = 0.0
+    c2 = SQRT2 - 2
+
+    def h(x, y):
+        dx, dy = abs(x - tx), abs(y - ty)
+        return (dx + dy) + c2 * min(dx, dy)
+
+    heap = [(h(s[0] + 1, s[1] + 1), 0.0, sk)]
+    moves = [(dx, dy, w * 0.5, dx * width + dy, dx and dy) for dx, dy, w in
+             ((1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
+              (1, 1, SQRT2), (1, -1, SQRT2), (-1, 1, SQRT2), (-1, -1, SQRT2))]
+    best, best_h = sk, heap[0][0]
+    pop, push = heapq.heappop, heapq.heappush
     found = False
-    best, best_h = s, h(s)
     while heap:
-        _, gc, c = heapq.heappop(heap)
-        if c == t:
+        _, gc, c = pop(heap)
+        if c == tk:
             found = True
             break
-        hc = h(c)
+        cx, cy = divmod(c, width)
+        dx, dy = abs(cx - tx), abs(cy - ty)
+        hc = (dx + dy) + c2 * min(dx, dy)
         if hc < best_h:
             best, best_h = c, hc
         if gc > g[c]:
             continue
-        cx, cy = c
-        for dx, dy, w in moves:
-            x, y = cx + dx, cy + dy
-            if not (0 <= x < nx and 0 <= y < ny) or not free[x, y]:
+        cc = cost_l[c]
+        for mx, my, half_w, off, diagonal in moves:
+            k = c + off
+            if not free_l[k]:
                 continue
-            if dx and dy and not (free[cx + dx, cy] and free[cx, cy + dy]):
+            if diagonal and not (free_l[k - my] and free_l[k - mx * width]):
                 continue
-            ng = gc + w * 0.5 * (cost[cx, cy] + cost[x, y])
-            if ng < g[x, y]:
-                g[x, y] = ng
-                parent[x, y] = cx * ny + cy
-                heapq.heappush(heap, (ng + h((x, y)), ng, (x, y)))
-    if not found:
-        if not partial or best == s:
-            return None
-        t = best
-        target = np.array([lo[0] + cell * t[0], lo[1] + cell * t[1]])
-    cells = [t]
-    while cells[-1] != s:
-        k = parent[cells[-1]]
-        cells.append((int(k // ny), int(k % ny)))
+            ng = gc + half_w * (cc + cost_l[k])
+            if ng < g[k]:
+                g[k] = ng
+                parent[k] = c
+                dx, dy = abs(cx + mx - tx), abs(cy + my - ty)
+                push(heap, (ng + ((dx + dy) + c2 * min(dx, dy)), ng, k))
+    k = tk if found else best
+    cells = []
+    while k != -1:
+        x, y = divmod(k, width)
+        cells.append((x - 1, y - 1))
+        k = parent[k] if k != sk else -1
     cells.reverse()
-    pts = np.array([[lo[0] + cell * cx, lo[1] + cell * cy] for cx, cy in cells])
-    pts[0], pts[-1] = start, target
-    return _shorten(pts, caps, inflate_m)
+    return found, cells
 
 
 def _shorten(pts: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
@@ -395,7 +547,11 @@ def _shorten(pts: np.ndarray, caps: Capsules, inflate_m: float) -> np.ndarray:
 
 def lookahead_point(p: np.ndarray, path: np.ndarray, caps: Capsules, inflate_m: float) -> tuple[np.ndarray, int]:
     """The furthest point of the path visible from p (the sub-goal) and its index."""
-    seen = line_of_sight(p, path, caps, inflate_m)
+    return _lookahead_from(p, path, line_of_sight(p, path, caps, inflate_m))
+
+
+def _lookahead_from(p: np.ndarray, path: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, int]:
+    """lookahead_point's choice, given which points of the path are in sight from p."""
     vis = np.nonzero(seen)[0]
     nearest = int(np.argmin(planar_norm(path - p)))
     k = int(vis.max()) if len(vis) else -1
