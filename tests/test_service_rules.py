@@ -37,6 +37,7 @@ def fleet_yaml(tmp_path, base: int) -> str:
         "mavlink": {"telemetry_timeout_s": 1.0, "command_timeout_s": 0.3},
         "startup": {"wait_timeout_s": 30},
         "zenoh": {"enabled": False},
+        "position_check": {"max_accel_mps2": 20.0},  # the scripted boats take a new velocity at once
     }
     p = tmp_path / "fleet.yaml"
     p.write_text(yaml.safe_dump(cfg))

@@ -55,9 +55,10 @@ def test_a_recorded_run_replays_through_the_tick_to_the_same_commands():
             if m.xy is not None:
                 m.heading, m.speed = s["headings"][m.index], s["speeds"][m.index]
             m.status = s["status"][m.id]
+            m.reach = s.get("reach", {}).get(m.id)
             if m.own:
                 m.phase, m.vessel_t_s = s["phases"][m.id], s["vessel_t_s"][m.id]
-        lost = sum(1 for m in members if m.status not in (ROW, UNKNOWN))
+        lost = sum(len(m.reach or (None,)) for m in members if m.status not in (ROW, UNKNOWN))
         ext = obstacles[:len(obstacles) - lost]  # the tick appends the lost vessels itself
         external = ([tuple(c) for c in ext[:, :2]], list(ext[:, 2]), [tuple(v) for v in ext[:, 3:5]])
         tr = control_tick(setup, mission, memory, members, external, s["t_s"], s.get("formation"))

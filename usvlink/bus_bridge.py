@@ -13,9 +13,11 @@ from usvlink.mavlink.link import carried_forward
 from usvlink.tick import ROW, UNKNOWN, FleetMember, rounded, rounded_pose
 
 
-def peer_member(m: FleetMember, snap, frame, now: float, speedup: float, timeout_s: float) -> None:
+def peer_member(m: FleetMember, snap, frame, now: float, speedup: float, timeout_s: float, lost=None) -> None:
     """A vessel another process drives, as its last bus record shows it: steered ("row", carried forward
-    to now, as our own vessels are: the peer ticks at its own phase), or an obstacle where it is."""
+    to now, as our own vessels are: the peer ticks at its own phase), or an obstacle where it is; where
+    its record is old (or its process gone), an obstacle where it can have driven since
+    (``lost``: a usvlink.reach.LostReach)."""
     p = snap.peers.get(m.id) if snap is not None else None
     if p is None or frame is None:
         m.status = UNKNOWN
@@ -29,6 +31,9 @@ def peer_member(m: FleetMember, snap, frame, now: float, speedup: float, timeout
         x, y = carried_forward(x, y, s.ve_mps, s.vn_mps, age, timeout_s)
     m.xy, m.heading, m.speed = rounded_pose(x, y, compass_to_enu_rad(math.radians(s.heading_deg)), s.speed_mps)
     m.status = ROW if steered else "peer-" + ("gone" if not p.alive else "stale" if not recent else "not-steered")
+    m.reach = None
+    if lost is not None and (not recent or not p.alive):
+        m.reach = [(rounded(cx), rounded(cy), rounded(r)) for cx, cy, r in lost.circles(x, y, s.ve_mps, s.vn_mps, age)]
 
 
 def add_bus_obstacles(snap, frame, now: float, known: set, centres: list, radii: list, velocities: list):

@@ -478,6 +478,24 @@ class BoatConfig:
                                        "SITL motorboat: 0.9 m)")
     steerage_speed_mps: float = checked(0.5, check=SPEED_MPS,
                                         doc="rudder: the least speed a boat that must turn keeps, so that it can")
+    guid_timeout_s: float = checked(3.0, check=above(0, 60),
+                                    doc="the boats' GUID_TIMEOUT: a velocity target is driven on this long after it "
+                                        "arrived (ArduRover's default 3 s); a lost vessel may have driven that far")
+
+
+@dataclass(frozen=True)
+class PositionCheckConfig:
+    """Every position report is checked against the vessel's previous one and these limits
+    (usvlink/position_check.py); one they cannot explain is a jump: the vessel is held, an obstacle
+    at both places, until its reports are consistent again."""
+
+    max_speed_mps: float = checked(5.0, check=SPEED_MPS, doc="the fastest a boat can go over ground, current included")
+    max_accel_mps2: float = checked(3.0, check=ACCEL_MPS2, doc="the largest change of velocity a second")
+    max_turn_rate_dps: float = checked(120.0, check=TURN_RATE_DPS, doc="the fastest a boat under way turns its course")
+    noise_m: float = checked(1.5, check=in_range(0, 100), doc="position noise allowed on every report")
+    noise_mps: float = checked(0.5, check=in_range(0, 20), doc="velocity noise allowed on every report")
+    settle_s: float = checked(10.0, check=above(0, 3600),
+                              doc="after a jump, reports consistent this long (vessel seconds) are taken as they are")
 
 
 @dataclass(frozen=True)
@@ -934,6 +952,9 @@ class FleetConfig:
     limits: LimitsConfig = checked()
     origin: Optional[OriginConfig] = checked(None, doc="local frame origin; null: the leader's first fix")
     control_rate_hz: float = checked(10.0, check=in_range(0.5, 50))
+    planner_budget_periods: float = checked(
+        3.0, check=in_range(1, 100), doc="a planner step longer than this many control periods overruns: the boats "
+                                         "get the safe command of their kind (held) until a step is on time")
     planner: Literal["paper", "safe"] = checked("safe")
     formation: FormationConfig = checked(default_factory=lambda: FormationConfig(shape="wedge"))
     gains: GainsConfig = checked(default_factory=GainsConfig)
@@ -945,6 +966,7 @@ class FleetConfig:
     zenoh: ZenohConfig = checked(default_factory=ZenohConfig)
     emulator: EmulatorConfig = checked(default_factory=EmulatorConfig)
     safety: SafetyConfig = checked(default_factory=SafetyConfig, doc="planner: safe only")
+    position_check: PositionCheckConfig = checked(default_factory=PositionCheckConfig)
 
     def _validate(self, path: str) -> None:
         p = f"{path}." if path else ""

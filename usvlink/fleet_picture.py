@@ -11,7 +11,11 @@ import numpy as np
 from usvlink import bus_bridge
 from usvlink.config import FleetConfig, GeoPointConfig, MissionConfig
 from usvlink.geo import LocalFrame, compass_to_enu_rad
-from usvlink.tick import ROW, UNKNOWN, rounded, rounded_pose
+from usvlink.position_check import CheckLimits, PositionCheck, Report, autopilot_doubt
+from usvlink.reach import LostReach
+from usvlink.tick import ROW, UNCERTAIN, UNKNOWN, hull_radius, rounded, rounded_pose
+
+LOST_LOOKAHEAD_S = 0.5  # vessel s: a lost vessel's region as it will be this soon (usvlink.reach)
 
 
 def point_to_local(p: GeoPointConfig, frame: LocalFrame) -> np.ndarray:
@@ -41,8 +45,45 @@ class FleetPicture:
         self.frame = frame
         self.static: Optional[tuple] = None  # the config's obstacles: (centres, radii) in the local frame
         self._bus_obstacles: set = set()  # the keys of the bus's obstacles at the last look
+        self.lost_reach = LostReach(cfg.mavlink.telemetry_timeout_s + cfg.boat.guid_timeout_s,
+                                    cfg.safety.brake_decel_mps2 or 1.0, hull_radius(cfg.boat), LOST_LOOKAHEAD_S)
+        pc = cfg.position_check
+        limits = CheckLimits(pc.max_speed_mps, pc.max_accel_mps2, math.radians(pc.max_turn_rate_dps), pc.noise_m,
+                             pc.noise_mps, pc.settle_s)
+        self.checks = {v.id: PositionCheck(limits) for v in own}
+        for v in own:
+            v.link.listeners.append(self._checker(v))
         if frame is not None:
             self._frame_known()
+
+    def _checker(self, v) -> Callable:
+        """The link listener that checks each of a vessel's position reports, and hears its autopilot's
+        own doubt (EKF_STATUS_REPORT, GPS_RAW_INT)."""
+        check, link = self.checks[v.id], v.link
+        ekf = {"flags": None, "pos_ratio": None}
+
+        def on_message(msg, now: float) -> None:
+            kind = msg.get_type()
+            text = None
+            if kind == "GLOBAL_POSITION_INT":
+                t = link.telemetry
+                if t is None or t.x_m is None or t.time_boot_ms != msg.time_boot_ms:
+                    return  # no local frame yet, or a reordered report the link dropped
+                was = check.uncertain
+                text = check.report(Report(t.time_boot_ms / 1000.0, t.x_m, t.y_m, t.vx_mps, t.vy_mps))
+                if text is not None or was != check.uncertain:
+                    v.member.hold_xy = None  # a hold point in the other track's frame would drive the hull away
+            elif kind in ("EKF_STATUS_REPORT", "GPS_RAW_INT"):
+                if kind == "EKF_STATUS_REPORT":
+                    ekf["flags"], ekf["pos_ratio"] = msg.flags, msg.pos_horiz_variance
+                doubt = autopilot_doubt(ekf["flags"], ekf["pos_ratio"], link.gps_fix_type)
+                text = check.autopilot(link.vehicle_time_s(now), doubt)
+                if text is not None:
+                    v.member.hold_xy = None
+            if text is not None:
+                self.event(now, text, v.id)
+
+        return on_message
 
     def _frame_known(self) -> None:
         self.mission.goals = mission_goals(self.cfg.mission, self.frame)
@@ -88,11 +129,20 @@ class FleetPicture:
                 self.event(now, text, v.id)
             status = rules.status(fresh)
             m.status = status if status == ROW or m.xy is not None else UNKNOWN
+            m.reach = None
+            if m.xy is not None and not fresh:  # it may have driven on: where it can be by now
+                m.reach = self.lost_reach.circles(m.xy[0], m.xy[1], t.vx_mps, t.vy_mps, link.telemetry_age_s(now))
+            elif m.status == ROW and self.checks[v.id].uncertain:
+                m.status = UNCERTAIN
+                m.reach = [(x, y, self.lost_reach.hull_radius_m + grow) for x, y, grow in
+                           self.checks[v.id].places(m.xy[0], m.xy[1], link.vehicle_time_s(now))]
+            if m.reach is not None:
+                m.reach = [(rounded(x), rounded(y), rounded(r)) for x, y, r in m.reach]
             m.phase = rules.phase
             m.vessel_t_s = link.vehicle_time_s(now)
         for m in self.members:
             if not m.own:
-                bus_bridge.peer_member(m, snap, self.frame, now, self.speedup, timeout_s)
+                bus_bridge.peer_member(m, snap, self.frame, now, self.speedup, timeout_s, self.lost_reach)
 
     def external_obstacles(self, now: float, snap) -> tuple:
         """The config's obstacles and the bus's, as (centres, radii, velocities) lists."""

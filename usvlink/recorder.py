@@ -6,7 +6,8 @@ The run log is usvlink.record's format; the service's step lines add ``goal_inde
 why it is an obstacle}), ``modes``, ``phases`` and ``vessel_t_s`` (each own vessel's
 rules phase and clock at the tick: with the positions, headings, speeds and obstacles,
 what the tick was computed from, see usvlink/tick.py), ``wall_unix``, ``trigger``,
-``latency_ms``, ``step_ms`` and ``events``.
+``latency_ms``, ``step_ms``, ``events`` and, where a vessel is lost or uncertain, ``reach`` ({vessel:
+[[x, y, radius], ...]}: the circles where it may be, usvlink/reach.py).
 """
 from __future__ import annotations
 
@@ -140,6 +141,9 @@ class Recorder:
             vessel_t_s={m.id: m.vessel_t_s for m in members if m.own},
             wall_unix=round(wall_unix, 4), trigger=trigger, latency_ms=latency_ms, step_ms=step_ms,
             events=self._pending_events)
+        reach = {m.id: [list(c) for c in m.reach] for m in members if m.reach is not None and not final}
+        if reach:  # the circles the tick put where lost or uncertain vessels may be
+            rec["reach"] = reach
         if formation is not None:
             rec["formation"] = list(formation)
         self._pending_events = []

@@ -34,6 +34,7 @@ STATION_NEAR_M = 3.0
 MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: a heading (skid) or its stopping point (rudder)
 ROW = "row"
 UNKNOWN = "unknown"       # neither steered nor an obstacle (no position, or a peer we have not heard of)
+UNCERTAIN = "uncertain"   # ours, its position in doubt (usvlink.position_check): held, an obstacle where it may be
 
 
 @dataclass(frozen=True)
@@ -50,7 +51,7 @@ class TickSetup:
     def from_config(cls, cfg) -> "TickSetup":
         """From a FleetConfig: the planner's parameters at the control rate."""
         return cls(cfg.planner, params_from_fleet(cfg, 1.0 / cfg.control_rate_hz),
-                   rounded(hull_circumradius(cfg.boat.length_m, cfg.boat.width_m)), cfg.steering.atc_str_ang_p,
+                   hull_radius(cfg.boat), cfg.steering.atc_str_ang_p,
                    cfg.safety.brake_decel_mps2 or 1.0)
 
 
@@ -71,6 +72,7 @@ class FleetMember:
     station_xy: Optional[tuple] = None
     next_station_vt: float = -math.inf
     hold_xy: Optional[tuple] = None  # a rudder boat the planner holds still: where it holds, until it moves
+    reach: Optional[list] = None   # not steered: circles (x, y, r) where it may be (usvlink.reach); None: its hull at xy
     was_row: bool = False
 
 
@@ -101,21 +103,27 @@ def rounded(x: float) -> float:
     return round(float(x), LOG_DIGITS)
 
 
+def hull_radius(boat) -> float:
+    """A BoatConfig's hull circle: a lost vessel is an obstacle this big."""
+    return rounded(hull_circumradius(boat.length_m, boat.width_m))
+
+
 def rounded_pose(x: float, y: float, heading: Optional[float], speed: float):
     return (rounded(x), rounded(y)), (None if heading is None else rounded(heading)), rounded(speed)
 
 
 def fleet_obstacles(setup: TickSetup, external: tuple, lost: list) -> Obstacles:
     """The config's and the bus's obstacles (``external``: centres, radii, velocities as lists, rounded
-    with :func:`rounded` where they come from), then every lost member as a hull-sized obstacle where it
-    last was."""
+    with :func:`rounded` where they come from), then every lost member: the circles where it may be
+    (its ``reach``), or a hull-sized obstacle where it last was."""
     c, r, vel = external
     if lost:
         c, r, vel = list(c), list(r), list(vel)
         for m in lost:
-            c.append(m.xy)
-            r.append(setup.hull_radius_m)
-            vel.append((0.0, 0.0))
+            for x, y, radius in (m.reach or ((*m.xy, setup.hull_radius_m),)):
+                c.append((x, y))
+                r.append(radius)
+                vel.append((0.0, 0.0))
     if not c:
         return Obstacles.empty()
     return Obstacles(np.array(c, float), np.array(r, float), np.array(vel, float))
@@ -171,12 +179,21 @@ def steer(setup: TickSetup, m: FleetMember, result, k: int) -> tuple:
             return ("velocity", speed * math.cos(course), speed * math.sin(course))
         return ("velocity", vx, vy)
     if rudder:
+        return held(setup, m)
+    return ("heading", led_heading(m.heading, float(result.state.headings[k]), float(result.wanted_headings[k]),
+                                   setup.atc_str_ang_p, setup.params.dt_s))
+
+
+def held(setup: TickSetup, m: FleetMember) -> tuple:
+    """The safe command of a boat's kind, to hold it still where it is: a rudder boat the point where it
+    stops straight ahead (a position target, the same point until it is steered again), a skid boat its
+    heading (it stops and keeps pointing there)."""
+    if setup.params.rudder:
         if m.hold_xy is None:
             run_out = m.speed * m.speed / (2.0 * setup.brake_decel_mps2)
             m.hold_xy = (m.xy[0] + run_out * math.cos(m.heading), m.xy[1] + run_out * math.sin(m.heading))
         return ("position", float(m.hold_xy[0]), float(m.hold_xy[1]))
-    return ("heading", led_heading(m.heading, float(result.state.headings[k]), float(result.wanted_headings[k]),
-                                   setup.atc_str_ang_p, setup.params.dt_s))
+    return ("heading", float(m.heading))
 
 
 def station_keep(mode: str, rows: list, commands: dict) -> None:
@@ -242,6 +259,9 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
                 commands[m.id] = steer(setup, m, result, k)
         if leader.own and mission.stop_reason is None:
             events += mission.leader_moved(leader.xy, bool(result.leader_at_goal), t_s, members)
+    for m in lost:
+        if m.own and m.status == UNCERTAIN:  # in doubt where it is: held, not steered into the others
+            commands[m.id] = held(setup, m)
     for m in members:
         m.was_row = m.status == ROW
     return TickResult(rows, lost, obstacles, result, commands, events, goal, planner_ms)

@@ -1,0 +1,109 @@
+"""End to end over loopback with real processes (`usvlink emulate` + `usvlink fleet` on
+configs/fleet.yaml with free ports): what the service believes of a vessel it cannot trust.
+A 15 m GPS jump on a follower under way (the emulator's gps-jump fault), and a follower's link
+dropped for 5 s under way (link-drop)."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from usvlink.config import embedded_config_path, load_fleet
+from usvlink.demo import demo_config
+
+PY = [sys.executable, "-m", "usvlink.cli"]
+SPEEDUP = "5"
+
+
+def straight_run(tmp_path: Path, faults: list) -> Path:
+    """configs/fleet.yaml with free ports, a straight run 80 m east with no obstacles, and ``faults``."""
+    cfg_path = demo_config(embedded_config_path("fleet.yaml"), tmp_path / "fleet.yaml")
+    data = yaml.safe_load(cfg_path.read_text())
+    data["mission"]["goal"] = {"x_m": 80.0, "y_m": 0.0}
+    data["obstacles"] = []
+    data["zenoh"]["enabled"] = False
+    data.setdefault("emulator", {})["faults"] = faults
+    cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    load_fleet(cfg_path)
+    return cfg_path
+
+
+def run_to_goal(tmp_path: Path, cfg_path: Path) -> tuple[list, dict]:
+    """Emulator and service until the service exits at the goal; (the run log's steps, the emulator's
+    summary)."""
+    emu = subprocess.Popen(PY + ["emulate", "--config", str(cfg_path), "--speedup", SPEEDUP, "--quiet",
+                                 "--out", str(tmp_path / "emu")], stderr=subprocess.DEVNULL)
+    try:
+        r = subprocess.run(PY + ["fleet", "--config", str(cfg_path), "--speedup", SPEEDUP, "--out",
+                                 str(tmp_path / "run"), "--exit-at-goal", "--max-duration-s", "200", "--quiet"],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-3000:]
+    finally:
+        emu.send_signal(2)
+        try:
+            emu.wait(20)
+        except subprocess.TimeoutExpired:
+            emu.kill()
+    lines = [json.loads(x) for x in (tmp_path / "run" / "run.jsonl").read_text().splitlines() if x.strip()]
+    return [s for s in lines if s["kind"] == "step"], json.loads((tmp_path / "emu" / "emulator-summary.json").read_text())
+
+
+def obstacles_per_step(steps: list) -> list:
+    """The obstacle list in force at each step (the run log repeats it only when it changes)."""
+    out, current = [], []
+    for s in steps:
+        if s.get("obstacles") is not None:
+            current = s["obstacles"]
+        out.append(current)
+    return out
+
+
+def events_of(steps: list, vid: str) -> list:
+    return [(s["i"], e["event"]) for s in steps for e in s["events"] if e.get("vessel") == vid]
+
+
+def test_a_15_m_gps_jump_on_a_follower_is_named_held_and_rejoins_without_contact(tmp_path):
+    cfg = straight_run(tmp_path, [{"kind": "gps-jump", "at_s": 15.0, "duration_s": 5.0, "vessels": ["usv2"],
+                                   "north_m": 15.0}])
+    steps, emu = run_to_goal(tmp_path, cfg)
+    ev = events_of(steps, "usv2")
+    jumped = [e for e in ev if "position jumped 15." in e[1]]
+    back = [e for e in ev if "back on its track" in e[1] and "rejoins" in e[1]]
+    assert len(jumped) == 1 and len(back) == 1 and jumped[0][0] < back[0][0], ev
+    uncertain = [s for s in steps if s["status"]["usv2"] == "uncertain"]
+    # held while uncertain: the safe command of a skid boat (its heading), never a velocity
+    assert len(uncertain) > 10 and all(s["commands"]["usv2"][0] == "heading" for s in uncertain)
+    assert all(s["i"] > jumped[0][0] - 2 and s["i"] <= back[0][0] for s in uncertain)
+    # an obstacle at both places it may be: 15 m apart
+    (a, b), = {tuple(map(tuple, s["reach"]["usv2"])) for s in uncertain[:1]}
+    assert abs(math.dist(a[:2], b[:2]) - 15.0) < 2.0
+    # back in formation, steered again
+    assert any(s["status"]["usv2"] == "row" and s["commands"]["usv2"][0] == "velocity" for s in steps
+               if s["i"] > back[0][0])
+    assert steps[-1]["leader_at_goal"] and emu["contacts_total"] == 0, emu["contacts"]
+    jumps_elsewhere = [e for s in steps for e in s["events"] if "jumped" in e["event"] and e.get("vessel") != "usv2"]
+    assert jumps_elsewhere == []
+
+
+def test_a_follower_whose_link_drops_under_way_is_where_its_obstacle_said_it_could_be(tmp_path):
+    cfg = straight_run(tmp_path, [{"kind": "link-drop", "at_s": 15.0, "duration_s": 5.0, "vessels": ["usv4"]}])
+    steps, emu = run_to_goal(tmp_path, cfg)
+    k = next(i for i, s in enumerate(steps) if s["status"]["usv4"] == "stale")
+    back = next(i for i in range(k, len(steps)) if steps[i]["status"]["usv4"] == "row")
+    last_seen = steps[k]["positions"][4]
+    assert steps[k]["speeds"][4] > 1.0  # it was under way
+    # where the boat really was when its reports came back lies inside the obstacles of the last stale tick
+    x, y = steps[back]["positions"][4]
+    gap = min(math.dist((x, y), o[:2]) - o[2] for o in obstacles_per_step(steps)[back - 1])
+    assert gap <= 0.2, (gap, (x, y), last_seen)
+    assert math.dist((x, y), last_seen) > 3.0  # a fixed obstacle at its last report would have missed it
+    # a region along its run, not one circle round it, growing with the age of the report
+    reach = [s.get("reach", {}).get("usv4", []) for s in steps[k:back]]
+    assert all(len(r) > 3 for r in reach[-5:]), reach[-5:]
+    far = [max(math.dist(c[:2], last_seen) for c in r) for r in reach]
+    assert far[-1] > far[0] + 3.0 and all(b >= a - 1e-6 for a, b in zip(far, far[1:]))
+    assert steps[-1]["leader_at_goal"] and emu["contacts_total"] == 0, emu["contacts"]
