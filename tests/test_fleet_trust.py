@@ -1,7 +1,7 @@
 """End to end over loopback with real processes (`usvlink emulate` + `usvlink fleet` on
 configs/fleet.yaml with free ports): what the service believes of a vessel it cannot trust.
-A 15 m GPS jump on a follower under way (the emulator's gps-jump fault), and a follower's link
-dropped for 5 s under way (link-drop)."""
+A 15 m GPS jump on a follower under way (the emulator's gps-jump fault), a follower's link
+dropped for 5 s under way (link-drop), and planner steps that overrun their budget."""
 from __future__ import annotations
 
 import json
@@ -107,3 +107,63 @@ def test_a_follower_whose_link_drops_under_way_is_where_its_obstacle_said_it_cou
     far = [max(math.dist(c[:2], last_seen) for c in r) for r in reach]
     assert far[-1] > far[0] + 3.0 and all(b >= a - 1e-6 for a, b in zip(far, far[1:]))
     assert steps[-1]["leader_at_goal"] and emu["contacts_total"] == 0, emu["contacts"]
+
+
+def test_planner_steps_over_their_budget_hold_the_boats_and_a_low_control_rate_is_reported(tmp_path):
+    """10,000 small obstacles off the route make each planner step take tens of ms (wall); at 10x a
+    budget of 2 control periods is 20 ms: every step overruns. The boats must get the safe command of
+    their kind (a skid boat: its heading) while a step runs over, never be left on an old velocity."""
+    import random
+
+    rnd = random.Random(1)
+    far = [{"x_m": round(rnd.uniform(-300, 300), 2), "y_m": round(rnd.uniform(60, 300), 2), "radius_m": 0.5}
+           for _ in range(10_000)]
+    cfg_path = straight_run(tmp_path, [])
+    data = yaml.safe_load(cfg_path.read_text())
+    data["obstacles"] = far
+    data["planner_budget_periods"] = 2
+    cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
+    status = tmp_path / "status.json"
+    speedup = "10"
+    emu = subprocess.Popen(PY + ["emulate", "--config", str(cfg_path), "--speedup", speedup, "--quiet",
+                                 "--out", str(tmp_path / "emu")], stderr=subprocess.DEVNULL)
+    try:
+        r = subprocess.run(PY + ["fleet", "--config", str(cfg_path), "--speedup", speedup, "--out",
+                                 str(tmp_path / "run"), "--max-duration-s", "40", "--quiet",
+                                 "--status-file", str(status)], capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-3000:]
+    finally:
+        emu.send_signal(2)
+        emu.wait(20)
+    lines = [json.loads(x) for x in (tmp_path / "run" / "run.jsonl").read_text().splitlines() if x.strip()]
+    steps = [s for s in lines if s["kind"] == "step" and s["phase"] != "stopping"]
+    budget_ms = 2 * 100 / 10  # planner_budget_periods x the period, at 10x
+    slow = [s for s in steps if s["step_ms"] is not None and s["step_ms"] > 1.5 * budget_ms]
+    assert len(slow) > 0.5 * len(steps) > 5, [s["step_ms"] for s in steps]
+    # what each boat was sent while a step ran over: its heading (held), no velocity target
+    from pymavlink import mavutil
+
+    for vid in ("usv1", "usv4"):
+        tlog = mavutil.mavlink_connection(str(tmp_path / "run" / "tlogs" / f"{vid}.tlog"))
+        sent = []
+        while (m := tlog.recv_match(type="SET_POSITION_TARGET_GLOBAL_INT")) is not None:
+            sent.append((m._timestamp, m.type_mask))
+        held_in = 0
+        for s in slow:
+            t1 = s["wall_unix"]
+            t0 = t1 - s["step_ms"] / 1000.0
+            during = [mask for t, mask in sent if t0 <= t <= t1]
+            assert 3559 not in during, (vid, s["i"])
+            held_in += 2559 in during
+        assert held_in >= 0.8 * len(slow), (vid, held_in, len(slow))
+    # each overrun named, counted, marked in the run log; the low control rate an event and a status field
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    over = [s for s in steps if s.get("overrun")]
+    assert summary["planner_overruns"] == len(over) >= len(slow), summary
+    events = [e["event"] for s in lines if s["kind"] == "step" for e in s["events"]]
+    assert sum("over its budget" in e for e in events) == len(over)
+    assert any("control rate" in e and "below 80%" in e for e in events), events
+    ti = summary["tick_interval_ms"]
+    assert ti["n"] == summary["ticks"] - 1 and ti["p50"] > 150 and ti["late"] > 0, ti
+    st = json.loads(status.read_text())
+    assert st["control_rate_low"] is True and st["control_rate_hz"] < 8 and st["planner_overruns"] == len(over)

@@ -6,7 +6,8 @@ The run log is usvlink.record's format; the service's step lines add ``goal_inde
 why it is an obstacle}), ``modes``, ``phases`` and ``vessel_t_s`` (each own vessel's
 rules phase and clock at the tick: with the positions, headings, speeds and obstacles,
 what the tick was computed from, see usvlink/tick.py), ``wall_unix``, ``trigger``,
-``latency_ms``, ``step_ms``, ``events`` and, where a vessel is lost or uncertain, ``reach`` ({vessel:
+``latency_ms``, ``step_ms``, ``events``, ``overrun`` (true: the planner step overran its budget, the
+commands were not sent, the boats were held meanwhile) and, where a vessel is lost or uncertain, ``reach`` ({vessel:
 [[x, y, radius], ...]}: the circles where it may be, usvlink/reach.py).
 """
 from __future__ import annotations
@@ -35,6 +36,9 @@ class Summary:
     step_ms: list = field(default_factory=list)      # planning and sending the commands, per tick
     planner_ms: list = field(default_factory=list)   # the planner step alone
     deadline_ticks: int = 0  # ticks not caused by fresh telemetry (a late or silent vessel)
+    tick_intervals_ms: list = field(default_factory=list)  # between tick starts, vessel ms
+    late_ticks: int = 0  # intervals beyond the tick trigger's deadline (usvlink/tick_rate.py)
+    planner_overruns: int = 0  # ticks whose planner step overran its budget (boats held, commands not sent)
     gc_ms: list = field(default_factory=list)  # garbage-collector pauses during formation control
     events: list = field(default_factory=list)
 
@@ -93,8 +97,9 @@ class Recorder:
 
     def step(self, *, i: int, t_s: float, members: list, mission, goal, obstacles: Obstacles, result, commands: dict,
              modes: dict, wall_unix: float, trigger: str, latency_ms, step_ms, final: bool = False,
-             formation: Optional[tuple] = None) -> None:
-        """One step line; ``final``: the shutdown's (no vessel steered or lost any more)."""
+             formation: Optional[tuple] = None, overrun: bool = False) -> None:
+        """One step line; ``final``: the shutdown's (no vessel steered or lost any more); ``overrun``: its
+        planner step overran its budget, so its commands were not sent (the boats were held)."""
         if self.log is None:
             return
         n = len(members)
@@ -146,6 +151,8 @@ class Recorder:
             rec["reach"] = reach
         if formation is not None:
             rec["formation"] = list(formation)
+        if overrun:
+            rec["overrun"] = True
         self._pending_events = []
         self.log.write(rec)
 
@@ -161,9 +168,13 @@ class Recorder:
         ru = resource.getrusage(resource.RUSAGE_SELF)
         s = self.summary
         out = {
-            "ticks": s.ticks, "deadline_ticks": s.deadline_ticks, "cpu_s": round(ru.ru_utime + ru.ru_stime, 3),
+            "ticks": s.ticks, "deadline_ticks": s.deadline_ticks, "planner_overruns": s.planner_overruns,
+            "cpu_s": round(ru.ru_utime + ru.ru_stime, 3),
             "latency_ms": {"p50": _pct(s.latencies_ms, 50), "p99": _pct(s.latencies_ms, 99),
                            "max": _pct(s.latencies_ms, 100), "n": len(s.latencies_ms)},
+            "tick_interval_ms": {"p50": _pct(s.tick_intervals_ms, 50), "p90": _pct(s.tick_intervals_ms, 90),
+                                 "p99": _pct(s.tick_intervals_ms, 99), "max": _pct(s.tick_intervals_ms, 100),
+                                 "n": len(s.tick_intervals_ms), "late": s.late_ticks},
             "telemetry_age_ms": {"p50": _pct(s.ages_ms, 50), "p99": _pct(s.ages_ms, 99)},
             "step_ms": {"p50": _pct(s.step_ms, 50), "p99": _pct(s.step_ms, 99)},
             "planner_ms": {"p50": _pct(s.planner_ms, 50), "p99": _pct(s.planner_ms, 99)},

@@ -42,7 +42,9 @@ from usvlink.mavlink.link import HOLD
 from usvlink.mission import Mission
 from usvlink.recorder import Recorder, progress_line
 from usvlink.record import make_header, obstacles_rows
-from usvlink.tick import ROW, FleetMember, PlannerMemory, TickSetup, control_tick, warm_up
+from usvlink.step_watchdog import StepWatchdog
+from usvlink.tick import ROW, UNCERTAIN, FleetMember, PlannerMemory, TickSetup, control_tick, hold_command, warm_up
+from usvlink.tick_rate import TickRate
 from usvlink.tick_trigger import TickTrigger
 from usvlink.vessel_rules import STARTING_PHASES
 
@@ -74,6 +76,10 @@ class FleetService:
         self.exit_status = 0
         self.tick_i = 0
         self.trigger = TickTrigger(self.period_vs / speedup)
+        self.tick_rate = TickRate(cfg.control_rate_hz)
+        self.recorder.summary.tick_intervals_ms = self.tick_rate.intervals_ms
+        self.watchdog: Optional[StepWatchdog] = None  # from the start of formation control
+        self._overrun_holds: dict = {}  # vessel -> the hold command the watchdog sends it, this overrun
         self.t0 = time.monotonic()
         self.bus = None
         self._last_progress = 0.0
@@ -153,20 +159,32 @@ class FleetService:
         self.picture.observe(now, snap)
         external = self.picture.external_obstacles(now, snap)
         formation = self.picture.formation(snap)
+        text = self.tick_rate.tick(self.vs(now))
+        summary.late_ticks = self.tick_rate.late
+        if text is not None:
+            self.event(now, text)
         t_start = time.perf_counter()
         steered = [v for v in self.own if v.member.status == ROW]
         trigger_rx = max((v.link.telemetry.rx_monotonic for v in steered), default=None)
+        self.watchdog.step_started()
         tr = control_tick(self.setup, self.mission, self.memory, self.members, external, self.vs(now),
                           formation, time.perf_counter)
-        for v in self.own:
-            cmd = tr.commands.get(v.id)
-            if cmd is not None:
-                send_command(v, cmd, now)
+        overran = self.watchdog.step_ended()
+        if overran:  # the boats were held meanwhile; commands planned from positions that old are not sent
+            summary.planner_overruns += 1
+            self._overrun_holds = {}
+            self.event(now, f"planner step took {time.perf_counter() - t_start:.2f} s, over its budget of "
+                            f"{self.watchdog.budget_s:.2f} s: boats held meanwhile, its commands not sent")
+        else:
+            for v in self.own:
+                cmd = tr.commands.get(v.id)
+                if cmd is not None:
+                    send_command(v, cmd, now)
         step_ms = (time.perf_counter() - t_start) * 1000
         self._tick_latency_ms = None
         if trigger == "deadline":
             summary.deadline_ticks += 1
-        elif trigger_rx is not None and tr.commands:  # the latency of commands a datagram caused
+        elif trigger_rx is not None and tr.commands and not overran:  # the latency of commands a datagram caused
             done = time.monotonic()
             self._tick_latency_ms = round((done - trigger_rx) * 1000, 3)
             summary.latencies_ms.append(self._tick_latency_ms)
@@ -180,7 +198,20 @@ class FleetService:
         if self.bus is not None and self.frame is not None:
             bus_bridge.publish(self.bus, self.frame, self.own, self.mission, self.leader, self.members, now)
         self._record(now, tr.goal, tr.obstacles, tr.result, tr.commands, formation,
-                     step_ms=round(step_ms, 3) if tr.result is not None else None)
+                     step_ms=round(step_ms, 3) if tr.result is not None else None, overrun=overran)
+
+    def _hold_steered(self) -> None:
+        """The watchdog's hold (in its thread, while a planner step overruns): the safe command of its
+        kind to every vessel steered at this tick, from where the tick saw it."""
+        now = time.monotonic()
+        for v in self.own:
+            m = v.member
+            if m.status not in (ROW, UNCERTAIN) or m.xy is None:
+                continue
+            cmd = self._overrun_holds.get(v)
+            if cmd is None:
+                cmd = self._overrun_holds[v] = hold_command(self.setup, m.xy, m.heading, m.speed)
+            send_command(v, cmd, now)
 
     # ------------------------------------------------------------ recording
 
@@ -198,12 +229,12 @@ class FleetService:
         self.recorder.open_log(header)
 
     def _record(self, now: float, goal, obstacles, result, commands: dict, formation=None, step_ms=None,
-                final: bool = False) -> None:
+                final: bool = False, overrun: bool = False) -> None:
         self.recorder.step(i=self.tick_i, t_s=self.vs(now), members=self.members, mission=self.mission, goal=goal,
                            obstacles=obstacles, result=result, commands=commands,
                            modes={v.id: v.link.mode_name for v in self.own}, wall_unix=time.time(),
                            trigger=self._trigger, latency_ms=self._tick_latency_ms, step_ms=step_ms, final=final,
-                           formation=formation)
+                           formation=formation, overrun=overrun)
 
     def _progress(self, now: float, force: bool = False) -> None:
         if not force and now - self._last_progress < PROGRESS_EVERY_S:
@@ -217,7 +248,9 @@ class FleetService:
         self.recorder.status({
             "time_unix": time.time(), "state": state, "phase": phase, "ticks": self.recorder.summary.ticks,
             "vessel_s": round(self.vs(now), 2), "leader_to_goal_m": None if dist is None else round(dist, 2),
-            "goal_index": self.mission.goal_index,
+            "goal_index": self.mission.goal_index, "control_rate_hz": self.tick_rate.rate_now_hz,
+            "control_rate_low": self.tick_rate.low, "late_ticks": self.tick_rate.late,
+            "planner_overruns": self.recorder.summary.planner_overruns,
             "vessels": {v.id: {"phase": v.rules.phase, "fresh": v.link.is_fresh(now), "mode": v.link.mode_name}
                         for v in self.own}})
         if self.recorder.quiet:
@@ -240,6 +273,8 @@ class FleetService:
     def _start(self, now: float, snap) -> None:
         """Every vessel active and the frame known: formation control starts."""
         self.event(now, "all vessels ready: formation control starts")
+        self.watchdog = StepWatchdog(self.cfg.planner_budget_periods * self.period_vs / self.speedup,
+                                     self.period_vs / self.speedup, self._hold_steered)
         self.picture.observe(now, snap)  # one planner step thrown away: the first real tick would otherwise
         warm_up(self.setup, self.mission, self.memory, self.members,  # pay for imports, cold caches (20 ms)
                 self.picture.external_obstacles(now, snap))
@@ -324,6 +359,8 @@ class FleetService:
         cb = getattr(self, "_gc_callback", None)
         if cb in gc.callbacks:
             gc.callbacks.remove(cb)
+        if self.watchdog is not None:
+            self.watchdog.close()
         now = time.monotonic()
         to_hold = [v for v in self.own if v.rules.stopping()]
         self.mission.phase = "stopping"

@@ -184,16 +184,22 @@ def steer(setup: TickSetup, m: FleetMember, result, k: int) -> tuple:
                                    setup.atc_str_ang_p, setup.params.dt_s))
 
 
-def held(setup: TickSetup, m: FleetMember) -> tuple:
+def hold_command(setup: TickSetup, xy: tuple, heading: float, speed: float) -> tuple:
     """The safe command of a boat's kind, to hold it still where it is: a rudder boat the point where it
-    stops straight ahead (a position target, the same point until it is steered again), a skid boat its
-    heading (it stops and keeps pointing there)."""
+    stops straight ahead (a position target), a skid boat its heading (it stops and keeps pointing there)."""
+    if setup.params.rudder:
+        run_out = speed * speed / (2.0 * setup.brake_decel_mps2)
+        return ("position", float(xy[0] + run_out * math.cos(heading)), float(xy[1] + run_out * math.sin(heading)))
+    return ("heading", float(heading))
+
+
+def held(setup: TickSetup, m: FleetMember) -> tuple:
+    """:func:`hold_command` for a member; a rudder boat's point stays the same until it is steered again."""
     if setup.params.rudder:
         if m.hold_xy is None:
-            run_out = m.speed * m.speed / (2.0 * setup.brake_decel_mps2)
-            m.hold_xy = (m.xy[0] + run_out * math.cos(m.heading), m.xy[1] + run_out * math.sin(m.heading))
+            m.hold_xy = hold_command(setup, m.xy, m.heading, m.speed)[1:]
         return ("position", float(m.hold_xy[0]), float(m.hold_xy[1]))
-    return ("heading", float(m.heading))
+    return hold_command(setup, m.xy, m.heading, m.speed)
 
 
 def station_keep(mode: str, rows: list, commands: dict) -> None:
