@@ -71,7 +71,7 @@ STREAMABLE = {
     M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_SYSTEM_TIME,
     M.MAVLINK_MSG_ID_GPS_RAW_INT, M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT, M.MAVLINK_MSG_ID_VFR_HUD,
-    M.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT, M.MAVLINK_MSG_ID_HOME_POSITION,
+    M.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT, M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
 }
 REQUESTABLE = STREAMABLE | {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
 STREAM_GROUPS = {
@@ -81,7 +81,7 @@ STREAM_GROUPS = {
     M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
     M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
     M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
-    M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_SYSTEM_TIME,),
+    M.MAV_DATA_STREAM_EXTRA3: (M.MAVLINK_MSG_ID_SYSTEM_TIME, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT),
 }
 DEFAULT_INTERVAL_MS = {m: 1000 for m in STREAMABLE}  # SITL: every stream group at 1 Hz until asked
 DEFAULT_INTERVAL_MS[M.MAVLINK_MSG_ID_HOME_POSITION] = 0  # sent when set and on request
@@ -945,6 +945,20 @@ class Boat:
         return M.MAVLink_gps_raw_int_message(int(self.t * 1e6), M.GPS_FIX_TYPE_3D_FIX, int(round(lat)), int(round(lon)),
                                              0, 121, 200, int(math.hypot(ve, vn) * 100), cog, 10)
 
+    def _b_ekf_status(self):
+        """NavEKF3_core::send_status_report: the filter's flags and its normalised innovation test ratios
+        (what Rover's EKF check compares with FS_EKF_THRESH: the ekf-fail fault's variance). Before the
+        EKF origin it has attitude and velocity but no absolute position (constant-position mode); the
+        gps-jump fault is not a glitch to it (its position follows the offset fix)."""
+        flags = (M.EKF_ATTITUDE | M.EKF_VELOCITY_HORIZ | M.EKF_VELOCITY_VERT | M.EKF_POS_HORIZ_REL
+                 | M.EKF_PRED_POS_HORIZ_REL)
+        if self.ekf_origin_xy is not None:
+            flags |= M.EKF_POS_HORIZ_ABS | M.EKF_POS_VERT_ABS | M.EKF_PRED_POS_HORIZ_ABS
+        else:
+            flags |= M.EKF_CONST_POS_MODE
+        v = self.faults.ekf_variance
+        return M.MAVLink_ekf_status_report_message(flags, v, v, 0.0, v, 0.0, 0.0)
+
     def _b_sys_status(self):
         sensors = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
                    | M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
@@ -1063,6 +1077,7 @@ _COMMANDS = {
 _BUILDERS = {
     M.MAVLINK_MSG_ID_HEARTBEAT: Boat._b_heartbeat,
     M.MAVLINK_MSG_ID_SYS_STATUS: Boat._b_sys_status,
+    M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: Boat._b_ekf_status,
     M.MAVLINK_MSG_ID_SYSTEM_TIME: Boat._b_system_time,
     M.MAVLINK_MSG_ID_GPS_RAW_INT: Boat._b_gps_raw,
     M.MAVLINK_MSG_ID_ATTITUDE: Boat._b_attitude,

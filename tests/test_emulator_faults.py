@@ -359,3 +359,21 @@ def test_ekf_check_disarmed_armed_during_the_fault_and_in_manual():
     manual.advance(3.0)
     assert manual.mode == MANUAL and manual.ekf_failsafe and manual.system_status() == M.MAV_STATE_CRITICAL
     assert not any(t.startswith("EKF") for t in statustexts(manual.outbox))
+
+
+def test_ekf_status_report_streams_its_flags_and_the_ekf_fail_faults_test_ratios(emu):
+    """EKF_STATUS_REPORT in the EXTRA3 group at SITL's 1 Hz, as NavEKF3 sends it: no absolute position
+    before the EKF origin (constant-position mode), then the absolute-position flags; its velocity,
+    position and compass ratios are the ekf-fail fault's variance while it lasts."""
+    e, port = emu(ekf_origin_delay_s=2.0)
+    c = GcsClient(port)
+    c.heartbeat()
+    first = c.wait("EKF_STATUS_REPORT", timeout=3)
+    assert first.flags & M.EKF_CONST_POS_MODE and not first.flags & M.EKF_POS_HORIZ_ABS
+    ok = c.wait("EKF_STATUS_REPORT", lambda m: m.flags & M.EKF_POS_HORIZ_ABS, timeout=5)
+    assert not ok.flags & M.EKF_CONST_POS_MODE and ok.pos_horiz_variance == 0.0
+    e.inject({"kind": "ekf-fail", "duration_s": 3.0, "variance": 1.5})
+    bad = c.wait("EKF_STATUS_REPORT", lambda m: m.pos_horiz_variance > 0, timeout=3)
+    assert (bad.velocity_variance, bad.pos_horiz_variance, bad.compass_variance) == (1.5, 1.5, 1.5)
+    assert c.set_interval(M.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 5).result == M.MAV_RESULT_ACCEPTED
+    assert sum(m.get_type() == "EKF_STATUS_REPORT" for m in c.collect(0.2)) >= 5  # 2 sim s at 5 Hz

@@ -80,7 +80,7 @@ class FleetPicture:
                 text = check.autopilot(link.vehicle_time_s(now), doubt)
                 if text is not None:
                     v.member.hold_xy = None
-            if text is not None:
+            if text is not None and v.rules.steered:  # before, a fix or an EKF origin still to come is start-up
                 self.event(now, text, v.id)
 
         return on_message
