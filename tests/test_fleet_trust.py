@@ -111,7 +111,7 @@ def test_a_follower_whose_link_drops_under_way_is_where_its_obstacle_said_it_cou
 
 def test_planner_steps_over_their_budget_hold_the_boats_and_a_low_control_rate_is_reported(tmp_path):
     """10,000 small obstacles off the route make each planner step take tens of ms (wall); at 10x a
-    budget of 2 control periods is 20 ms: every step overruns. The boats must get the safe command of
+    budget of 1 control period is 10 ms: nearly every step overruns. The boats must get the safe command of
     their kind (a skid boat: its heading) while a step runs over, never be left on an old velocity."""
     import random
 
@@ -121,7 +121,7 @@ def test_planner_steps_over_their_budget_hold_the_boats_and_a_low_control_rate_i
     cfg_path = straight_run(tmp_path, [])
     data = yaml.safe_load(cfg_path.read_text())
     data["obstacles"] = far
-    data["planner_budget_periods"] = 2
+    data["planner_budget_periods"] = 1
     cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
     status = tmp_path / "status.json"
     speedup = "10"
@@ -137,9 +137,10 @@ def test_planner_steps_over_their_budget_hold_the_boats_and_a_low_control_rate_i
         emu.wait(20)
     lines = [json.loads(x) for x in (tmp_path / "run" / "run.jsonl").read_text().splitlines() if x.strip()]
     steps = [s for s in lines if s["kind"] == "step" and s["phase"] != "stopping"]
-    budget_ms = 2 * 100 / 10  # planner_budget_periods x the period, at 10x
-    slow = [s for s in steps if s["step_ms"] is not None and s["step_ms"] > 1.5 * budget_ms]
-    assert len(slow) > 0.5 * len(steps) > 5, [s["step_ms"] for s in steps]
+    budget_ms = 1 * 100 / 10  # planner_budget_periods x the period, at 10x
+    # the watchdog looks every budget / 3 and needs the interpreter's lock (5 ms slices): by 3 budgets it held
+    slow = [s for s in steps if s["step_ms"] is not None and s["step_ms"] > 3 * budget_ms]
+    assert len(slow) > 5, [s["step_ms"] for s in steps]
     # what each boat was sent while a step ran over: its heading (held), no velocity target
     from pymavlink import mavutil
 
@@ -159,7 +160,7 @@ def test_planner_steps_over_their_budget_hold_the_boats_and_a_low_control_rate_i
     # each overrun named, counted, marked in the run log; the low control rate an event and a status field
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     over = [s for s in steps if s.get("overrun")]
-    assert summary["planner_overruns"] == len(over) >= len(slow), summary
+    assert summary["planner_overruns"] == len(over) >= len(slow) and len(over) > 0.5 * len(steps), summary
     events = [e["event"] for s in lines if s["kind"] == "step" for e in s["events"]]
     assert sum("over its budget" in e for e in events) == len(over)
     assert any("control rate" in e and "below 80%" in e for e in events), events

@@ -13,6 +13,7 @@ from usvlink.config import FleetConfig, GeoPointConfig, MissionConfig
 from usvlink.geo import LocalFrame, compass_to_enu_rad
 from usvlink.position_check import CheckLimits, PositionCheck, Report, autopilot_doubt
 from usvlink.reach import LostReach
+from usvlink.report_timing import ReportTiming
 from usvlink.tick import ROW, UNCERTAIN, UNKNOWN, hull_radius, rounded, rounded_pose
 
 LOST_LOOKAHEAD_S = 0.5  # vessel s: a lost vessel's region as it will be this soon (usvlink.reach)
@@ -51,6 +52,7 @@ class FleetPicture:
         limits = CheckLimits(pc.max_speed_mps, pc.max_accel_mps2, math.radians(pc.max_turn_rate_dps), pc.noise_m,
                              pc.noise_mps, pc.settle_s)
         self.checks = {v.id: PositionCheck(limits) for v in own}
+        self.timings = {v.id: ReportTiming(cfg.control_rate_hz) for v in own}
         for v in own:
             v.link.listeners.append(self._checker(v))
         if frame is not None:
@@ -69,6 +71,7 @@ class FleetPicture:
                 t = link.telemetry
                 if t is None or t.x_m is None or t.time_boot_ms != msg.time_boot_ms:
                     return  # no local frame yet, or a reordered report the link dropped
+                self.timings[v.id].report(t.time_boot_ms / 1000.0, now * self.speedup)
                 was = check.uncertain
                 text = check.report(Report(t.time_boot_ms / 1000.0, t.x_m, t.y_m, t.vx_mps, t.vy_mps))
                 if text is not None or was != check.uncertain:
@@ -110,8 +113,10 @@ class FleetPicture:
         self.event(now, f"local origin at the leader's first fix {lat * 1e-7:.7f}, {lon * 1e-7:.7f}")
         return True
 
-    def observe(self, now: float, snap) -> None:
-        """Every member as of now: our vessels from their links and rules, peers from the bus."""
+    def observe(self, now: float, snap, loop_behind: bool = False) -> None:
+        """Every member as of now: our vessels from their links and rules, peers from the bus.
+        ``loop_behind``: the control loop itself is late, so it read the datagrams late (no evidence of
+        the link's latency)."""
         timeout_s = self.cfg.mavlink.telemetry_timeout_s
         for v in self.own:
             link, m, rules = v.link, v.member, v.rules
@@ -127,6 +132,13 @@ class FleetPicture:
             text = rules.on_tick(fresh, link.telemetry_age_s(now))
             if text is not None:
                 self.event(now, text, v.id)
+            timing = self.timings[v.id]
+            if rules.steered and fresh:  # loss and latency of its reports, judged only while it streams to us
+                text = timing.check(link.vehicle_time_s(now), judge_latency=not loop_behind)
+                if text is not None:
+                    self.event(now, text, v.id)
+            else:
+                timing.restart()
             status = rules.status(fresh)
             m.status = status if status == ROW or m.xy is not None else UNKNOWN
             m.reach = None

@@ -156,13 +156,13 @@ class FleetService:
         self._trigger = trigger
         summary = self.recorder.summary
         summary.ticks += 1
-        self.picture.observe(now, snap)
-        external = self.picture.external_obstacles(now, snap)
-        formation = self.picture.formation(snap)
         text = self.tick_rate.tick(self.vs(now))
         summary.late_ticks = self.tick_rate.late
         if text is not None:
             self.event(now, text)
+        self.picture.observe(now, snap, loop_behind=self.tick_rate.behind)
+        external = self.picture.external_obstacles(now, snap)
+        formation = self.picture.formation(snap)
         t_start = time.perf_counter()
         steered = [v for v in self.own if v.member.status == ROW]
         trigger_rx = max((v.link.telemetry.rx_monotonic for v in steered), default=None)

@@ -20,7 +20,8 @@ BACK_RATE_FRACTION = 0.9
 
 
 class TickRate:
-    __slots__ = ("rate_hz", "period_s", "intervals_ms", "late", "low", "rate_now_hz", "_times", "_first")
+    __slots__ = ("rate_hz", "period_s", "intervals_ms", "late", "low", "rate_now_hz", "last_late", "_times",
+                 "_first")
 
     def __init__(self, rate_hz: float):
         self.rate_hz = rate_hz
@@ -29,6 +30,7 @@ class TickRate:
         self.late = 0
         self.low = False                        # below LOW_RATE_FRACTION, until back at BACK_RATE_FRACTION
         self.rate_now_hz: Optional[float] = None  # over the last window, once a window has passed
+        self.last_late = False                  # the newest tick was late
         self._times: deque = deque()
         self._first: Optional[float] = None
 
@@ -39,8 +41,8 @@ class TickRate:
         else:
             dt = t_s - self._times[-1]
             self.intervals_ms.append(round(dt * 1000, 3))
-            if dt > DEADLINE_PERIODS * self.period_s * (1 + LATE_SLACK):
-                self.late += 1
+            self.last_late = dt > DEADLINE_PERIODS * self.period_s * (1 + LATE_SLACK)
+            self.late += self.last_late
         self._times.append(t_s)
         while self._times[0] <= t_s - RATE_WINDOW_S:
             self._times.popleft()
@@ -56,3 +58,8 @@ class TickRate:
             return f"control rate back to {rate:.1f} Hz"
         return None
 
+
+    @property
+    def behind(self) -> bool:
+        """Is the loop itself late now (its newest tick, or its rate)? It then reads datagrams late too."""
+        return self.last_late or self.low
