@@ -105,7 +105,7 @@ def autopilot_doubt(ekf_flags: Optional[int], ekf_pos_ratio: Optional[float], gp
 class PositionCheck:
     """One vessel's reports, in order; see the module docstring."""
 
-    __slots__ = ("lim", "last", "offset", "consistent_since_s", "doubt", "doubt_since_s", "jumps")
+    __slots__ = ("lim", "last", "offset", "consistent_since_s", "doubt", "doubt_since_s")
 
     def __init__(self, lim: CheckLimits):
         self.lim = lim
@@ -114,7 +114,6 @@ class PositionCheck:
         self.consistent_since_s = 0.0
         self.doubt: Optional[str] = None
         self.doubt_since_s = 0.0
-        self.jumps = 0
 
     @property
     def uncertain(self) -> bool:
@@ -156,7 +155,6 @@ class PositionCheck:
         ox, oy = self.offset if self.offset is not None else (0.0, 0.0)
         self.offset = (ox + dx, oy + dy)
         self.consistent_since_s = r.t_s
-        self.jumps += 1
         return (f"position jumped{again} {math.hypot(dx, dy):.1f} m ({why}): uncertain, held, an obstacle "
                 f"at both places until its reports are consistent")
 
@@ -168,7 +166,7 @@ class PositionCheck:
             self.doubt_since_s = t_s
             return f"the autopilot doubts its position ({doubt}): uncertain, held"
         if doubt is None and was is not None:
-            return f"the autopilot trusts its position again" + self._tail()
+            return "the autopilot trusts its position again" + self._tail()
         return None
 
     def _tail(self) -> str:
