@@ -37,3 +37,28 @@ def test_a_lost_vessels_region_grows_with_the_age_of_its_report():
     lost = LostReach(drive_s=4.5, brake_decel_mps2=1.0, hull_radius_m=0.64, lookahead_s=0.5)
     far = [max(y for _, y, _ in lost.circles(0.0, 0.0, 0.0, 2.0, age)) for age in (1.5, 3.0, 6.0, 30.0)]
     assert far == [4.0, 7.0, 11.0, 11.0]
+
+
+def test_a_peer_whose_bus_state_is_old_is_swept_along_its_last_velocity():
+    from types import SimpleNamespace
+
+    from usvlink.bus import VesselState
+    from usvlink.bus.view import PeerState
+    from usvlink.bus_bridge import peer_member
+    from usvlink.geo import LocalFrame
+    from usvlink.tick import ROW, FleetMember
+
+    frame = LocalFrame.from_degrees(-35.363261, 149.165230)
+    lat, lon = frame.to_global(10.0, 0.0)
+    state = VesselState(id="usv3", lat_deg=lat * 1e-7, lon_deg=lon * 1e-7, heading_deg=0.0, speed_mps=2.0,
+                        vn_mps=2.0, ve_mps=0.0, mode="GUIDED", commanded=True, fresh=True)
+    lost = LostReach(drive_s=4.5, brake_decel_mps2=1.0, hull_radius_m=0.64, lookahead_s=0.5)
+    m = FleetMember(3, "usv3", False)
+    peer_member(m, SimpleNamespace(peers={"usv3": PeerState(state, 100.0, True)}), frame, 101.0, 1.0, 1.5, lost)
+    assert m.status == ROW and m.reach is None  # recent: carried forward, steered by its process
+    peer_member(m, SimpleNamespace(peers={"usv3": PeerState(state, 100.0, True)}), frame, 104.0, 1.0, 1.5, lost)
+    assert m.status == "peer-stale" and len(m.reach) > 3
+    assert abs(max(y for _, y, _ in m.reach) - 2.0 * 4.5) < 0.05  # 3.5 s old: driven on, seen 0.5 s ahead
+    assert all(abs(x - 10.0) < 0.01 for x, _, _ in m.reach)
+    peer_member(m, SimpleNamespace(peers={"usv3": PeerState(state, 100.0, False)}), frame, 101.0, 1.0, 1.5, lost)
+    assert m.status == "peer-gone" and len(m.reach) > 1  # its process is gone: it may drive on too
