@@ -10,8 +10,9 @@ BATT_FS_LOW_ACT HOLD), so that battery-low does something a boat operator would 
 
 It reports: runs; runs with a hull contact (the emulator's ground truth); faults injected and named
 (an event of the service's for the fault's vessel that says what it saw, NAMED below, at or after the
-fault's start); runs that reached the goal, and for the others why not (the service's stop reason and
-the leader's last word). Progress: one line per run on stderr. Runs are sequential (a 2-core machine):
+fault's start; a fault on a vessel already hands-off, never commanded again, is moot and counted
+apart); runs that reached the goal, and for the others why not (the service's stop reason and the
+leader's last word). ``--rejudge`` judges the runs already in ``--out`` again. Progress: one line per run on stderr. Runs are sequential (a 2-core machine):
 about 20-60 s of wall time each at 5x.
 """
 from __future__ import annotations
@@ -108,13 +109,15 @@ def _stop(p: subprocess.Popen) -> None:
             p.wait()
 
 
-def named_by(fault: dict, events: list[dict]) -> str | None:
-    """The first event naming the fault (its vessel, a NAMED text, at or after its start), or None."""
+def named_by(fault: dict, events: list[dict]) -> tuple[str | None, str | None]:
+    """(the first event naming the fault: its vessel, a NAMED text, at or after its start; or None,
+    why it is moot: the vessel was hands-off before the fault began, never commanded again)."""
     vid = fault["vessels"][0]
     for e in events:
         if e.get("vessel") == vid and e["t_s"] >= fault["at_s"] - 2.0 and any(p in e["event"] for p in NAMED[fault["kind"]]):
-            return e["event"]
-    return None
+            return e["event"], None
+    gone = [e for e in events if e.get("vessel") == vid and "hands-off" in e["event"] and e["t_s"] < fault["at_s"]]
+    return None, (f"{vid} hands-off since {gone[0]['t_s']:.0f} s" if gone else None)
 
 
 def one_run(i: int, out: Path, faults: list[dict], speedup: float) -> dict:
@@ -132,20 +135,26 @@ def one_run(i: int, out: Path, faults: list[dict], speedup: float) -> dict:
                                  timeout=60 + 2 * MAX_VESSEL_S / speedup)
     finally:
         _stop(emu)
-    wall = time.monotonic() - t0
-    row = {"run": i, "faults": faults, "service_rc": svc.returncode, "wall_s": round(wall, 1)}
+    return judge({"run": i, "faults": faults, "service_rc": svc.returncode, "wall_s": round(time.monotonic() - t0, 1)},
+                 run)
+
+
+def judge(row: dict, run: Path) -> dict:
+    """The run's outcome from what it left: the service's summary and the emulator's."""
+    faults = row["faults"]
     try:
         summary = json.loads((run / "run" / "summary.json").read_text())
         emu_s = json.loads((run / "emu" / "emulator-summary.json").read_text())
     except (OSError, ValueError) as e:
-        row.update(error=f"no summary: {e}", contacts=None, at_goal=False, named=[None] * len(faults))
+        row.update(error=f"no summary: {e}", contacts=None, at_goal=False, named=[None] * len(faults),
+                   moot=[None] * len(faults))
         return row
     events = summary["events"]
     leader = summary["vessels"][0]
     leader_words = [e["event"] for e in events if e.get("vessel") == leader and "hands-off" in e["event"]]
     row.update(contacts=emu_s["contacts_total"], contact_list=emu_s.get("contacts", [])[:5],
                at_goal=bool(summary["at_goal"]), stop_reason=summary["stop_reason"], vessel_s=summary["vessel_s"],
-               named=[named_by(f, events) for f in faults],
+               named=[named_by(f, events)[0] for f in faults], moot=[named_by(f, events)[1] for f in faults],
                why_not=None if summary["at_goal"] else "; ".join(
                    [summary["stop_reason"] or "?"] + leader_words[:1]
                    + [e["event"] for e in events if e["event"].startswith("leader lost")][:1]),
@@ -158,7 +167,7 @@ def describe(f: dict) -> str:
 
 
 def aggregate(rows: list[dict]) -> dict:
-    faults = [(f, n) for r in rows for f, n in zip(r["faults"], r["named"])]
+    faults = [(f, n) for r in rows for f, n, m in zip(r["faults"], r["named"], r["moot"]) if m is None]
     by_kind: dict[str, list[int]] = {}
     for f, n in faults:
         k = by_kind.setdefault(f["kind"], [0, 0])
@@ -167,14 +176,16 @@ def aggregate(rows: list[dict]) -> dict:
     return {
         "runs": len(rows),
         "runs_with_contact": sum(1 for r in rows if r.get("contacts")),
-        "faults_injected": len(faults),
+        "faults_injected": sum(len(r["faults"]) for r in rows),
+        "faults_moot": [{"run": r["run"], "fault": describe(f), "why": m} for r in rows
+                        for f, m in zip(r["faults"], r["moot"]) if m is not None],
         "faults_named": sum(1 for _, n in faults if n is not None),
         "by_kind": {k: {"injected": v[0], "named": v[1]} for k, v in sorted(by_kind.items())},
         "reached_goal": sum(1 for r in rows if r.get("at_goal")),
         "not_reached": [{"run": r["run"], "faults": [describe(f) for f in r["faults"]], "why": r.get("why_not")
                          or r.get("error")} for r in rows if not r.get("at_goal")],
-        "unnamed": [{"run": r["run"], "fault": describe(f)} for r in rows for f, n in zip(r["faults"], r["named"])
-                    if n is None],
+        "unnamed": [{"run": r["run"], "fault": describe(f)} for r in rows
+                    for f, n, m in zip(r["faults"], r["named"], r["moot"]) if n is None and m is None],
         "wall_s_median": sorted(r["wall_s"] for r in rows)[len(rows) // 2] if rows else None,
     }
 
@@ -186,17 +197,21 @@ def main() -> int:
     ap.add_argument("--speedup", type=float, default=5.0)
     ap.add_argument("--out", default="runs/fault-campaign")
     ap.add_argument("--json", action="store_true", help="print the aggregate as JSON")
+    ap.add_argument("--rejudge", action="store_true", help="judge the runs already in --out again, run nothing")
     args = ap.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     vessels = [v["id"] for v in yaml.safe_load(embedded_config_path("fleet.yaml").read_text())["vessels"]]
     rows = []
-    for i in range(args.runs):
+    if args.rejudge:
+        rows = [judge({k: r[k] for k in ("run", "faults", "service_rc", "wall_s")}, out / f"run-{r['run']:03d}")
+                for r in json.loads((out / "runs.json").read_text())]
+    for i in range(0 if args.rejudge else args.runs):
         rng = random.Random(args.seed * 100_003 + i)
         faults = sorted((draw_fault(rng, vessels) for _ in range(rng.randint(1, 3))), key=lambda f: f["at_s"])
         row = one_run(i, out, faults, args.speedup)
         rows.append(row)
-        named = sum(n is not None for n in row["named"])
+        named = sum(n is not None or m is not None for n, m in zip(row["named"], row["moot"]))
         goal = "goal reached" if row.get("at_goal") else f"goal not reached ({row.get('why_not') or row.get('error')})"
         print(f"fault campaign: run {i + 1}/{args.runs}: {', '.join(describe(f) for f in faults)}; {goal}; "
               f"contacts {row.get('contacts')}; named {named}/{len(faults)}; {row['wall_s']:.0f} s",
@@ -207,14 +222,18 @@ def main() -> int:
     if args.json:
         print(json.dumps(agg, indent=1))
     else:
+        moot = len(agg["faults_moot"])
         print(f"runs {agg['runs']}, with a contact {agg['runs_with_contact']}; faults named "
-              f"{agg['faults_named']}/{agg['faults_injected']}; goal reached {agg['reached_goal']}/{agg['runs']}")
+              f"{agg['faults_named']}/{agg['faults_injected'] - moot} (and {moot} on a vessel already hands-off); "
+              f"goal reached {agg['reached_goal']}/{agg['runs']}")
         for k, v in agg["by_kind"].items():
             print(f"  {k:<15} named {v['named']}/{v['injected']}")
         for r in agg["not_reached"]:
-            print(f"  run {r['run']} did not reach the goal ({', '.join(r['faults'])}): {r['why']}")
+            print(f"  run-{r['run']:03d} did not reach the goal ({', '.join(r['faults'])}): {r['why']}")
         for r in agg["unnamed"]:
-            print(f"  run {r['run']}: {r['fault']} not named")
+            print(f"  run-{r['run']:03d}: {r['fault']} not named")
+        for r in agg["faults_moot"]:
+            print(f"  run-{r['run']:03d}: {r['fault']} moot ({r['why']})")
     return 0 if agg["runs_with_contact"] == 0 else 1
 
 
