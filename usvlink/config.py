@@ -479,8 +479,9 @@ class BoatConfig:
     steerage_speed_mps: float = checked(0.5, check=SPEED_MPS,
                                         doc="rudder: the least speed a boat that must turn keeps, so that it can")
     guid_timeout_s: float = checked(3.0, check=above(0, 60),
-                                    doc="the boats' GUID_TIMEOUT: a velocity target is driven on this long after it "
-                                        "arrived (ArduRover's default 3 s); a lost vessel may have driven that far")
+                                    doc="a guided velocity or heading target is driven on this long after it arrived "
+                                        "(ArduRover: 3 s, fixed in mode_guided.cpp, not a parameter as Copter's "
+                                        "GUID_TIMEOUT is); a lost vessel may have driven that far")
 
 
 @dataclass(frozen=True)

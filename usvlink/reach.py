@@ -1,8 +1,8 @@
 """Where a vessel we cannot see may be, as circles for the planner (which takes obstacles as circles).
 
 A lost vessel (stale telemetry, or a peer whose bus state is old) keeps driving on its last target
-until that times out, then brakes: ArduRover holds a velocity target for GUID_TIMEOUT after it
-arrived, and we kept sending targets until its telemetry went stale. So it may be anywhere on the
+until that times out, then brakes: ArduRover holds a velocity target for 3 s after it arrived
+(boat.guid_timeout_s), and we kept sending targets until its telemetry went stale. So it may be anywhere on the
 straight run from its last report along its last velocity, as far as it can have gone by now:
 :func:`run_out_m`. That region is a capsule (the hull circle swept along the run), given to the
 planner as a row of circles (:func:`capsule_circles`). One circle round the whole run would block
