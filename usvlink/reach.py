@@ -47,7 +47,7 @@ def capsule_circles(x_m: float, y_m: float, vx_mps: float, vy_mps: float, length
 @dataclass(frozen=True)
 class LostReach:
     """How far the fleet's lost vessels can go: ``drive_s`` on their last velocity (the telemetry
-    timeout, during which we still sent targets, plus GUID_TIMEOUT), then braking."""
+    timeout, during which we still sent targets, plus the guided timeout), then braking."""
 
     drive_s: float
     brake_decel_mps2: float
