@@ -37,7 +37,7 @@ def test_a_latency_of_300_ms_is_an_event_once_and_its_end_too():
     rt = ReportTiming(10.0)
     feed(rt, 0.0, 10.0, jitter=0.05)
     ev = feed(rt, 10.0, 20.0, delay=0.31, jitter=0.05)
-    assert len(ev) == 1 and "later than they did" in ev[0][1] and ev[0][0] <= 12.05, ev  # within the 2 s window
+    assert len(ev) == 1 and "later than they did" in ev[0][1] and ev[0][0] <= 12.55, ev  # the 2 s window, judged every 0.5 s
     ev = feed(rt, 20.0, 30.0, jitter=0.05)
     assert [e[1] for e in ev] == ["positions arrive on time again"]
 

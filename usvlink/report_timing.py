@@ -13,9 +13,12 @@ from collections import deque
 from typing import Optional
 
 
+CHECK_EVERY_S = 0.5  # vessel seconds between verdicts
+
+
 class ReportTiming:
     __slots__ = ("rate_hz", "window_s", "lost_fraction", "late_s", "delay_window_s", "lossy", "late", "_reports",
-                 "_best_delay", "_since")
+                 "_best_delay", "_since", "_next_check_s")
 
     def __init__(self, rate_hz: float, window_s: float = 5.0, lost_fraction: float = 0.3, late_s: float = 0.15,
                  delay_window_s: float = 2.0):
@@ -29,11 +32,13 @@ class ReportTiming:
         self._reports: deque = deque()  # (vessel stamp s, delay s)
         self._best_delay: Optional[float] = None
         self._since: Optional[float] = None  # the vessel stamp from which the account runs
+        self._next_check_s = -1.0  # verdicts over seconds need no judging at every tick (CHECK_EVERY_S)
 
     def restart(self) -> None:
         """Start the window again (after a link loss: its gap is not loss); the least delay is kept."""
         self._reports.clear()
         self._since = None
+        self._next_check_s = -1.0
 
     def report(self, stamp_s: float, arrival_s: float) -> None:
         if self._reports and stamp_s < self._reports[-1][0]:  # its clock started again: a new offset
@@ -51,8 +56,9 @@ class ReportTiming:
     def check(self, now_vessel_s: float, judge_latency: bool = True) -> Optional[str]:
         """An event text when loss or latency starts or ends, as of the vessel's clock now;
         ``judge_latency`` False: our own reading was late (latency neither starts nor ends)."""
-        if self._since is None or now_vessel_s - self._since < self.window_s:
+        if self._since is None or now_vessel_s - self._since < self.window_s or now_vessel_s < self._next_check_s:
             return None
+        self._next_check_s = now_vessel_s + CHECK_EVERY_S
         start = now_vessel_s - self.window_s
         got = sum(1 for t, _ in self._reports if t > start)
         lost = max(0.0, 1.0 - got / (self.window_s * self.rate_hz))
