@@ -41,6 +41,7 @@ HOLD_AHEAD_M = 0.2           # past its hold point by more than this, it is stop
 MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: a heading (skid), its hold point (rudder)
 ROW = "row"
 UNKNOWN = "unknown"       # neither steered nor an obstacle (no position, or a peer we have not heard of)
+UNCERTAIN = "uncertain"   # ours, its position in doubt (usvlink.position_check): held, an obstacle where it may be
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,7 @@ class TickSetup:
     def from_config(cls, cfg) -> "TickSetup":
         """From a FleetConfig: the planner's parameters at the control rate."""
         return cls(cfg.planner, params_from_fleet(cfg, 1.0 / cfg.control_rate_hz),
-                   rounded(hull_circumradius(cfg.boat.length_m, cfg.boat.width_m)), cfg.steering.atc_str_ang_p,
+                   hull_radius(cfg.boat), cfg.steering.atc_str_ang_p,
                    cfg.safety.brake_decel_mps2 or 1.0, cfg.boat.hold_wander_m)
 
     def run_out_m(self, speed: float) -> float:
@@ -85,6 +86,7 @@ class FleetMember:
     hold_xy: Optional[tuple] = None  # a vessel held still (rudder, or not following its targets): its hold point
     holding: bool = False          # own, at the goal: held at its station (not planned)
     tracking: tracking.Tracking = field(default_factory=tracking.Tracking)  # own: does it follow its targets?
+    reach: Optional[list] = None   # not steered: circles (x, y, r) where it may be (usvlink.reach); None: its hull at xy
     was_row: bool = False
 
 
@@ -116,21 +118,28 @@ def rounded(x: float) -> float:
     return round(float(x), LOG_DIGITS)
 
 
+def hull_radius(boat) -> float:
+    """A BoatConfig's hull circle: a lost vessel is an obstacle this big."""
+    return rounded(hull_circumradius(boat.length_m, boat.width_m))
+
+
 def rounded_pose(x: float, y: float, heading: Optional[float], speed: float):
     return (rounded(x), rounded(y)), (None if heading is None else rounded(heading)), rounded(speed)
 
 
 def fleet_obstacles(setup: TickSetup, external: tuple, lost: list, adrift: tuple = ()) -> Obstacles:
     """The config's and the bus's obstacles (``external``: centres, radii, velocities as lists, rounded
-    with :func:`rounded` where they come from), then every lost member as a hull-sized obstacle where it
-    last was, then every member not following its targets (``adrift``) as one moving as it was seen to."""
+    with :func:`rounded` where they come from), then every lost member: the circles where it may be
+    (its ``reach``), or a hull-sized obstacle where it last was; then every member not following its
+    targets (``adrift``) as one moving as it was seen to."""
     c, r, vel = external
     if lost or adrift:
         c, r, vel = list(c), list(r), list(vel)
         for m in lost:
-            c.append(m.xy)
-            r.append(setup.hull_radius_m)
-            vel.append((0.0, 0.0))
+            for x, y, radius in (m.reach or ((*m.xy, setup.hull_radius_m),)):
+                c.append((x, y))
+                r.append(radius)
+                vel.append((0.0, 0.0))
         for m in adrift:
             c.append(m.xy)
             r.append(setup.hull_radius_m)
@@ -325,6 +334,9 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
                     events.append(said)
         if leader.own and mission.stop_reason is None:
             events += mission.leader_moved(leader.xy, bool(result.leader_at_goal), t_s, members, obstacles)
+    for m in lost:
+        if m.own and m.status == UNCERTAIN:  # in doubt where it is: held, not steered into the others
+            commands[m.id] = hold_command(setup, m)
     for m in members:
         m.was_row = m.status == ROW
         if m.own:
