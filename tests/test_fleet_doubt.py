@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -110,8 +111,8 @@ def test_a_follower_whose_link_drops_under_way_is_where_its_obstacle_said_it_cou
 
 
 def test_planner_steps_over_their_budget_hold_the_boats_and_a_low_control_rate_is_reported(tmp_path):
-    """10,000 small obstacles off the route make each planner step take tens of ms (wall); at 10x a
-    budget of 1 control period is 10 ms: nearly every step overruns. The boats must get the safe command of
+    """10,000 small obstacles off the route make each planner step take about 10 ms (wall; the neighbour
+    grids keep it at that); at 40x a budget of 1 control period is 2.5 ms: every step overruns. The boats must get the safe command of
     their kind (a skid boat: its heading) while a step runs over, never be left on an old velocity."""
     import random
 
@@ -124,7 +125,7 @@ def test_planner_steps_over_their_budget_hold_the_boats_and_a_low_control_rate_i
     data["planner_budget_periods"] = 1
     cfg_path.write_text(yaml.safe_dump(data, sort_keys=False))
     status = tmp_path / "status.json"
-    speedup = "10"
+    speedup = "40"
     emu = subprocess.Popen(PY + ["emulate", "--config", str(cfg_path), "--speedup", speedup, "--quiet",
                                  "--out", str(tmp_path / "emu")], stderr=subprocess.DEVNULL)
     try:
@@ -137,7 +138,7 @@ def test_planner_steps_over_their_budget_hold_the_boats_and_a_low_control_rate_i
         emu.wait(20)
     lines = [json.loads(x) for x in (tmp_path / "run" / "run.jsonl").read_text().splitlines() if x.strip()]
     steps = [s for s in lines if s["kind"] == "step" and s["phase"] != "stopping"]
-    budget_ms = 1 * 100 / 10  # planner_budget_periods x the period, at 10x
+    budget_ms = 1 * 100 / float(speedup)  # planner_budget_periods x the period, at the speed-up
     # the watchdog looks every budget / 3 and needs the interpreter's lock (5 ms slices): by 3 budgets it held
     slow = [s for s in steps if s["step_ms"] is not None and s["step_ms"] > 3 * budget_ms]
     assert len(slow) > 5, [s["step_ms"] for s in steps]
@@ -162,7 +163,12 @@ def test_planner_steps_over_their_budget_hold_the_boats_and_a_low_control_rate_i
     over = [s for s in steps if s.get("overrun")]
     assert summary["planner_overruns"] == len(over) >= len(slow) and len(over) > 0.5 * len(steps), summary
     events = [e["event"] for s in lines if s["kind"] == "step" for e in s["events"]]
-    assert sum("over its budget" in e for e in events) == len(over)
+    # every overrun said, the same words again at most every 10 s with a count (the service's repeat limit)
+    said = 0
+    for e in (e for e in events if "over its budget" in e):
+        m = re.search(r"\((said|and) (\d+) more times", e)
+        said += int(m.group(2)) if m and m.group(1) == "said" else 1 + (int(m.group(2)) if m else 0)
+    assert said == len(over), (said, len(over))
     assert any("control rate" in e and "below 80%" in e for e in events), events
     ti = summary["tick_interval_ms"]
     assert ti["n"] == summary["ticks"] - 1 and ti["p50"] > 150 and ti["late"] > 0, ti

@@ -210,8 +210,8 @@ class FleetService:
         if overran:  # the boats were held meanwhile; commands planned from positions that old are not sent
             summary.planner_overruns += 1
             self._overrun_holds = {}
-            self.event(now, f"planner step took {time.perf_counter() - t_start:.2f} s, over its budget of "
-                            f"{self.watchdog.budget_s:.2f} s: boats held meanwhile, its commands not sent")
+            self.event(now, f"planner step over its budget of {self.watchdog.budget_s * 1000:.0f} ms (wall): "
+                            f"boats held meanwhile, its commands not sent")
         else:
             for v in self.own:
                 cmd = tr.commands.get(v.id)
@@ -436,8 +436,8 @@ class FleetService:
         if self.watchdog is not None:
             self.watchdog.close()
         now = time.monotonic()
-        for (vessel, text), held in self._repeats.held().items():  # the last word on each repeated event
-            self.recorder.event(self.vs(now), f"{text} (said {held} more times)", vessel)
+        for (vessel, text) in list(self._repeats.held()):  # the last word on each repeated event, said once
+            self.recorder.event(self.vs(now), f"{text} (said {self._repeats.end((vessel, text))} more times)", vessel)
         for reason, held in self._drops.held().items():
             self.recorder.event(self.vs(now), f"bus: {held} more samples dropped as {reason}", None)
         to_hold = [v for v in self.own if v.rules.stopping()]
