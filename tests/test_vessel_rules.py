@@ -206,6 +206,23 @@ def test_a_radio_failsafe_while_our_heartbeats_reach_the_boat_is_hands_off_namin
     assert r.phase == "hands-off" and r.hands_off_reason == "Radio failsafe put it in HOLD"
 
 
+def test_a_failsafe_text_before_the_heartbeat_that_shows_its_mode_waits_for_that_heartbeat():
+    """The autopilot says "Radio Failsafe" and changes mode together, but the text can come before the
+    next heartbeat: judged on the text alone the boat, still reported in GUIDED, read as "left it in
+    GUIDED" (seen once in a loaded CI run). The heartbeat after the text tells what the failsafe did."""
+    r = active_rules()
+    fs = [report("Radio", "Radio Failsafe", 104.0)]
+    assert not r.on_heartbeat(hb(103.0, GUIDED, failsafe_reports=fs)) and r.phase == "active"
+    r.on_heartbeat(hb(105.0, HOLD, critical=True, failsafe_reports=fs))
+    assert r.phase == "hands-off" and r.hands_off_reason == "Radio failsafe put it in HOLD"
+    # a failsafe that leaves the mode as it is is named so once a heartbeat after it says so
+    r = active_rules()
+    fs = [report("Battery", "Battery 1 is low 10.10V used 5 mAh", 104.0)]
+    assert not r.on_heartbeat(hb(103.0, GUIDED, failsafe_reports=fs)) and r.phase == "active"
+    r.on_heartbeat(hb(105.0, GUIDED, failsafe_reports=fs))
+    assert r.phase == "hands-off" and r.hands_off_reason.startswith("Battery failsafe left it in GUIDED")
+
+
 def test_radio_failsafe_after_a_link_loss_or_a_heartbeat_pause_is_taken_as_ours():
     """Rover announces its GCS failsafe as "Radio Failsafe" (FS_THR_ENABLE on): after a link loss (stale
     telemetry) or a 2 s pause of our heartbeats it is read as a GCS failsafe."""
