@@ -67,6 +67,11 @@ def test_the_link_asks_once_the_heartbeat_is_heard_and_keeps_what_it_is_told():
         names = {m.param_id.rstrip("\x00") if isinstance(m.param_id, str) else m.param_id.decode().rstrip("\x00")
                  for m in asked}
         assert names == set(autopilot.PARAMS_ASKED) and all(m.target_system == 1 for m in asked)
+        # and its firmware (MAV_CMD_REQUEST_MESSAGE for AUTOPILOT_VERSION), said as ArduPilot says it
+        req = [m for m in boat.received if m.get_type() == "COMMAND_LONG" and m.command == 512]
+        assert req and int(req[-1].param1) == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+        boat.send(boat.mav.autopilot_version_encode(0, (4 << 24) | (7 << 16) | (0 << 8) | 0, 0, 0, 0,
+                                                    [0] * 8, [0] * 8, [0] * 8, 0, 0, 0, [0] * 18))
         for name in ("SERVO1_FUNCTION", "SERVO3_FUNCTION", "TURN_RADIUS"):
             boat.send(boat.mav.param_value_encode(name.encode(), RUDDER[name], mavlink.MAV_PARAM_TYPE_REAL32, 3, 0))
         boat.send(boat.mav.param_value_encode(b"FS_ACTION", 2.0, mavlink.MAV_PARAM_TYPE_INT8, 3, 0))  # not asked
@@ -75,6 +80,7 @@ def test_the_link_asks_once_the_heartbeat_is_heard_and_keeps_what_it_is_told():
             if select.select([link.fileno()], [], [], 0.05)[0]:
                 link.on_readable()
         assert link.autopilot_params == {k: RUDDER[k] for k in ("SERVO1_FUNCTION", "SERVO3_FUNCTION", "TURN_RADIUS")}
+        assert link.firmware == "4.7.0-dev"
         # the rest is asked again a command timeout later, at most three rounds in all
         rounds = 1
         for _ in range(5):

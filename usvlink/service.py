@@ -331,7 +331,10 @@ class FleetService:
         """Every vessel active and the frame known: formation control starts."""
         for v in self.own:  # the autopilot's own word on the boat, where it differs from the config's
             params = v.link.autopilot_params
-            self.event(now, f"autopilot: {autopilot.summary(params)}", v.id)
+            peer = getattr(v.link.transport, "peer", None)  # a udpin link: the endpoint it locked onto
+            where = v.link.vessel.link + (f" from {peer[0]}:{peer[1]}" if isinstance(peer, tuple) else "")
+            self.event(now, f"autopilot: sysid {v.link.sysid}, firmware {v.link.firmware or 'not told'}, "
+                            f"on {where}; {autopilot.summary(params)}", v.id)
             for text in autopilot.disagreements(self.cfg, params):
                 self.event(now, f"autopilot and config disagree: {text}", v.id)
         self.event(now, "all vessels ready: formation control starts")

@@ -76,6 +76,14 @@ MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 MAV_RESULT_IN_PROGRESS = getattr(mavlink, "MAV_RESULT_IN_PROGRESS", 5)
 
 
+def firmware_version(flight_sw_version: int) -> str:
+    """AUTOPILOT_VERSION.flight_sw_version (major, minor, patch, release type in its four bytes) as
+    ArduPilot prints it: 4.7.0-dev."""
+    major, minor, patch, kind = ((flight_sw_version >> s) & 0xFF for s in (24, 16, 8, 0))
+    suffix = {0: "-dev", 64: "-alpha", 128: "-beta", 192: "-rc"}.get(kind, "")
+    return f"{major}.{minor}.{patch}{suffix}"
+
+
 @dataclass(frozen=True)
 class FailsafeReport:
     """One failsafe STATUSTEXT of the vessel's (see parse_failsafe_text)."""
@@ -226,6 +234,7 @@ class VesselLink:
         self.listeners: list[Callable[[object, float], None]] = []  # called with every accepted message
         # the autopilot's own word on the boat (usvlink.autopilot), asked once its heartbeat is heard
         self.autopilot_params: dict[str, float] = {}
+        self.firmware: Optional[str] = None  # from AUTOPILOT_VERSION, asked with the parameters
         self._param_rounds = 0
         self._param_next_ask = -math.inf
         if signing_key is not None:
@@ -419,6 +428,8 @@ class VesselLink:
                 self.failsafe_cleared_rx = now
         elif t == "GPS_RAW_INT":
             self.gps_fix_type = m.fix_type
+        elif t == "AUTOPILOT_VERSION":
+            self.firmware = firmware_version(m.flight_sw_version)
         elif t == "PARAM_VALUE":
             name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode("ascii", "replace")
             name = name.rstrip("\x00")
@@ -522,6 +533,9 @@ class VesselLink:
         self._param_next_ask = now + self.cfg.command_timeout_s
         for name in missing:
             self.send(self.mav.param_request_read_encode(self.sysid, 1, name.encode("ascii"), -1))
+        if self.firmware is None:  # MAV_CMD_REQUEST_MESSAGE; its COMMAND_ACK waits for nobody
+            self._send_command_long(mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                    (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
 
     def next_deadline(self, now: float) -> float:
         """When poll() next has something to do (monotonic)."""
