@@ -13,6 +13,7 @@ from pathlib import Path
 
 import yaml
 
+from test_fleet_e2e import obstacles_per_step
 from usvlink.config import embedded_config_path, load_fleet
 from usvlink.demo import demo_config
 
@@ -51,16 +52,6 @@ def run_to_goal(tmp_path: Path, cfg_path: Path) -> tuple[list, dict]:
             emu.kill()
     lines = [json.loads(x) for x in (tmp_path / "run" / "run.jsonl").read_text().splitlines() if x.strip()]
     return [s for s in lines if s["kind"] == "step"], json.loads((tmp_path / "emu" / "emulator-summary.json").read_text())
-
-
-def obstacles_per_step(steps: list) -> list:
-    """The obstacle list in force at each step (the run log repeats it only when it changes)."""
-    out, current = [], []
-    for s in steps:
-        if s.get("obstacles") is not None:
-            current = s["obstacles"]
-        out.append(current)
-    return out
 
 
 def events_of(steps: list, vid: str) -> list:
