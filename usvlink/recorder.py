@@ -25,6 +25,7 @@ import numpy as np
 from usvlink import logs
 from usvlink.planner.model import Obstacles
 from usvlink.record import LOG_NAME, RunLogWriter, make_step, obstacles_rows
+from usvlink.tick import member_slots
 
 log = logging.getLogger("usvlink.fleet")
 
@@ -114,19 +115,17 @@ class Recorder:
                 headings[m.index] = m.heading
                 speeds[m.index] = m.speed
         leader_at_goal = at_goal
+        rows = planned if planned is not None else [m for m in members if m.status == "row"]
         if result is not None:
-            for k, m in enumerate(planned if planned is not None else [m for m in members if m.status == "row"]):
-                slots[m.index] = result.slots[k]
+            for k, m in enumerate(rows):
                 for name in forces:
                     forces[name][m.index] = result.forces[name][k]
                 reference[m.index] = str(result.reference[k])
                 repelled[m.index] = bool(result.repelled[k])
                 in_slot[m.index] = bool(result.in_slot[k])
             leader_at_goal = leader_at_goal or bool(result.leader_at_goal)
-        if at_goal:  # every vessel's slot is its station (the planner's first row would have its own step there)
-            for m in members:
-                if m.station_xy is not None:
-                    slots[m.index] = m.station_xy
+        for m, xy in member_slots(members, rows, result, at_goal):
+            slots[m.index] = xy
         # the log repeats the obstacle list only when it changes: compare the raw arrays, cheaply
         prev, self._recorded_obstacles = self._recorded_obstacles, obstacles
         changed = prev is None or not all(np.array_equal(a, b) for a, b in (

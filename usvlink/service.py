@@ -46,7 +46,8 @@ from usvlink.rate_limit import RepeatLimiter
 from usvlink.recorder import Recorder, progress_line
 from usvlink.record import fresh_run_dir, make_header, obstacles_rows
 from usvlink.step_watchdog import StepWatchdog
-from usvlink.tick import ROW, UNCERTAIN, FleetMember, PlannerMemory, TickSetup, control_tick, hold_command, warm_up
+from usvlink.tick import (ROW, UNCERTAIN, FleetMember, PlannerMemory, TickSetup, control_tick, hold_command,
+                          member_slots, warm_up)
 from usvlink.tick_rate import TickRate
 from usvlink.tick_trigger import TickTrigger
 from usvlink.vessel_rules import STARTING_PHASES
@@ -245,13 +246,8 @@ class FleetService:
         if self.bus is None or now - self._last_picture < PICTURE_EVERY_S:
             return
         self._last_picture = now
-        slots = {}
-        if tr is not None and tr.result is not None:
-            slots = {m.id: tuple(tr.result.slots[k]) for k, m in enumerate(tr.planned)}
-        if self.mission.at_final_goal:  # stations, as the run log records them
-            for m in self.members:
-                if m.own and m.station_xy is not None:
-                    slots[m.id] = m.station_xy
+        planned, result = (tr.planned, tr.result) if tr is not None else ([], None)
+        slots = {m.id: xy for m, xy in member_slots(self.members, planned, result, self.mission.at_final_goal)}
         bus_bridge.publish_picture(self.bus, self.frame, self.own, slots, self.recorder.summary.events, now)
 
     def _hold_steered(self) -> None:

@@ -344,6 +344,20 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
     return TickResult(rows, planned, lost, obstacles, result, commands, events, goal, planner_ms)
 
 
+def member_slots(members: list, planned: list, result, at_goal: bool) -> list:
+    """(member, xy) of where each member should be now: its planned row's slot, and at the goal every
+    member's station (the planner's first row there has its own step as its slot)."""
+    out = {}
+    if result is not None:
+        for k, m in enumerate(planned):
+            out[m.index] = (m, tuple(result.slots[k]))
+    if at_goal:
+        for m in members:
+            if m.station_xy is not None:
+                out[m.index] = (m, m.station_xy)
+    return list(out.values())
+
+
 def judge_tracking(members: list) -> list:
     """Each own steered vessel's motion against the target it was sent (usvlink.tracking); the events."""
     events = []
