@@ -213,6 +213,8 @@ def test_a_failsafe_text_before_the_heartbeat_that_shows_its_mode_waits_for_that
     r = active_rules()
     fs = [report("Radio", "Radio Failsafe", 104.0)]
     assert not r.on_heartbeat(hb(103.0, GUIDED, failsafe_reports=fs)) and r.phase == "active"
+    # a heartbeat read at the same moment as the text (one batch of datagrams) may be the one before it
+    assert not r.on_heartbeat(hb(104.0, GUIDED, failsafe_reports=fs)) and r.phase == "active"
     r.on_heartbeat(hb(105.0, HOLD, critical=True, failsafe_reports=fs))
     assert r.phase == "hands-off" and r.hands_off_reason == "Radio failsafe put it in HOLD"
     # a failsafe that leaves the mode as it is is named so once a heartbeat after it says so

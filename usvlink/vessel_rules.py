@@ -265,9 +265,10 @@ class VesselRules:
         for r in reversed(self._reports_since_confirmed(obs)):
             if r.kind in ("Battery", "EKF") or (r.kind != "GCS" and (r.cleared or not self._ours_possible(obs))):
                 if obs.armed and obs.custom_mode == self.expected_mode and not r.cleared \
-                        and (obs.heartbeat_rx is None or obs.heartbeat_rx < r.rx):
+                        and (obs.heartbeat_rx is None or obs.heartbeat_rx <= r.rx):
                     # the autopilot says its failsafe and changes mode together; the heartbeat after
-                    # the text tells what it did (named on the text alone, a HOLD read as "left it")
+                    # the text tells what it did (named on the text alone, a HOLD read as "left it");
+                    # one read in the same datagram batch may have been sent before the text
                     return None
                 if not obs.armed:
                     did = "disarmed it"
