@@ -14,7 +14,7 @@ import pytest
 
 from conftest import free_port
 from usvlink.bus import FleetBus, VesselState
-from usvlink.bus.session import open_session
+from usvlink.bus.session import build_config, open_session
 from usvlink.config import ConfigError, ZenohConfig
 
 HERE = Path(__file__).resolve().parent
@@ -231,3 +231,14 @@ def test_obstacle_add_reaches_a_fleet_process_it_only_learns_of_through_gossip(t
         for bus in (a, b):
             snap = wait_for(lambda s: s.obstacles, bus)
             assert [o.obstacle.id for o in snap.obstacles] == ["rock3"]
+
+
+def test_cli_session_ids_are_ids_zenoh_accepts():
+    # a sixteenth of plain hash prefixes start with 0, which zenoh refuses; obstacle ids are often random
+    from usvlink.bus.inject import cli_session_id
+
+    ids = {cli_session_id(FLEET, "cli", f"rock{i}") for i in range(64)}
+    assert len(ids) == 64
+    for zid in ids:
+        assert len(zid) == 32
+        build_config(ZenohConfig(), zid=zid)

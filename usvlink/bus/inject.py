@@ -52,10 +52,13 @@ REFUSAL_WAIT_S = 0.5  # a fleet process answers a refused obstacle within a cont
 
 
 def cli_session_id(fleet: str, source: str, obstacle_id: str) -> str:
-    """The Zenoh session id of `usvlink obstacle add|remove` for one obstacle (32 hex digits)."""
+    """The Zenoh session id of `usvlink obstacle add|remove` for one obstacle (32 hex digits).
+
+    Zenoh refuses an id with a leading 0, so the top bit is set."""
     import hashlib
 
-    return hashlib.sha256(f"usvlink obstacle/{fleet}/{source}/{obstacle_id}".encode()).hexdigest()[:32]
+    digest = hashlib.sha256(f"usvlink obstacle/{fleet}/{source}/{obstacle_id}".encode()).digest()
+    return f"{int.from_bytes(digest[:16], 'big') | 1 << 127:032x}"
 
 
 class ObstacleSource:
