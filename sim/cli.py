@@ -20,9 +20,9 @@ from usvlink.geo import LocalFrame
 from usvlink.mavlink.wire import LinkAddress, parse_link_url
 from usvlink.ports import ensure_free, with_base_port
 
-from sim.mavlink_io import read_key_file, serve_address
-from sim.runner import Emulator, ObstacleTruth, ServedBoat
-from sim.vehicle import BoatSetup
+from usvlink_sim.mavlink_io import read_key_file, serve_address
+from usvlink_sim.runner import Emulator, ObstacleTruth, ServedBoat
+from usvlink_sim.vehicle import BoatSetup
 
 log = logging.getLogger("usvlink.emulate")
 

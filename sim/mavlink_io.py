@@ -32,7 +32,7 @@ from pathlib import Path
 from usvlink.config import ConfigError
 from usvlink.mavlink.wire import FrameParser, LinkAddress, mavlink, new_mav, read_signing_key, signing_timestamp
 
-from sim.vehicle import Boat
+from usvlink_sim.vehicle import Boat
 
 MAX_UDP_CLIENTS = 16
 # a client that sent valid MAVLink this recently (wall seconds: a ground station's 1 Hz heartbeat is wall

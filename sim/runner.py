@@ -40,9 +40,9 @@ from usvlink.geo import LocalFrame
 from usvlink.hull import hull_circumradius, rect_circle_clearance, rect_rect_clearance
 from usvlink.mavlink.wire import LinkAddress
 
-from sim.faults import FaultSchedule
-from sim.mavlink_io import BoatLink
-from sim.vehicle import Boat, BoatSetup
+from usvlink_sim.faults import FaultSchedule
+from usvlink_sim.mavlink_io import BoatLink
+from usvlink_sim.vehicle import Boat, BoatSetup
 
 log = logging.getLogger("usvlink.emulate")
 

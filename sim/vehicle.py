@@ -22,11 +22,11 @@ from usvlink.config import EmulatorConfig
 from usvlink.geo import LocalFrame, enu_rad_to_hdg_cdeg, enu_to_compass_rad, wrap_pi
 from usvlink.mavlink.wire import mavlink
 
-from sim.faults import NO_FAULTS, ActiveFaults
-from sim.motion import STOP, Demand, HullState
-from sim.physics import make_hull_model
-from sim.params import ParamTable
-from sim.streams import LoopStreams, interval_ms_from_us
+from usvlink_sim.faults import NO_FAULTS, ActiveFaults
+from usvlink_sim.motion import STOP, Demand, HullState
+from usvlink_sim.physics import make_hull_model
+from usvlink_sim.params import ParamTable
+from usvlink_sim.streams import LoopStreams, interval_ms_from_us
 
 # ---------------------------------------------------------------- ArduRover facts
 

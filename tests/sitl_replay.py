@@ -1,6 +1,6 @@
 """Replay a recorded ArduRover SITL trace (tests/data/sitl, benchmarks/sitl_traces.py) into the emulator.
 
-The emulated boat (sim.vehicle.Boat, the same model and weather, SITL's parameters from the trace)
+The emulated boat (usvlink_sim.vehicle.Boat, the same model and weather, SITL's parameters from the trace)
 starts where and as the SITL boat was when the trace began (position, heading, velocity), armed, in
 GUIDED; it gets the trace's commands as the same SET_POSITION_TARGET_GLOBAL_INT messages at the same
 boat times and is sampled when SITL reported. ``metrics()`` reduces a run (SITL's or the emulator's) to
@@ -26,8 +26,8 @@ from usvlink.geo import LocalFrame, compass_to_enu_rad, wrap_pi  # noqa: E402
 from usvlink.mavlink.link import TYPE_MASK_HEADING, TYPE_MASK_POSITION, TYPE_MASK_VELOCITY  # noqa: E402
 from usvlink.mavlink.wire import mavlink as M  # noqa: E402
 
-from sim.params import PARAMS  # noqa: E402
-from sim.vehicle import GUIDED, Boat, BoatSetup  # noqa: E402
+from usvlink_sim.params import PARAMS  # noqa: E402
+from usvlink_sim.vehicle import GUIDED, Boat, BoatSetup  # noqa: E402
 
 DATA = REPO / "tests" / "data" / "sitl"
 MODELS = {"motorboat": "rudder", "motorboat-skid": "skid"}

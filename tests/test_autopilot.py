@@ -97,7 +97,7 @@ def test_the_link_asks_once_the_heartbeat_is_heard_and_keeps_what_it_is_told():
 
 
 def test_the_emulators_boats_answer_with_their_hulls_servo_functions():
-    from sim.params import ParamTable
+    from usvlink_sim.params import ParamTable
     assert autopilot.steering_kind({n: ParamTable(model="rudder")[n] for n in ("SERVO1_FUNCTION", "SERVO3_FUNCTION")}) == "rudder"
     for model in ("skid", "kinematic"):
         t = ParamTable(model=model)

@@ -18,8 +18,8 @@ from usvlink.config import EmulatorConfig
 from usvlink.geo import LocalFrame
 from usvlink.mavlink.wire import LinkAddress, signing_timestamp
 
-from sim.runner import Emulator, ServedBoat
-from sim.vehicle import GUIDED, HOLD, LOITER, MANUAL, BoatSetup
+from usvlink_sim.runner import Emulator, ServedBoat
+from usvlink_sim.vehicle import GUIDED, HOLD, LOITER, MANUAL, BoatSetup
 
 FRAME = LocalFrame.from_degrees(-35.363261, 149.165230)
 SPEEDUP = 10.0
@@ -173,7 +173,7 @@ def test_default_rates_are_1hz_and_set_message_interval_changes_them(make):
 
 def test_frames_are_packed_whole_into_datagrams(make):
     # as ArduPilot packetises UDP: several frames to a datagram, never a frame cut across two
-    from sim.mavlink_io import MAX_DATAGRAM_BYTES
+    from usvlink_sim.mavlink_io import MAX_DATAGRAM_BYTES
     from usvlink.mavlink.wire import FrameParser
 
     e, port = make()
@@ -551,7 +551,7 @@ def test_signing_key_from_config_file(tmp_path):
 
     import yaml
 
-    from sim.cli import build
+    from usvlink_sim.cli import build
 
     key_file = tmp_path / "key.hex"
     key_file.write_text(KEY.hex() + "\n")

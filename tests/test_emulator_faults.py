@@ -13,9 +13,9 @@ from usvlink.config import ConfigError, EmulatorConfig, FaultConfig
 from usvlink.geo import LocalFrame
 from usvlink.mavlink.wire import LinkAddress
 
-from sim.faults import NO_FAULTS
-from sim.runner import Emulator, ServedBoat
-from sim.vehicle import GUIDED, HOLD, MANUAL, BoatSetup
+from usvlink_sim.faults import NO_FAULTS
+from usvlink_sim.runner import Emulator, ServedBoat
+from usvlink_sim.vehicle import GUIDED, HOLD, MANUAL, BoatSetup
 
 FRAME = LocalFrame.from_degrees(-35.363261, 149.165230)
 
@@ -315,8 +315,8 @@ def test_ekf_check_disarmed_armed_during_the_fault_and_in_manual():
     """The boat's own check, without sockets: disarmed, the failsafe clears at the next check (and says
     so); until then a normal arm is refused; a boat armed while its variances are bad never trips until
     they have once been good (has_ever_passed); in MANUAL it trips silently (no position needed)."""
-    from sim.faults import ActiveFaults
-    from sim.vehicle import Boat
+    from usvlink_sim.faults import ActiveFaults
+    from usvlink_sim.vehicle import Boat
 
     bad = ActiveFaults(ekf_variance=1.0)
     emu_cfg = EmulatorConfig(boot_delay_s=0.2, gps_fix_delay_s=0.3, ekf_origin_delay_s=0.3)

@@ -21,8 +21,8 @@ from conftest import free_port, free_port_block
 from emulator_harness import GcsClient, M, start_emulator, stop_emulator, wait_for_boat
 from test_emulator_conformance import make, ready  # noqa: F401  (the in-process emulator fixture)
 
-from sim.mavlink_io import MAX_RX_DATAGRAM_BYTES, MAX_UDP_CLIENTS
-from sim.vehicle import GUIDED
+from usvlink_sim.mavlink_io import MAX_RX_DATAGRAM_BYTES, MAX_UDP_CLIENTS
+from usvlink_sim.vehicle import GUIDED
 
 
 def _boot_ms(client: GcsClient, timeout: float = 3.0) -> int:

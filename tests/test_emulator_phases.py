@@ -17,8 +17,8 @@ from usvlink.config import EmulatorConfig
 from usvlink.geo import LocalFrame
 from usvlink.mavlink.wire import LinkAddress
 
-from sim.runner import Emulator, ServedBoat
-from sim.vehicle import BoatSetup
+from usvlink_sim.runner import Emulator, ServedBoat
+from usvlink_sim.vehicle import BoatSetup
 
 FRAME = LocalFrame.from_degrees(-35.363261, 149.165230)
 GPI, ATT, LPN = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED

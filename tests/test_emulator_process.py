@@ -245,9 +245,9 @@ def test_done_when_pymavlink_drives_a_real_process_through_the_whole_story(tmp_p
 
 
 def test_the_emulator_never_imports_the_planner():
-    code = ("import sys, sim.cli, sim.runner, sim.vehicle, sim.mavlink_io, sim.faults, sim.motion, sim.params, "
-            "sim.physics, sim.rover_control; "
-            "print(sorted(m for m in sys.modules if m.startswith('usvlink')))")
+    code = ("import sys, usvlink_sim.cli, usvlink_sim.runner, usvlink_sim.vehicle, usvlink_sim.mavlink_io, usvlink_sim.faults, usvlink_sim.motion, usvlink_sim.params, "
+            "usvlink_sim.physics, usvlink_sim.rover_control; "
+            "print(sorted(m for m in sys.modules if m == 'usvlink' or m.startswith('usvlink.')))")
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=30)
     loaded = set(eval(r.stdout))
     assert loaded <= {"usvlink", "usvlink.config", "usvlink.geo", "usvlink.hull", "usvlink.logs", "usvlink.mavlink",

@@ -16,11 +16,11 @@ from usvlink.config import ConfigError, EmulatorConfig, load_dataclass
 from usvlink.geo import LocalFrame
 from usvlink.mavlink.wire import mavlink as M
 
-from sim.motion import Demand, HullState
-from sim.params import ParamTable
-from sim.physics import make_hull_model
-from sim.physics import rudder, skid
-from sim.vehicle import GUIDED, Boat, BoatSetup
+from usvlink_sim.motion import Demand, HullState
+from usvlink_sim.params import ParamTable
+from usvlink_sim.physics import make_hull_model
+from usvlink_sim.physics import rudder, skid
+from usvlink_sim.vehicle import GUIDED, Boat, BoatSetup
 
 # metric: (absolute tolerance, relative tolerance), or one such pair per model; a difference within either
 # passes. A figure SITL reports as never reached (NaN) must be never reached in the emulator too.

@@ -9,11 +9,11 @@ from usvlink.config import ConfigError, DriftConfig, EmulatorConfig, MotionConfi
 from usvlink.geo import LocalFrame
 from usvlink.mavlink.wire import mavlink as M
 
-from sim.faults import ActiveFaults
-from sim.motion import Demand, HullState, step
-from sim.params import ParamTable
+from usvlink_sim.faults import ActiveFaults
+from usvlink_sim.motion import Demand, HullState, step
+from usvlink_sim.params import ParamTable
 from emulator_harness import statustexts
-from sim.vehicle import GUIDED, HOLD, LOITER, MANUAL, RTL, Boat, BoatSetup
+from usvlink_sim.vehicle import GUIDED, HOLD, LOITER, MANUAL, RTL, Boat, BoatSetup
 
 FRAME = LocalFrame.from_degrees(-35.363261, 149.165230)
 FAST = EmulatorConfig(boot_delay_s=0.5, gps_fix_delay_s=1.0, ekf_origin_delay_s=1.0)
@@ -527,7 +527,7 @@ def test_motion_limits_hold_for_any_state_and_demand(heading, target, speed, dem
 
 # ---------------------------------------------------------------- streams on the main loop (sim/streams.py)
 
-from sim.streams import N_BUCKETS, LoopStreams, interval_ms_from_us  # noqa: E402
+from usvlink_sim.streams import N_BUCKETS, LoopStreams, interval_ms_from_us  # noqa: E402
 
 GPI_ID, ATT_ID, HB_ID = M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_HEARTBEAT
 

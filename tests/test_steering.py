@@ -8,7 +8,7 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim.motion import Demand, HullState, step
+from usvlink_sim.motion import Demand, HullState, step
 from usvlink.config import MotionConfig
 from usvlink.geo import wrap_pi
 from usvlink.steering import MAX_LEAD_RAD, lead_gain, led_heading

@@ -23,7 +23,7 @@ from usvlink.ports import AddressInUse
 COMMANDS = {
     "sim": "usvlink.simulate:main",
     "campaign": "usvlink.campaign:main",
-    "emulate": "sim.cli:main",
+    "emulate": "usvlink_sim.cli:main",
     "fleet": "usvlink.service:main",
     "demo": "usvlink.demo:main",
     "report": "usvlink.report:main",

@@ -1,7 +1,7 @@
 """Boat physics, one model per steering kind, apart from the autopilot's MAVLink behaviour (sim/vehicle.py).
 
-A model owns the hull's true state (a :class:`sim.motion.HullState`, stepped in
-place) and turns what the autopilot's mode asks (a :class:`sim.motion.Demand`:
+A model owns the hull's true state (a :class:`usvlink_sim.motion.HullState`, stepped in
+place) and turns what the autopilot's mode asks (a :class:`usvlink_sim.motion.Demand`:
 a speed and a heading or a turn rate; None for motors off) into motion:
 
 kinematic.py  the default: turns on the spot, follows its demand within accel and turn-rate limits
@@ -12,9 +12,9 @@ from __future__ import annotations
 
 from usvlink.config import EmulatorConfig
 
-from sim.motion import HullState
-from sim.physics.kinematic import KinematicHull
-from sim.physics.motorboat import WEATHER, MotorBoatHull
+from usvlink_sim.motion import HullState
+from usvlink_sim.physics.kinematic import KinematicHull
+from usvlink_sim.physics.motorboat import WEATHER, MotorBoatHull
 
 
 def make_hull_model(state: HullState, emu: EmulatorConfig, params, armed=lambda: True):

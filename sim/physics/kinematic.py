@@ -13,7 +13,7 @@ import math
 from usvlink.config import EmulatorConfig
 from usvlink.geo import wrap_pi
 
-from sim.motion import STOP, Demand, HullState, drift_velocity, ground_velocity, loiter_demand, step, steer_to_point
+from usvlink_sim.motion import STOP, Demand, HullState, drift_velocity, ground_velocity, loiter_demand, step, steer_to_point
 
 
 class KinematicHull:

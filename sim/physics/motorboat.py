@@ -28,10 +28,10 @@ from dataclasses import dataclass
 
 from usvlink.geo import wrap_pi
 
-from sim.motion import STOP, Demand, HullState
-from sim.physics.rudder import RudderDrive
-from sim.physics.skid import SkidDrive
-from sim.rover_control import LOOP_DT_S, RoverControl
+from usvlink_sim.motion import STOP, Demand, HullState
+from usvlink_sim.physics.rudder import RudderDrive
+from usvlink_sim.physics.skid import SkidDrive
+from usvlink_sim.rover_control import LOOP_DT_S, RoverControl
 
 MASS_KG = 2.0
 THRUST_N_PER_US = 0.1      # SIM_Sailboat: throttle_force = (pwm - 1500) * 0.1

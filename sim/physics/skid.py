@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 
-from sim.physics.rudder import FLT_EPSILON, yaw_rate as rudder_yaw_rate
+from usvlink_sim.physics.rudder import FLT_EPSILON, yaw_rate as rudder_yaw_rate
 
 PIVOT_RATE_DPS_PER_STEERING = 5.0 * math.pi  # SIM_Sailboat: rate = steering * M_PI * 5 (deg/s) at zero speed
 
