@@ -43,3 +43,17 @@ def test_readme_states_the_version_policy():
     section = readme[readme.index("## Versions"):]
     for word in ("major", "minor", "patch", "CHANGELOG.md"):
         assert word in section
+
+
+def test_every_source_package_ships_and_none_is_named_sim():
+    """A package folder left out of pyproject's list is missing from the wheel (sim/physics once was), and a
+    top-level `sim` would clash with any other project's."""
+    import tomllib
+
+    tool = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed, dirs = set(tool["packages"]), tool["package-dir"]
+    assert "sim" not in listed and dirs["usvlink_sim"] == "sim"
+    for name, folder in (("usvlink", "usvlink"), ("usvlink_sim", "sim")):
+        for init in (REPO / folder).rglob("__init__.py"):
+            rel = init.parent.relative_to(REPO / folder).parts
+            assert ".".join((name, *rel)) in listed, f"{init.parent} is not packaged"
