@@ -17,18 +17,22 @@ from usvlink.planner.stall import segment_distance_1
 from usvlink.tick import ROW, UNKNOWN, FleetMember, rounded, rounded_pose
 
 
-def peer_member(m: FleetMember, snap, frame, now: float, speedup: float, timeout_s: float, lost=None) -> None:
+def peer_member(m: FleetMember, snap, frame, now: float, speedup: float, timeout_s: float, lost=None,
+                alive_timeout_s: float = math.inf) -> None:
     """A vessel another process drives, as its last bus record shows it: steered ("row", carried forward
     to now, as our own vessels are: the peer ticks at its own phase), or an obstacle where it is; where
     its record is old (or its process gone), an obstacle where it can have driven since
-    (``lost``: a usvlink.reach.LostReach)."""
+    (``lost``: a usvlink.reach.LostReach). Alive (for leadership): its token is there and its record
+    at most ``alive_timeout_s`` vessel seconds old."""
     p = snap.peers.get(m.id) if snap is not None else None
     if p is None or frame is None:
         m.status = UNKNOWN
+        m.alive = False
         return
     s = p.state
     x, y = frame.to_local(s.lat_deg * 1e7, s.lon_deg * 1e7)
     age = p.age_s(now) * speedup
+    m.alive = p.alive and age <= alive_timeout_s
     recent = age <= timeout_s
     steered = p.alive and recent and s.commanded and s.fresh
     if steered:
@@ -80,9 +84,22 @@ def add_bus_obstacles(snap, frame, now: float, known: set, centres: list, radii:
     return news, keys
 
 
-def publish(bus, frame, vessels, mission, leader: FleetMember, members: list, now: float) -> None:
-    """Our vessels (hands-off ones too, commanded: false: they stay in everyone's picture) and, with the
-    leader, the formation. ``vessels``: the shell's (member, rules, link) of each vessel we drive."""
+def references(snap, frame, now: float, speedup: float, timeout_s: float) -> tuple:
+    """The formation references heard on the bus at most ``timeout_s`` vessel seconds ago, one per leader,
+    in the local frame (usvlink.leadership.Reference)."""
+    from usvlink.leadership import Reference
+
+    if snap is None or frame is None:
+        return ()
+    return tuple(Reference(f.leader_id, f.term, f.seq, f.goal_index, compass_to_enu_rad(math.radians(f.heading_deg)),
+                           f.leader_at_goal, f.slots)
+                 for f, received in snap.formations if (now - received) * speedup <= timeout_s)
+
+
+def publish(bus, frame, vessels, mission, members: list, now: float, seq: int = 0) -> bool:
+    """Our vessels (hands-off ones too, commanded: false: they stay in everyone's picture) and, when we
+    lead, the formation reference (its sequence number ``seq``); True when a reference went out.
+    ``vessels``: the shell's (member, rules, link) of each vessel we drive."""
     from usvlink.bus import Formation, VesselState
 
     for v in vessels:
@@ -98,14 +115,19 @@ def publish(bus, frame, vessels, mission, leader: FleetMember, members: list, no
             ve_mps=max(-100.0, min(100.0, t.vx_mps)) if t else 0.0, mode=v.link.mode_name[:32],
             commanded=v.rules.steered and m.was_row,
             fresh=v.link.is_fresh(now), stamp_unix=time.time()))
-    if leader.own and mission.formation_heading is not None:
+    if mission.leader_own and mission.formation_heading is not None:
+        leader = mission.leader_of(members)
+        term = mission.leadership.term if mission.leadership is not None else 1
         g = frame.to_global(*mission.goal)
-        bus.publish_formation(Formation(
-            leader_id=leader.id, heading_deg=math.degrees(enu_to_compass_rad(mission.formation_heading)) % 360.0,
+        return bus.publish_formation(Formation(
+            leader_id=leader.id, term=term, seq=seq,
+            heading_deg=math.degrees(enu_to_compass_rad(mission.formation_heading)) % 360.0,
             goal_index=mission.goal_index, goal_lat_deg=g[0] * 1e-7, goal_lon_deg=g[1] * 1e-7,
             origin_lat_deg=frame.origin_lat_e7 * 1e-7, origin_lon_deg=frame.origin_lon_e7 * 1e-7,
             leader_at_goal=mission.at_final_goal, phase=mission.phase[:32],
-            slots={m.id: m.index - 1 for m in members[1:]}, stamp_unix=time.time()))
+            slots={m.id: mission.slot_of(m) for m in members
+                   if m is not leader and mission.slot_of(m) is not None}, stamp_unix=time.time()))
+    return False
 
 
 def publish_picture(bus, frame, vessels, slots: dict, events: list, now: float) -> None:

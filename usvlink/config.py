@@ -1002,6 +1002,10 @@ class FleetConfig:
         3.0, check=in_range(1, 100), doc="a planner step longer than this many control periods overruns: the boats "
                                          "get the safe command of their kind (held) until a step is on time")
     planner: Literal["paper", "safe"] = checked("safe")
+    leader_timeout_s: float = checked(
+        2.0, check=in_range(0.2, 600), doc="leader failover (docs/agents.md): the leader has failed once its bus "
+                                           "state is this old (vessel seconds), or it has not been steerable "
+                                           "(stale, a failsafe) this long; then the next vessel in order leads")
     formation: FormationConfig = checked(default_factory=lambda: FormationConfig(shape="wedge"))
     gains: GainsConfig = checked(default_factory=GainsConfig)
     boat: BoatConfig = checked(default_factory=BoatConfig)

@@ -10,7 +10,7 @@ import numpy as np
 
 from usvlink import bus_bridge
 from usvlink.config import FleetConfig, GeoPointConfig, MissionConfig
-from usvlink.geo import LocalFrame, compass_to_enu_rad
+from usvlink.geo import LocalFrame
 from usvlink.position_check import CheckLimits, PositionCheck, Report, autopilot_doubt
 from usvlink.reach import LostReach
 from usvlink.report_timing import ReportTiming
@@ -154,7 +154,8 @@ class FleetPicture:
             m.vessel_t_s = link.vehicle_time_s(now)
         for m in self.members:
             if not m.own:
-                bus_bridge.peer_member(m, snap, self.frame, now, self.speedup, timeout_s, self.lost_reach)
+                bus_bridge.peer_member(m, snap, self.frame, now, self.speedup, timeout_s, self.lost_reach,
+                                       self.cfg.leader_timeout_s)
 
     def external_obstacles(self, now: float, snap) -> tuple:
         """The config's obstacles and the bus's, as (centres, radii, velocities) lists."""
@@ -167,10 +168,6 @@ class FleetPicture:
                 self.event(now, text)
         return c, r, vel
 
-    def formation(self, snap) -> Optional[tuple]:
-        """The leader's process's (goal index, formation heading, leader at goal), when another
-        process drives the leader."""
-        f = snap.formation if snap is not None else None
-        if self.leader.own or f is None or self.frame is None:
-            return None
-        return f.goal_index, compass_to_enu_rad(math.radians(f.heading_deg)), f.leader_at_goal
+    def references(self, now: float, snap) -> tuple:
+        """The formation references on the bus (usvlink.leadership.Reference), recent ones only."""
+        return bus_bridge.references(snap, self.frame, now, self.speedup, self.cfg.leader_timeout_s)

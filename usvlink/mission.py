@@ -5,10 +5,11 @@ Phases: starting -> underway -> at-goal (station keeping at the final goal); lea
 stalled (the planner gave up: the run ends, every vessel to HOLD, exit status 1); the
 shell's shutdown sets stopping. Waypoints are visited goal by goal.
 
-Who leads: the first configured vessel (``leader_own``: driven by this process, which
-then decides the goal and the planned formation heading; otherwise the leader's process
-does, through the bus's formation record: :meth:`Mission.follow`). Leader failover plugs
-in here.
+Who leads: ``leadership`` (usvlink/leadership.py: succession, failover, terms, the slot
+table), the first configured vessel in term 1; without one (a Mission made bare) always the
+first vessel. ``leader_own``: this process drives the leader and may lead, so it decides the
+goal and the planned formation heading; otherwise the leader's agent does, through the bus's
+formation reference (:meth:`Mission.follow`).
 
 No clock: times are mission seconds (vessel seconds since the service started), given.
 """
@@ -20,6 +21,7 @@ from typing import Optional
 import numpy as np
 
 from usvlink.hull import hull_circumradius
+from usvlink.leadership import Leadership
 from usvlink.planner.formation import resolve_stations
 
 STATION_SETTLED_MPS = 0.5  # at the goal a vessel this slow inside the arrival radius has settled at its station
@@ -33,7 +35,7 @@ class Mission:
     """The mission's state; each method returns the events it caused (texts, usually none)."""
 
     __slots__ = ("goals", "arrival_radius_m", "station_keeping", "slot_offsets", "station_spacing_m",
-                 "station_clearance_m", "leader_own", "goal_index", "phase", "at_final_goal", "at_goal_t_s",
+                 "station_clearance_m", "_leader_own", "leadership", "goal_index", "phase", "at_final_goal", "at_goal_t_s",
                  "formation_heading", "stop_reason", "exit_status")
 
     def __init__(self, goals: list, *, arrival_radius_m: float, station_keeping: str, slot_offsets: np.ndarray,
@@ -45,7 +47,8 @@ class Mission:
         # stations at the goal: at least this far apart, and this far from every obstacle's edge
         self.station_spacing_m = station_spacing_m
         self.station_clearance_m = station_clearance_m
-        self.leader_own = leader_own
+        self._leader_own = leader_own
+        self.leadership = None  # usvlink.leadership.Leadership, or None: the first vessel leads
         self.goal_index = 0
         self.phase = "starting"
         self.at_final_goal = False
@@ -55,17 +58,59 @@ class Mission:
         self.exit_status = 0
 
     @classmethod
-    def for_fleet(cls, cfg, goals: list, slot_offsets: np.ndarray, leader_own: bool = True) -> "Mission":
+    def for_fleet(cls, cfg, goals: list, slot_offsets: np.ndarray, leader_own: bool = True,
+                  own_ids: Optional[set] = None) -> "Mission":
         """The mission of a FleetConfig: room at the stations for each held boat's hull anywhere in its
-        hold disc (boat.hold_radius_m), two such discs the soft margin apart, and as far off obstacles."""
+        hold disc (boat.hold_radius_m), two such discs the soft margin apart, and as far off obstacles;
+        leadership among the config's vessels, ``own_ids`` driven by this process (default: all)."""
         reach = hull_circumradius(cfg.boat.length_m, cfg.boat.width_m) + cfg.boat.hold_wander_m
-        return cls(goals, arrival_radius_m=cfg.mission.arrival_radius_m, station_keeping=cfg.mission.station_keeping,
-                   slot_offsets=slot_offsets, station_spacing_m=2.0 * reach + cfg.safety.margin_m,
-                   station_clearance_m=reach + cfg.safety.margin_m, leader_own=leader_own)
+        mission = cls(goals, arrival_radius_m=cfg.mission.arrival_radius_m,
+                      station_keeping=cfg.mission.station_keeping, slot_offsets=slot_offsets,
+                      station_spacing_m=2.0 * reach + cfg.safety.margin_m,
+                      station_clearance_m=reach + cfg.safety.margin_m, leader_own=leader_own)
+        order = [v.id for v in cfg.vessels]
+        mission.leadership = Leadership(order, set(order) if own_ids is None else set(own_ids), cfg.leader_timeout_s,
+                                        startup_grace_s=cfg.startup.wait_timeout_s)
+        return mission
 
     @property
     def goal(self) -> np.ndarray:
         return self.goals[self.goal_index]
+
+    @property
+    def leader_own(self) -> bool:
+        """This process drives the leader and may lead now."""
+        return self.leadership.leading if self.leadership is not None else self._leader_own
+
+    def leader_of(self, members: list):
+        """The member that leads (members in config order)."""
+        if self.leadership is None:
+            return members[0]
+        return members[self.leadership.rank[self.leadership.leader_id]]
+
+    def slot_of(self, m) -> Optional[int]:
+        """A follower's slot (an index into the formation's slots), or None: it has none now."""
+        if self.leadership is None:
+            return m.index - 1
+        return self.leadership.slot_of(m.id)
+
+    def lead(self, t_s: float, members: list, references=()) -> tuple:
+        """Who leads this tick (usvlink.leadership); (events, the formation to follow or None): the
+        current leader's reference when another process drives it."""
+        if self.leadership is None:
+            return [], None
+        lead = self.leadership
+        events = lead.update(t_s, members, references, self.formation_heading, self.slot_offsets)
+        r = lead.reference
+        if lead.leading or r is None or (r.leader_id, r.term) != (lead.leader_id, lead.term) \
+                or members[lead.rank[r.leader_id]].own:
+            return events, None
+        return events, (r.goal_index, r.heading_rad, r.leader_at_goal)
+
+    @property
+    def quorum(self) -> bool:
+        """A majority of the fleet is alive as this process sees it (always, without leadership)."""
+        return self.leadership is None or self.leadership.quorum
 
     def follow(self, goal_index: int, heading_rad: float, leader_at_goal: bool, t_s: float, members,
                obstacles=None) -> list:
@@ -76,11 +121,12 @@ class Mission:
             return self.arrive(t_s, members, obstacles)
         return []
 
-    def leader_lost(self) -> list:
-        """The leader is not steered this tick (stale, hands-off, its process gone)."""
+    def leader_lost(self, why: str = "leader lost") -> list:
+        """The leader is not steered this tick (stale, hands-off, its process gone), or this process may
+        not follow anyone (``why``: fewer than a majority alive)."""
         if self.phase != "leader-lost":
             self.phase = "leader-lost"
-            return ["leader lost: followers keep station where they are"]
+            return [f"{why}: followers keep station where they are"]
         return []
 
     def formation_runs(self) -> list:
@@ -125,8 +171,11 @@ class Mission:
         radii = np.zeros(0) if obstacles is None else obstacles.radii
         st = resolve_stations(goal, self.formation_heading or 0.0, self.slot_offsets, spacing_m=self.station_spacing_m,
                               obstacle_centres=centres, obstacle_radii=radii, clearance_m=self.station_clearance_m)
+        leader = self.leader_of(members)
         for m in members:
-            m.station_xy = tuple(float(a) for a in st.points[m.index])
+            slot = None if m is leader else self.slot_of(m)
+            k = 0 if m is leader else None if slot is None else slot + 1  # the goal, then the slots
+            m.station_xy = None if k is None else tuple(float(a) for a in st.points[k])
         events = [f"leader at the goal: station keeping ({self.station_keeping})"]
         if st.spread > 1.0 + 1e-9:
             events.append(f"stations spread {st.spread:.2f}x about the goal: held boats keep "

@@ -74,8 +74,8 @@ class FleetService:
         self.setup = TickSetup.from_config(cfg)
         frame = LocalFrame.from_degrees(cfg.origin.lat_deg, cfg.origin.lon_deg) if cfg.origin is not None else None
         self.members = [FleetMember(i, v.id, v.id in own_ids) for i, v in enumerate(cfg.vessels)]
-        self.leader = self.members[0]
-        self.mission = Mission.for_fleet(cfg, [], self.setup.params.slot_offsets, leader_own=self.leader.own)
+        self.mission = Mission.for_fleet(cfg, [], self.setup.params.slot_offsets, own_ids=set(own_ids))
+        self._formation_seq = 0  # formation references we published
         self.memory = PlannerMemory()
         self.recorder = Recorder(out_dir, quiet=quiet, status_file=status_file)
         self.stop_reason: Optional[str] = None
@@ -103,6 +103,11 @@ class FleetService:
     @property
     def frame(self) -> Optional[LocalFrame]:
         return self.picture.frame
+
+    @property
+    def leader(self):
+        """The member that leads now (usvlink.leadership)."""
+        return self.mission.leader_of(self.members)
 
     # ------------------------------------------------------------ clocks and events
 
@@ -200,13 +205,13 @@ class FleetService:
             self.event(now, text)
         self.picture.observe(now, snap, loop_behind=self.tick_rate.behind)
         external = self.picture.external_obstacles(now, snap)
-        formation = self.picture.formation(snap)
+        references = self.picture.references(now, snap)
         t_start = time.perf_counter()
         steered = [v for v in self.own if v.member.status == ROW]
         trigger_rx = max((v.link.telemetry.rx_monotonic for v in steered), default=None)
         self.watchdog.step_started()
         tr = control_tick(self.setup, self.mission, self.memory, self.members, external, self.vs(now),
-                          formation, time.perf_counter)
+                          None, time.perf_counter, references)
         overran = self.watchdog.step_ended()
         if overran:  # the boats were held meanwhile; commands planned from positions that old are not sent
             summary.planner_overruns += 1
@@ -234,8 +239,10 @@ class FleetService:
         for text in tr.events:
             self.event(now, text)
         if self.bus is not None and self.frame is not None:
-            bus_bridge.publish(self.bus, self.frame, self.own, self.mission, self.leader, self.members, now)
-        self._record(now, tr.goal, tr.obstacles, tr.result, tr.commands, formation,
+            if bus_bridge.publish(self.bus, self.frame, self.own, self.mission, self.members, now,
+                                  self._formation_seq):
+                self._formation_seq += 1
+        self._record(now, tr.goal, tr.obstacles, tr.result, tr.commands, tr.formation,
                      step_ms=round(step_ms, 3) if tr.result is not None else None, planned=tr.planned,
                      overrun=overran)
         self._publish_picture(now, tr)

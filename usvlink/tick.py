@@ -88,6 +88,7 @@ class FleetMember:
     tracking: tracking.Tracking = field(default_factory=tracking.Tracking)  # own: does it follow its targets?
     reach: Optional[list] = None   # not steered: circles (x, y, r) where it may be (usvlink.reach); None: its hull at xy
     was_row: bool = False
+    alive: bool = True             # a peer: its liveliness token is there and its bus state recent (own: always)
 
 
 class PlannerMemory:
@@ -111,6 +112,7 @@ class TickResult:
     events: list        # the mission's, texts
     goal: np.ndarray    # the goal this tick steered to (the next one, if it was reached)
     planner_ms: Optional[float] = None
+    formation: Optional[tuple] = None  # the leader's reference followed: (goal index, heading, leader at goal)
 
 
 def rounded(x: float) -> float:
@@ -149,7 +151,8 @@ def fleet_obstacles(setup: TickSetup, external: tuple, lost: list, adrift: tuple
     return Obstacles(np.array(c, float), np.array(r, float), np.array(vel, float))
 
 
-def planner_inputs(rows: list, formation_heading: Optional[float], memory: PlannerMemory) -> tuple:
+def planner_inputs(rows: list, formation_heading: Optional[float], memory: PlannerMemory,
+                   slot_of: Optional[Callable] = None) -> tuple:
     positions = np.array([m.xy for m in rows], float)
     # measured headings, not the planner's own from the last tick: a boat lags behind the course it
     # is given, and a planner turning from where it thinks the boat points weaves it from side to
@@ -158,7 +161,7 @@ def planner_inputs(rows: list, formation_heading: Optional[float], memory: Plann
     speeds = np.array([m.speed for m in rows], float)
     theta = formation_heading if formation_heading is not None else float(headings[0])
     mem = memory.memory if tuple(m.id for m in rows) == memory.row_ids else None
-    slot_ids = np.array([m.index - 1 for m in rows[1:]], dtype=np.int64)
+    slot_ids = np.array([m.index - 1 if slot_of is None else slot_of(m) for m in rows[1:]], dtype=np.int64)
     return FleetState(positions, headings, speeds, theta, mem), slot_ids
 
 
@@ -168,7 +171,7 @@ def plan(setup: TickSetup, mission, memory: PlannerMemory, rows: list, obstacles
     """One planner step on the rows; (result, planner ms or None). ``stations``: at the goal, each row's
     fixed station (the safe planner steers to them, not to slots round a leader that wanders), and
     ``goal`` the first row's (the mission's goal when not given)."""
-    state, slot_ids = planner_inputs(rows, mission.formation_heading, memory)
+    state, slot_ids = planner_inputs(rows, mission.formation_heading, memory, mission.slot_of)
     mission.formation_heading = state.formation_heading
     t0 = timer() if timer is not None else 0.0
     result = planner_pkg.step(setup.planner, setup.params, state, mission.goal if goal is None else goal, obstacles,
@@ -274,20 +277,34 @@ def hold_discs(setup: TickSetup, obstacles: Obstacles, held: list) -> Obstacles:
 
 
 def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list, external: tuple, t_s: float,
-                 formation: Optional[tuple] = None, timer: Optional[Callable[[], float]] = None) -> TickResult:
-    """One control tick. ``formation``: (goal index, formation heading ENU rad, leader at goal) from the
-    leader's process when another process drives the leader; ``timer`` (perf_counter) times the
-    planner step when given."""
+                 formation: Optional[tuple] = None, timer: Optional[Callable[[], float]] = None,
+                 references: tuple = ()) -> TickResult:
+    """One control tick. ``references``: the formation references (usvlink.leadership.Reference) heard
+    on the bus, from which the mission's leadership decides who leads and what to follow;
+    ``formation``: (goal index, formation heading ENU rad, leader at goal) to follow as given (a run log
+    of a follower process replayed); ``timer`` (perf_counter) times the planner step when given."""
     events: list = judge_tracking(members)
+    said, followed = mission.lead(t_s, members, references)
+    events += said
+    formation = formation if followed is None else followed
+    leader = mission.leader_of(members)
     adrift = [m for m in members if m.own and m.status == ROW and not m.tracking.following]
-    rows = [m for m in members if m.status == ROW and m not in adrift]
+    # a steered follower without a slot (back, and the leader has not given it one yet) is held: an obstacle
+    unslotted = [m for m in members if m.status == ROW and m is not leader and m not in adrift
+                 and mission.slot_of(m) is None]
+    rows = [m for m in members if m.status == ROW and m not in adrift and m not in unslotted]
+    if leader in rows:
+        rows.remove(leader)
+        rows.insert(0, leader)
     lost = [m for m in members if m.status != ROW and m.status != UNKNOWN]
-    obstacles = fleet_obstacles(setup, external, lost, adrift)
+    obstacles = fleet_obstacles(setup, external, lost + unslotted, adrift)
     commands: dict = {m.id: hold_at_stopping_point(setup, m) for m in adrift}
+    for m in unslotted:
+        if m.own:
+            commands[m.id] = hold_command(setup, m)
     result = None
     planner_ms = None
     planned: list = []
-    leader = members[0]
     if formation is not None:
         events += mission.follow(*formation, t_s, members, obstacles)
     goal = mission.goal
@@ -309,8 +326,9 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
             station_keep("position", held, commands, setup)
         else:
             station_keep(mission.station_keeping, rows, commands)
-    elif not rows or rows[0] is not leader:
-        events += mission.leader_lost()
+    elif not rows or rows[0] is not leader or not mission.quorum or not (mission.leader_own or formation is not None):
+        # no leader steered, none to follow (a new leader's reference still to come), or no majority
+        events += mission.leader_lost("leader lost" if mission.quorum else "fewer than a majority alive")
         for m in rows:
             if m.own and m.station_xy is None:
                 m.station_xy = m.xy
@@ -332,7 +350,7 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
                 said = tracking.held_by_planner(m.tracking, m.id, m.vessel_t_s, held)
                 if said is not None:
                     events.append(said)
-        if leader.own and mission.stop_reason is None:
+        if mission.leader_own and mission.stop_reason is None:
             events += mission.leader_moved(leader.xy, bool(result.leader_at_goal), t_s, members, obstacles)
     for m in lost:
         if m.own and m.status == UNCERTAIN:  # in doubt where it is: held, not steered into the others
@@ -341,7 +359,7 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
         m.was_row = m.status == ROW
         if m.own:
             tracking.sent(m.tracking, commands.get(m.id))
-    return TickResult(rows, planned, lost, obstacles, result, commands, events, goal, planner_ms)
+    return TickResult(rows, planned, lost, obstacles, result, commands, events, goal, planner_ms, formation)
 
 
 def member_slots(members: list, planned: list, result, at_goal: bool) -> list:
@@ -395,6 +413,6 @@ def warm_up(setup: TickSetup, mission, memory: PlannerMemory, members: list, ext
     rows = [m for m in members if m.status == ROW]
     if rows:
         lost = [m for m in members if m.status != ROW and m.status != UNKNOWN]
-        state, slot_ids = planner_inputs(rows, mission.formation_heading, memory)
+        state, slot_ids = planner_inputs(rows, mission.formation_heading, memory, mission.slot_of)
         planner_pkg.step(setup.planner, setup.params, state, mission.goal, fleet_obstacles(setup, external, lost),
                          slot_ids)

@@ -163,12 +163,17 @@ class Refusal:
 
 @dataclass(frozen=True)
 class Formation:
-    """The formation as planned by the process that drives the leader (key usvlink/<fleet>/formation).
-    Other processes take slot geometry from ``heading_deg`` (the planned theta_yaw), never a compass."""
+    """The formation reference, published by the agent of the current leader (key
+    usvlink/<fleet>/formation). Other processes take slot geometry from ``heading_deg`` (the planned
+    theta_yaw), never a compass, and the slot table from ``slots``. ``term`` counts leaders (1: the
+    config's first vessel; each failover + 1, usvlink/leadership.py); ``seq`` counts this leader's
+    references in its term (a receiver keeps the newest)."""
 
     TYPE = "formation"
     leader_id: str = _spec(segment_problem)
     heading_deg: float = _spec(_compass)
+    term: int = _spec(_non_negative_int, default=1)
+    seq: int = _spec(_non_negative_int, default=0)
     goal_index: int = _spec(_non_negative_int, default=0)
     goal_lat_deg: Optional[float] = _spec(_lat, default=None)
     goal_lon_deg: Optional[float] = _spec(_lon, default=None)

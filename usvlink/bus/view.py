@@ -76,10 +76,11 @@ class ActiveObstacle:
 class BusSnapshot:
     peers: Mapping[str, PeerState]            # vessel id -> state, other processes' vessels only
     obstacles: tuple[ActiveObstacle, ...]     # unexpired, sorted by (source, id)
-    formation: Formation | None
+    formation: Formation | None        # the newest reference heard, from whichever leader
     formation_received_s: float | None
     alive: frozenset[str]                     # every vessel id with a liveliness token (own ones included)
     counters: Mapping[str, int] = field(default_factory=dict)
+    formations: tuple = ()             # (Formation, received_s) per leader id: each one's newest
     # with ``picture=True`` only (`usvlink view`): vessel id -> (VesselStatus, received_s), and
     # process -> (EventLog, received_s)
     statuses: Mapping[str, tuple] = field(default_factory=dict)
@@ -107,6 +108,7 @@ class BusView:
         self._alive: set[str] = set()
         self._obstacles: dict[tuple[str, str], ActiveObstacle] = {}
         self._formation: tuple[Formation, float] | None = None
+        self._formations: dict[str, tuple[Formation, float]] = {}  # leader id -> its newest reference
         self.picture = picture
         self._statuses: dict[str, tuple[VesselStatus, float]] = {}
         self._event_logs: dict[str, tuple[EventLog, float]] = {}
@@ -169,7 +171,12 @@ class BusView:
             self.counters["states.received"] += 1
             return
         f = decode(Formation, payload)
+        held = self._formations.get(f.leader_id)
+        if held is not None and (f.term, f.seq) <= (held[0].term, held[0].seq) and f.term >= held[0].term:
+            self.counters["formation.old_seq"] += 1  # reordered or replayed: the newest stays
+            return
         self._formation = (f, now_s)
+        self._formations[f.leader_id] = (f, now_s)
         self.counters["formation.received"] += 1
 
     def _apply_obstacle(self, k: tuple[str, str], payload: bytes, deleted: bool, now_s: float,
@@ -259,6 +266,7 @@ class BusView:
             obstacles=tuple(self._obstacles[k] for k in sorted(self._obstacles)),
             formation=self._formation[0] if self._formation else None,
             formation_received_s=self._formation[1] if self._formation else None,
+            formations=tuple(self._formations[k] for k in sorted(self._formations)),
             alive=frozenset(self._alive),
             counters=MappingProxyType(dict(self.counters)),
             statuses=MappingProxyType(dict(self._statuses)) if self.picture else MappingProxyType({}),
