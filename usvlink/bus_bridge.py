@@ -84,6 +84,15 @@ def add_bus_obstacles(snap, frame, now: float, known: set, centres: list, radii:
     return news, keys
 
 
+def claims(snap, now: float, speedup: float, timeout_s: float) -> list:
+    """(leader id, term) as each peer's agent sees it, from its bus state at most ``timeout_s`` vessel
+    seconds old (usvlink.leadership.Leadership.update)."""
+    if snap is None:
+        return []
+    return [(p.state.leader_id, p.state.term) for p in snap.peers.values()
+            if p.alive and p.state.term > 0 and p.state.leader_id and p.age_s(now) * speedup <= timeout_s]
+
+
 def references(snap, frame, now: float, speedup: float, timeout_s: float) -> tuple:
     """The formation references heard on the bus at most ``timeout_s`` vessel seconds ago, one per leader,
     in the local frame (usvlink.leadership.Reference)."""
@@ -102,6 +111,7 @@ def publish(bus, frame, vessels, mission, members: list, now: float, seq: int = 
     ``vessels``: the shell's (member, rules, link) of each vessel we drive."""
     from usvlink.bus import Formation, VesselState
 
+    lead = mission.leadership
     for v in vessels:
         m = v.member
         if m.xy is None:
@@ -114,7 +124,8 @@ def publish(bus, frame, vessels, mission, members: list, now: float, seq: int = 
             speed_mps=min(m.speed, 100.0), vn_mps=max(-100.0, min(100.0, t.vy_mps)) if t else 0.0,
             ve_mps=max(-100.0, min(100.0, t.vx_mps)) if t else 0.0, mode=v.link.mode_name[:32],
             commanded=v.rules.steered and m.was_row,
-            fresh=v.link.is_fresh(now), stamp_unix=time.time()))
+            fresh=v.link.is_fresh(now), stamp_unix=time.time(), leader_id=lead.leader_id if lead else "",
+            term=lead.term if lead else 0))
     if mission.leader_own and mission.formation_heading is not None:
         leader = mission.leader_of(members)
         term = mission.leadership.term if mission.leadership is not None else 1

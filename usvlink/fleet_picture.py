@@ -169,5 +169,7 @@ class FleetPicture:
         return c, r, vel
 
     def references(self, now: float, snap) -> tuple:
-        """The formation references on the bus (usvlink.leadership.Reference), recent ones only."""
-        return bus_bridge.references(snap, self.frame, now, self.speedup, self.cfg.leader_timeout_s)
+        """The formation references on the bus (usvlink.leadership.Reference) and the peers' claims of
+        who leads (leader id, term), recent ones only."""
+        return (bus_bridge.references(snap, self.frame, now, self.speedup, self.cfg.leader_timeout_s),
+                bus_bridge.claims(snap, now, self.speedup, self.cfg.leader_timeout_s))

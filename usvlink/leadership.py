@@ -16,8 +16,10 @@ formation references leaders publish) and the same rules, so agents that see the
   always count: they are on its side of any partition) does not lead, and holds station. A
   reference of a later term wins; of the same term, the leader earlier in succession wins; a
   reference of an earlier term than ours is never followed.
-- An agent with peers listens for ``timeout_s`` before it leads term 1, so that one restarted
-  mid-run hears the later term before it would lead the old one.
+- An agent with peers listens for ``timeout_s`` before it leads, at the start and whenever it is
+  back among a majority, so that one restarted or cut off hears the term the others went on with
+  (their references, and the leader and term in every peer's bus state) before it would lead an
+  older one; not leading, it follows a leader of its own term rather than compete.
 
 No clock: times are mission seconds, given. Times, ids and statuses in, events (texts) out.
 """
@@ -57,7 +59,7 @@ def default_slots(order: list) -> dict:
 
 class Leadership:
     __slots__ = ("order", "rank", "timeout_s", "leader_id", "term", "slots", "quorum", "leading", "reference",
-                 "down_since", "seen", "started_s", "startup_grace_s", "listen_first", "stale_references", "changes")
+                 "down_since", "seen", "started_s", "startup_grace_s", "listen_first", "listen_until", "stale_references", "changes", "deposed")
 
     def __init__(self, order: list, own: set, timeout_s: float, startup_grace_s: Optional[float] = None):
         """``startup_grace_s``: how long the first leader may take to be heard of at all (default
@@ -75,9 +77,11 @@ class Leadership:
         self.down_since: dict = {}  # vessel id -> when it was first seen not steerable (this spell)
         self.seen: set = set()    # vessels seen steerable and alive at least once
         self.started_s: Optional[float] = None
-        self.listen_first = not set(order) <= set(own)  # with peers: hear the bus before leading term 1
+        self.listen_first = not set(order) <= set(own)  # with peers: hear the bus before leading
+        self.listen_until = -math.inf
         self.stale_references = 0  # references of an earlier term, ignored
         self.changes = 0           # leader changes so far
+        self.deposed = False       # the leader has failed in our view: it does not lead this term again
 
     # ------------------------------------------------------------ what a vessel is, as we see it
     def _failed(self, m, t_s: float) -> Optional[str]:
@@ -96,10 +100,12 @@ class Leadership:
 
     # ------------------------------------------------------------ one tick
     def update(self, t_s: float, members: list, references=(), heading_rad: Optional[float] = None,
-               slot_offsets: Optional[np.ndarray] = None) -> list:
+               slot_offsets: Optional[np.ndarray] = None, claims=()) -> list:
         """This tick's view: ``members`` (usvlink.tick.FleetMember: id, own, status, alive, xy) in config
-        order, the ``references`` heard on the bus, the planned formation ``heading_rad`` and the
-        formation's ``slot_offsets`` (for re-slotting). Returns the events."""
+        order, the ``references`` heard on the bus, the planned formation ``heading_rad``, the
+        formation's ``slot_offsets`` (for re-slotting) and the peers' ``claims``: (leader id, term) as
+        each live peer's agent sees it (its bus state), so that an agent never leads an older term
+        than one a peer knows. Returns the events."""
         events: list = []
         if self.started_s is None:
             self.started_s = t_s
@@ -113,18 +119,24 @@ class Leadership:
         alive = sum(1 for m in members if m.own or m.alive)
         had_quorum, self.quorum = self.quorum, 2 * alive > len(self.order)
         events += self._hear(t_s, by_id, references)
+        events += self._learn(claims)
         leader = by_id[self.leader_id]
         why = self._failed(leader, t_s)
         if self.term == 1 and self.leader_id not in self.seen and t_s - self.started_s < self.startup_grace_s:
             why = None  # the first leader, not heard of yet: its agent may still be starting up
         if why is not None:
+            if not self.deposed:
+                events.append(f"leader {leader.id} (term {self.term}) failed: {why}")
+            self.deposed = True  # back or not, it does not lead this term again: a successor's term comes
             successor = self._successor(t_s, by_id)
             if successor is not None and successor.own and self.quorum:
                 events += self._take_lead(successor, why, by_id, t_s, heading_rad, slot_offsets)
                 leader = successor
+        if self.quorum and not had_quorum and self.listen_first:
+            self.listen_until = t_s + self.timeout_s  # (back) among a majority: hear its term before leading
         was_leading = self.leading
-        may_lead = leader.own and self.quorum and self._able(leader, t_s) and not (
-            self.listen_first and self.term == 1 and t_s - self.started_s < self.timeout_s)
+        may_lead = leader.own and self.quorum and not self.deposed and self._able(leader, t_s) \
+            and t_s >= self.listen_until
         self.leading = may_lead
         if was_leading and not self.leading and leader.own and not self.quorum:
             events.append(f"{leader.id} stops leading: {alive} of {len(self.order)} vessels alive, "
@@ -156,16 +168,20 @@ class Leadership:
         events = []
         later = best.term > self.term
         earlier_same_term = best.term == self.term and self.rank[best.leader_id] < self.rank[self.leader_id]
-        if later or earlier_same_term:
+        # not leading (listening, or cut off until now), we take the term's leader that leads, not compete
+        deferring = best.term == self.term and best.leader_id != self.leader_id and not self.leading
+        if later or earlier_same_term or deferring:
             old = self.leader_id
             stepped_down = by_id[old].own and self.leading
             self.leader_id, self.term = best.leader_id, best.term
             self.changes += int(old != best.leader_id)
             why = ("its reference has a later term" if later
-                   else f"two leaders in term {best.term}: {best.leader_id} comes first in succession")
+                   else f"two leaders in term {best.term}: {best.leader_id} comes first in succession"
+                   if earlier_same_term else f"it leads term {best.term}")
             events.append(f"leader {best.leader_id} (term {best.term}): {why}"
                           + (f"; {old} steps down" if stepped_down else ""))
             self.leading = False
+            self.deposed = False
         if best.leader_id == self.leader_id and best.term == self.term and not by_id[best.leader_id].own:
             if self.reference is None or (self.reference.term, self.reference.leader_id) != (best.term, best.leader_id) \
                     or best.seq >= self.reference.seq:
@@ -173,6 +189,21 @@ class Leadership:
                 if best.slots:
                     self.slots = {vid: s for vid, s in best.slots.items() if vid in self.rank}
         return events
+
+    def _learn(self, claims) -> list:
+        """A later term a peer knows of (its leader's reference maybe not heard by us, or not sent: the
+        leader may be failing) is ours from now: we follow it, or fail it over to term + 1, never lead
+        an older one."""
+        best = max(((t, -self.rank[vid], vid) for vid, t in claims if vid in self.rank and t > self.term),
+                   default=None)
+        if best is None:
+            return []
+        term, _, vid = best
+        stepped_down = self.leading
+        self.leader_id, self.term = vid, term
+        self.leading = self.deposed = False
+        self.reference = None
+        return [f"leader {vid} (term {term}): a peer knows this later term" + ("; we step down" if stepped_down else "")]
 
     def _successor(self, t_s: float, by_id: dict):
         """The next steerable, alive vessel after the leader in succession (cyclically), or None."""
@@ -187,11 +218,12 @@ class Leadership:
         old = self.leader_id
         self.leader_id, self.term = new.id, self.term + 1
         self.changes += 1
+        self.deposed = False
         self.reference = None
         followers = [m for m in by_id.values() if m is not new and self._able(m, t_s)]
         self.slots, travel = reslot(new, followers, heading_rad, slot_offsets)
         table = ", ".join(f"{vid} {s}" for vid, s in sorted(self.slots.items(), key=lambda kv: kv[1]))
-        return [f"{new.id} leads (term {self.term}): leader {old} failed: {why}; followers re-slotted "
+        return [f"{new.id} leads (term {self.term}) after {old}: {why}; followers re-slotted "
                 f"({table}; {travel:.1f} m in all)"]
 
     def _slot_returning(self, by_id: dict, leader, t_s: float, heading_rad, slot_offsets) -> list:

@@ -94,15 +94,15 @@ class Mission:
             return m.index - 1
         return self.leadership.slot_of(m.id)
 
-    def lead(self, t_s: float, members: list, references=()) -> tuple:
+    def lead(self, t_s: float, members: list, references=(), claims=()) -> tuple:
         """Who leads this tick (usvlink.leadership); (events, the formation to follow or None): the
         current leader's reference when another process drives it."""
         if self.leadership is None:
             return [], None
         lead = self.leadership
-        events = lead.update(t_s, members, references, self.formation_heading, self.slot_offsets)
+        events = lead.update(t_s, members, references, self.formation_heading, self.slot_offsets, claims)
         r = lead.reference
-        if lead.leading or r is None or (r.leader_id, r.term) != (lead.leader_id, lead.term) \
+        if lead.leading or lead.deposed or r is None or (r.leader_id, r.term) != (lead.leader_id, lead.term) \
                 or members[lead.rank[r.leader_id]].own:
             return events, None
         return events, (r.goal_index, r.heading_rad, r.leader_at_goal)

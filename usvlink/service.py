@@ -205,13 +205,13 @@ class FleetService:
             self.event(now, text)
         self.picture.observe(now, snap, loop_behind=self.tick_rate.behind)
         external = self.picture.external_obstacles(now, snap)
-        references = self.picture.references(now, snap)
+        references, claims = self.picture.references(now, snap)
         t_start = time.perf_counter()
         steered = [v for v in self.own if v.member.status == ROW]
         trigger_rx = max((v.link.telemetry.rx_monotonic for v in steered), default=None)
         self.watchdog.step_started()
         tr = control_tick(self.setup, self.mission, self.memory, self.members, external, self.vs(now),
-                          None, time.perf_counter, references)
+                          None, time.perf_counter, references, claims)
         overran = self.watchdog.step_ended()
         if overran:  # the boats were held meanwhile; commands planned from positions that old are not sent
             summary.planner_overruns += 1

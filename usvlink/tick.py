@@ -278,13 +278,14 @@ def hold_discs(setup: TickSetup, obstacles: Obstacles, held: list) -> Obstacles:
 
 def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list, external: tuple, t_s: float,
                  formation: Optional[tuple] = None, timer: Optional[Callable[[], float]] = None,
-                 references: tuple = ()) -> TickResult:
+                 references: tuple = (), claims=()) -> TickResult:
     """One control tick. ``references``: the formation references (usvlink.leadership.Reference) heard
-    on the bus, from which the mission's leadership decides who leads and what to follow;
+    on the bus and the peers' ``claims`` of who leads ((leader id, term) each), from which the mission's
+    leadership decides who leads and what to follow;
     ``formation``: (goal index, formation heading ENU rad, leader at goal) to follow as given (a run log
     of a follower process replayed); ``timer`` (perf_counter) times the planner step when given."""
     events: list = judge_tracking(members)
-    said, followed = mission.lead(t_s, members, references)
+    said, followed = mission.lead(t_s, members, references, claims)
     events += said
     formation = formation if followed is None else followed
     leader = mission.leader_of(members)

@@ -129,6 +129,9 @@ class VesselState:
     commanded: bool = _spec(default=False)  # the sender is steering it in formation right now
     fresh: bool = _spec(default=True)       # the sender's telemetry from it is fresh
     stamp_unix: float = _spec(default=0.0)
+    # who leads in which term as the sender's agent sees it (usvlink/leadership.py); "" and 0: not told
+    leader_id: str = _spec(lambda v: None if v == "" else segment_problem(v), default="")
+    term: int = _spec(_non_negative_int, default=0)
 
 
 @dataclass(frozen=True)
