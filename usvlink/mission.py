@@ -35,7 +35,7 @@ class Mission:
     """The mission's state; each method returns the events it caused (texts, usually none)."""
 
     __slots__ = ("goals", "arrival_radius_m", "station_keeping", "slot_offsets", "station_spacing_m",
-                 "station_clearance_m", "_leader_own", "leadership", "goal_index", "phase", "at_final_goal", "at_goal_t_s",
+                 "station_clearance_m", "_leader_own", "leadership", "waiting_for", "goal_index", "phase", "at_final_goal", "at_goal_t_s",
                  "formation_heading", "stop_reason", "exit_status")
 
     def __init__(self, goals: list, *, arrival_radius_m: float, station_keeping: str, slot_offsets: np.ndarray,
@@ -49,6 +49,7 @@ class Mission:
         self.station_clearance_m = station_clearance_m
         self._leader_own = leader_own
         self.leadership = None  # usvlink.leadership.Leadership, or None: the first vessel leads
+        self.waiting_for: Optional[str] = None  # before the formation got under way: what it waited for
         self.goal_index = 0
         self.phase = "starting"
         self.at_final_goal = False
@@ -124,6 +125,11 @@ class Mission:
     def leader_lost(self, why: str = "leader lost") -> list:
         """The leader is not steered this tick (stale, hands-off, its process gone), or this process may
         not follow anyone (``why``: fewer than a majority alive)."""
+        if self.phase == "starting" and why != "leader lost":  # not under way yet: waits for a reference, a majority
+            if self.waiting_for != why:
+                self.waiting_for = why
+                return [f"formation waits ({why}): boats keep station where they are"]
+            return []
         if self.phase != "leader-lost":
             self.phase = "leader-lost"
             return [f"{why}: followers keep station where they are"]
