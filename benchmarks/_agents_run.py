@@ -47,7 +47,7 @@ def agents_config(out: Path, faults: list | None = None, edit=None) -> Path:
 
 class BusWatcher:
     """A Zenoh session of its own on the fleet's bus (connected to every agent): the formation
-    references as (wall monotonic, leader id, term, seq, phase) and liveliness changes as (wall
+    references as (wall monotonic, leader id, term, seq, phase, slots) and liveliness changes as (wall
     monotonic, vessel id, alive) in arrival order."""
 
     def __init__(self, fleet: str, connect: list):
@@ -78,7 +78,7 @@ class BusWatcher:
         except ValueError:
             return
         with self._lock:
-            self.references.append((t, f.leader_id, f.term, f.seq, f.phase))
+            self.references.append((t, f.leader_id, f.term, f.seq, f.phase, f.slots or {}))
 
     def _on_alive(self, sample) -> None:
         import zenoh
@@ -88,7 +88,7 @@ class BusWatcher:
                                     sample.kind != zenoh.SampleKind.DELETE))
 
     def first_reference(self, pred, after: float = -1.0):
-        """The first reference (t, leader, term, seq, phase) received after ``after`` that ``pred`` holds for."""
+        """The first reference (t, leader, term, seq, phase, slots) received after ``after`` that ``pred`` holds for."""
         with self._lock:
             return next((r for r in self.references if r[0] > after and pred(r)), None)
 
@@ -103,7 +103,9 @@ class BusWatcher:
 
     def close(self) -> None:
         self._subs.clear()
-        self.session.close()
+        if self.session is not None:
+            self.session.close()
+            self.session = None
 
 
 class AgentsRun:
@@ -122,7 +124,8 @@ class AgentsRun:
         self.emu = None
         self.agents: dict = {}
         self.watcher: BusWatcher | None = None
-        self.killed: dict = {}  # vessel id -> wall monotonic of its agent's kill
+        self.killed: dict = {}  # vessel id -> wall monotonic of its agent's kill (until it is restarted)
+        self.names: dict = {}   # vessel id -> its current agent's run folder name
         self.t0 = time.monotonic()
 
     def endpoint(self, vid: str) -> str:
@@ -139,6 +142,8 @@ class AgentsRun:
         args += self.agent_args.get(vid, [])
         p = subprocess.Popen(args, stderr=open(self.out / f"{run_name or vid}.err", "w"), cwd=REPO)
         self.agents[vid] = p
+        self.names[vid] = run_name or vid
+        self.killed.pop(vid, None)  # a restart
         return p
 
     def start(self) -> None:
@@ -173,7 +178,7 @@ class AgentsRun:
 
     def err(self, vid: str, n: int = 3000) -> str:
         try:
-            return (self.out / f"{vid}.err").read_text()[-n:]
+            return (self.out / f"{self.names.get(vid, vid)}.err").read_text()[-n:]
         except OSError:
             return ""
 
@@ -216,8 +221,7 @@ class AgentsRun:
             except subprocess.TimeoutExpired:
                 p.kill()
         if self.watcher is not None:
-            self.watcher.close()
-            self.watcher = None
+            self.watcher.close()  # what it heard stays readable
         if self.emu is not None and self.emu.poll() is None:
             self.emu.send_signal(signal.SIGINT)
             try:
