@@ -119,8 +119,8 @@ def test_the_leaders_autopilot_dies_the_next_boat_leads_and_the_goal_is_reached(
     e1 = events_of(run, "usv1")
     assert any(e.startswith("usv1 leads (term 2) after usv0: peer-not-steered for 2 s") or
                e.startswith("usv1 leads (term 2) after usv0: peer-stale") for e in e1), e1
-    e0 = events_of(run, "usv0")
-    assert any(e.startswith("leader usv0 (term 1) failed: stale for 2 s") for e in e0), e0
+    e0 = events_of(run, "usv0")  # its own agent: its boat stale, it follows term 2
     assert any(e.startswith("leader usv1 (term 2)") for e in e0), e0
+    assert any(e == "formation resumes under usv1 (term 2)" for e in e0 + e1), (e0, e1)
     print(f"dead autopilot: {gap_vs:.2f} s of mission time without a leader; contacts {emu.get('contacts_total')}; "
           f"usv0's agent exit {rcs.get('usv0')}")

@@ -35,7 +35,7 @@ class Mission:
     """The mission's state; each method returns the events it caused (texts, usually none)."""
 
     __slots__ = ("goals", "arrival_radius_m", "station_keeping", "slot_offsets", "station_spacing_m",
-                 "station_clearance_m", "_leader_own", "leadership", "waiting_for", "goal_index", "phase", "at_final_goal", "at_goal_t_s",
+                 "station_clearance_m", "_leader_own", "leadership", "waiting_for", "led_by", "goal_index", "phase", "at_final_goal", "at_goal_t_s",
                  "formation_heading", "stop_reason", "exit_status")
 
     def __init__(self, goals: list, *, arrival_radius_m: float, station_keeping: str, slot_offsets: np.ndarray,
@@ -50,6 +50,7 @@ class Mission:
         self._leader_own = leader_own
         self.leadership = None  # usvlink.leadership.Leadership, or None: the first vessel leads
         self.waiting_for: Optional[str] = None  # before the formation got under way: what it waited for
+        self.led_by: Optional[tuple] = None     # (leader id, term) of the last tick under way
         self.goal_index = 0
         self.phase = "starting"
         self.at_final_goal = False
@@ -138,11 +139,17 @@ class Mission:
     def formation_runs(self) -> list:
         """The leader is steered: the formation is (again) under way. The caller clears the hold-here
         stations on "leader back"."""
+        lead = self.leadership
+        led_by = None if lead is None else (lead.leader_id, lead.term)
         if self.phase in ("starting", "leader-lost"):
             back = self.phase == "leader-lost"
             self.phase = "underway"
+            before, self.led_by = self.led_by, led_by
+            if back and led_by is not None and before is not None and before != led_by:
+                return [f"formation resumes under {led_by[0]} (term {led_by[1]})"]
             if back:
                 return ["leader back: formation resumes"]
+        self.led_by = led_by
         return []
 
     def planned(self, stalled: bool, stall_reason: Optional[str]) -> list:
