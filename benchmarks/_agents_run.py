@@ -131,8 +131,9 @@ class AgentsRun:
     def endpoint(self, vid: str) -> str:
         return f"tcp/127.0.0.1:{self.ports[vid]}"
 
-    def start_agent(self, vid: str, run_name: str | None = None) -> subprocess.Popen:
-        args = PY + ["fleet", "--config", str(self.cfg_path), "--vessels", vid, "--speedup", str(self.speedup),
+    def start_agent(self, vid: str, run_name: str | None = None, vessels: str | None = None) -> subprocess.Popen:
+        args = PY + ["fleet", "--config", str(self.cfg_path), "--vessels", vessels or vid,
+                     "--speedup", str(self.speedup),
                      "--out", str(self.out / (run_name or vid)), "--exit-at-goal", "--quiet",
                      "--max-duration-s", str(self.max_duration_s),
                      "--status-file", str(self.out / f"{vid}.status"), "--zenoh-listen", self.endpoint(vid)]
@@ -146,14 +147,19 @@ class AgentsRun:
         self.killed.pop(vid, None)  # a restart
         return p
 
-    def start(self) -> None:
+    def start(self, one_process: bool = False) -> None:
+        """The emulator, the watcher and an agent per vessel; ``one_process``: one `usvlink fleet` for all
+        (under the first vessel's name), as a one-computer fleet runs."""
         self.out.mkdir(parents=True, exist_ok=True)
         self.emu = subprocess.Popen(PY + ["emulate", "--config", str(self.cfg_path), "--speedup", str(self.speedup),
                                           "--quiet", "--out", str(self.out / "emu")],
                                     stderr=open(self.out / "emu.err", "w"), cwd=REPO)
         self.watcher = BusWatcher(self.cfg.fleet, [self.endpoint(v) for v in self.ids])
-        for vid in self.ids:
-            self.start_agent(vid)
+        if one_process:
+            self.start_agent(self.ids[0], vessels=",".join(self.ids))
+        else:
+            for vid in self.ids:
+                self.start_agent(vid)
         self.t0 = time.monotonic()
 
     def status(self, vid: str) -> dict:

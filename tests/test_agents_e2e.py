@@ -50,14 +50,13 @@ def test_six_agents_reach_the_goal_as_one_formation(tmp_path):
         finish(run, run.ids)
     finally:
         run.stop()
-    # one leader all the way to the goal (agents leaving at the goal may hand over after it)
-    at_goal = run.watcher.first_reference(lambda r: r[4] == "at-goal")
-    assert at_goal is not None and at_goal[1:3] == ("usv0", 1)
+    # one leader all the way to the goal, and after it (at the goal no boat needs a leader)
+    assert run.watcher.leaders() == [("usv0", 1)]
     for vid in run.ids:
         ev = events_of(run, vid)
         assert any("leader at the goal" in e for e in ev), (vid, ev)
-        assert not any(e.startswith(("leader lost", "fewer than a majority")) for e in ev
-                       if "goal" not in e), (vid, ev)
+        assert not any(e.startswith(("leader lost", "fewer than a majority")) or " leads (term" in e
+                       for e in ev), (vid, ev)
     # each follower planned from the leader's reference: its run log followed it (goal index, heading)
     from usvlink.record import read_run_log
 

@@ -99,7 +99,7 @@ class Mission:
     def lead(self, t_s: float, members: list, references=(), claims=()) -> tuple:
         """Who leads this tick (usvlink.leadership); (events, the formation to follow or None): the
         current leader's reference when another process drives it."""
-        if self.leadership is None:
+        if self.leadership is None or self.at_final_goal:  # at the goal each boat keeps its own station
             return [], None
         lead = self.leadership
         events = lead.update(t_s, members, references, self.formation_heading, self.slot_offsets, claims)

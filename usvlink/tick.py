@@ -330,8 +330,10 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
     elif not rows or rows[0] is not leader or not mission.quorum or not (mission.leader_own or formation is not None):
         # no leader steered, none to follow (a new leader's reference still to come), or no majority
         events += mission.leader_lost("fewer than a majority alive" if not mission.quorum else
-                                      "leader lost" if not rows or rows[0] is not leader
-                                      else f"no formation reference from {leader.id} yet")
+                                      f"no word from {leader.id} yet" if leader.status == UNKNOWN else
+                                      "leader lost" if not rows or rows[0] is not leader else
+                                      f"{leader.id} listens to the bus before it leads" if leader.own else
+                                      f"no formation reference from {leader.id} yet")
         for m in rows:
             if m.own and m.station_xy is None:
                 m.station_xy = m.xy
