@@ -104,6 +104,27 @@ def test_latest_state_wins():
     assert p.state.heading_deg == 20.0 and p.received_s == 2.0
 
 
+def test_each_leaders_newest_reference_is_kept_and_an_older_seq_of_its_term_dropped():
+    v = BusView(F)
+    put = lambda f, now: v.apply_sample(keys.formation_key(F), encode(f), False, now)  # noqa: E731
+    put(Formation(leader_id="usv0", heading_deg=30.0, term=1, seq=5), 1.0)
+    put(Formation(leader_id="usv0", heading_deg=31.0, term=1, seq=4), 1.1)  # reordered: dropped
+    put(Formation(leader_id="usv1", heading_deg=40.0, term=2, seq=0, slots={"usv2": 0}), 1.2)
+    put(Formation(leader_id="usv0", heading_deg=32.0, term=1, seq=6), 1.3)
+    snap = v.snapshot(2.0)
+    got = {f.leader_id: (f.term, f.seq, f.heading_deg, t) for f, t in snap.formations}
+    assert got == {"usv0": (1, 6, 32.0, 1.3), "usv1": (2, 0, 40.0, 1.2)}
+    assert snap.counters["formation.old_seq"] == 1 and snap.formation.leader_id == "usv0"
+    # a state says which leader and term its agent follows; older senders' states still decode
+    s = state(leader_id="usv1", term=2)
+    v.apply_sample(keys.state_key(F, "usv2"), encode(s), False, 2.0)
+    assert v.snapshot(2.0).peers["usv2"].state.term == 2
+    old = json.loads(encode(state()))
+    old.pop("leader_id", None), old.pop("term", None)
+    v.apply_sample(keys.state_key(F, "usv3"), json.dumps({**old, "id": "usv3"}).encode(), False, 2.1)
+    assert v.snapshot(2.1).peers["usv3"].state.term == 0
+
+
 def test_formation_is_kept_with_its_arrival_time():
     v = BusView(F)
     v.apply_sample(keys.formation_key(F), encode(Formation(leader_id="usv0", heading_deg=30.0)), False, 7.0)

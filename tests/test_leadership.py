@@ -324,3 +324,30 @@ def test_in_the_tick_the_next_vessel_leads_and_plans_first_with_the_new_slots():
     assert np.allclose(tr.obstacles.centres[-1], (0.0, 0.0))  # the old leader: an obstacle where it is
     assert mission.slot_of(members[2]) is not None and mission.slot_of(members[0]) is None
     assert memory.row_ids == ("usv1", "usv2")
+
+
+def test_leader_timeout_is_a_checked_config_field_in_the_schema(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    import pytest
+    import yaml
+
+    from usvlink.config import ConfigError, embedded_config_path, load_fleet
+
+    data = yaml.safe_load(embedded_config_path("fleet.yaml").read_text())
+    assert load_fleet(embedded_config_path("fleet.yaml")).leader_timeout_s == 2.0
+    data["leader_timeout_s"] = 0.0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError) as e:
+        load_fleet(bad)
+    assert "leader_timeout_s" in str(e.value)
+    r = subprocess.run([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(bad)], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2 and "leader_timeout_s" in r.stderr and "Traceback" not in r.stderr
+    schema = json.loads(subprocess.run([sys.executable, "-m", "usvlink.cli", "config", "schema"], capture_output=True,
+                                       text=True, timeout=60).stdout)
+    prop = schema["$defs"]["FleetConfig"]["properties"]["leader_timeout_s"]
+    assert prop["minimum"] == 0.2 and prop["maximum"] == 600
