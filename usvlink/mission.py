@@ -35,8 +35,8 @@ class Mission:
     """The mission's state; each method returns the events it caused (texts, usually none)."""
 
     __slots__ = ("goals", "arrival_radius_m", "station_keeping", "slot_offsets", "station_spacing_m",
-                 "station_clearance_m", "_leader_own", "leadership", "waiting_for", "led_by", "goal_index", "phase", "at_final_goal", "at_goal_t_s",
-                 "formation_heading", "stop_reason", "exit_status")
+                 "station_clearance_m", "_leader_own", "leadership", "waiting_for", "led_by", "goal_index", "phase",
+                 "at_final_goal", "at_goal_t_s", "formation_heading", "stop_reason", "exit_status")
 
     def __init__(self, goals: list, *, arrival_radius_m: float, station_keeping: str, slot_offsets: np.ndarray,
                  station_spacing_m: float = 0.0, station_clearance_m: float = 0.0, leader_own: bool = True):
@@ -60,8 +60,7 @@ class Mission:
         self.exit_status = 0
 
     @classmethod
-    def for_fleet(cls, cfg, goals: list, slot_offsets: np.ndarray, leader_own: bool = True,
-                  own_ids: Optional[set] = None) -> "Mission":
+    def for_fleet(cls, cfg, goals: list, slot_offsets: np.ndarray, own_ids: Optional[set] = None) -> "Mission":
         """The mission of a FleetConfig: room at the stations for each held boat's hull anywhere in its
         hold disc (boat.hold_radius_m), two such discs the soft margin apart, and as far off obstacles;
         leadership among the config's vessels, ``own_ids`` driven by this process (default: all)."""
@@ -69,7 +68,7 @@ class Mission:
         mission = cls(goals, arrival_radius_m=cfg.mission.arrival_radius_m,
                       station_keeping=cfg.mission.station_keeping, slot_offsets=slot_offsets,
                       station_spacing_m=2.0 * reach + cfg.safety.margin_m,
-                      station_clearance_m=reach + cfg.safety.margin_m, leader_own=leader_own)
+                      station_clearance_m=reach + cfg.safety.margin_m)
         order = [v.id for v in cfg.vessels]
         mission.leadership = Leadership(order, set(order) if own_ids is None else set(own_ids), cfg.leader_timeout_s,
                                         startup_grace_s=cfg.startup.wait_timeout_s)
