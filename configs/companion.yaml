@@ -36,7 +36,12 @@ mavlink:
 startup: {arm: true, force_arm: false, wait_timeout_s: 120}
 zenoh:
   enabled: true
-  mode: peer
-  listen: ["tcp/0.0.0.0:7447"]                     # the boat network; never the peer default (every interface)
-  connect: ["tcp/192.168.2.10:7447", "tcp/192.168.2.12:7447"]   # the other boats' companions
+  mode: peer                 # or client, through `usvlink router` (connect: [its endpoint])
+  listen: ["tls/0.0.0.0:7447"]                     # the boat network; never the peer default (every interface)
+  connect: ["tls/192.168.2.10:7447", "tls/192.168.2.12:7447"]   # the other boats' companions
   multicast_scouting: false
+  # the secured bus: mutual TLS and access control (docs/security.md). `usvlink certs --config companion.yaml DIR`
+  # makes the CA and the certificates; each companion gets ca.pem and only its own usvN.pem/.key
+  tls:
+    certs_dir: /etc/usvlink/certs
+    obstacle_sources: [cli, radar]    # who may publish obstacles (each only its own)

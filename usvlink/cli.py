@@ -30,6 +30,8 @@ COMMANDS = {
     "obstacle": "usvlink.bus.inject:main",
     "config": "usvlink.bundled:main",
     "keygen": "usvlink.keygen:main",
+    "certs": "usvlink.certs:main",
+    "router": "usvlink.router:main",
     "view": "usvlink.view:main",
 }
 
@@ -150,6 +152,22 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("keygen", help="write a new MAVLink 2 signing key (64 hex digits, mode 0600) to FILE")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--force", action="store_true", help="replace FILE if it exists")
+    p = sub.add_parser("certs", help="make the secured bus's CA and a certificate per vessel, obstacle source, "
+                                     "router and operator in DIR (needs: pip install 'usvlink[certs]')")
+    p.add_argument("--config", required=True, help="fleet YAML (its vessels and zenoh.tls.obstacle_sources)")
+    p.add_argument("dir", metavar="DIR")
+    p.add_argument("--days", type=int, default=1825, help="validity of each certificate (default 1825)")
+    p.add_argument("--ca-days", type=int, default=3650, help="validity of a new CA (default 3650)")
+    p.add_argument("--host", action="append", metavar="NAME",
+                   help="an extra DNS name or IP address in every certificate (repeatable)")
+    p.add_argument("--force", action="store_true", help="a new CA and new certificates, replacing DIR's")
+    p = sub.add_parser("router", help="a Zenoh router for the fleet's bus (for boats in zenoh.mode: client)")
+    p.add_argument("--config", required=True, help="fleet YAML (fleet name, zenoh.tls)")
+    p.add_argument("--listen", action="append", metavar="EP",
+                   help="where to listen, e.g. tls/0.0.0.0:7447 (repeatable; default: a client config's zenoh.connect)")
+    p.add_argument("--connect", action="append", metavar="EP", help="another router to connect to (repeatable)")
+    p.add_argument("--quiet", action="store_true", help="no events (as --log-level warning)")
+    logs.add_arguments(p)
     p = sub.add_parser("view", help="a live page of the fleet in the browser (from its bus), or a run's replay")
     p.add_argument("run", nargs="?", metavar="RUN", help="a run folder or run.jsonl to replay (as --replay)")
     p.add_argument("--config", help="fleet YAML: the live fleet (its name, Zenoh endpoints, obstacles, mission)")

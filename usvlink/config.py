@@ -857,8 +857,35 @@ class StartupConfig:
 
 
 @dataclass(frozen=True)
+class TlsConfig:
+    """The secured bus: mutual TLS on every link and Zenoh's access control (usvlink/bus/access.py,
+    docs/security.md). Every process shows its own certificate from ``certs_dir``: a fleet process its
+    vessel's, `usvlink obstacle` its --source's, `usvlink router` router.pem, `usvlink view` operator.pem."""
+
+    certs_dir: str = checked(doc="folder holding ca.pem and this process's <identity>.pem and <identity>.key "
+                                 "(made by `usvlink certs`)")
+    obstacle_sources: tuple[str, ...] = checked(
+        ("cli",), check=entries(0, 100), doc="obstacle sources with a certificate; each may publish and withdraw "
+                                             "only its own obstacles (usvlink/<fleet>/obstacles/<source>/*)")
+
+    def _validate(self, path: str) -> None:
+        p = f"{path}." if path else ""
+        if not self.certs_dir.strip():
+            raise ConfigError(f"{p}certs_dir", "must name a folder")
+        for i, s in enumerate(self.obstacle_sources):
+            problem = _vessel_id(s)
+            if problem:
+                raise ConfigError(f"{p}obstacle_sources[{i}]", problem)
+            if s in ("router", "operator"):
+                raise ConfigError(f"{p}obstacle_sources[{i}]", f"{s!r} is the name of the {s}'s own certificate")
+            if s in self.obstacle_sources[:i]:
+                raise ConfigError(f"{p}obstacle_sources[{i}]", f"{s!r} is listed twice")
+
+
+@dataclass(frozen=True)
 class ZenohConfig:
-    """The fleet bus (usvlink/bus/session.py). Endpoints are Zenoh locators, e.g. tcp/127.0.0.1:7447."""
+    """The fleet bus (usvlink/bus/session.py). Endpoints are Zenoh locators, e.g. tcp/127.0.0.1:7447,
+    or tls/192.168.2.10:7447 on a secured bus."""
 
     enabled: bool = checked(True)
     mode: Literal["peer", "client", "router"] = checked(
@@ -866,6 +893,8 @@ class ZenohConfig:
     listen: tuple[str, ...] = checked(("tcp/127.0.0.1:0",), doc="always explicit: the peer default is every interface")
     connect: tuple[str, ...] = checked((), doc="peers or routers to connect to (retried until they appear)")
     multicast_scouting: bool = checked(False, doc="find peers by UDP multicast; off: only listen/connect")
+    tls: Optional[TlsConfig] = checked(None, doc="the secured bus (mutual TLS and access control, tls/ endpoints "
+                                                 "only); null: a plain, unauthenticated bus, for loopback")
 
     def _validate(self, path: str) -> None:
         p = f"{path}." if path else ""
@@ -873,10 +902,24 @@ class ZenohConfig:
             for i, ep in enumerate(getattr(self, name)):
                 if not re.fullmatch(r"[a-z0-9]+/[^/\s]+", ep):
                     raise ConfigError(f"{p}{name}[{i}]", f"expected <protocol>/<address>, e.g. tcp/127.0.0.1:7447, got {ep!r}")
+                problem = endpoint_security_problem(ep, self.tls is not None)
+                if problem:
+                    raise ConfigError(f"{p}{name}[{i}]", problem)
         if self.mode != "client" and not self.listen:
             raise ConfigError(f"{p}listen", f"must not be empty in {self.mode} mode (give tcp/127.0.0.1:0 for any port)")
         if self.mode == "client" and not self.connect and not self.multicast_scouting:
             raise ConfigError(f"{p}connect", "a client needs a router to connect to (or multicast_scouting: true)")
+
+
+def endpoint_security_problem(endpoint: str, secured: bool) -> str | None:
+    """Why a Zenoh endpoint does not fit the bus: on a secured bus every endpoint is tls/ (a tcp/ or
+    udp/ one would let a process without a certificate in); a tls/ one needs zenoh.tls."""
+    protocol = endpoint.partition("/")[0]
+    if secured and protocol != "tls":
+        return f"{endpoint!r}: a secured bus (zenoh.tls) takes tls/ endpoints only"
+    if not secured and protocol == "tls":
+        return f"{endpoint!r}: a tls/ endpoint needs zenoh.tls (the certificates)"
+    return None
 
 
 @dataclass(frozen=True)
@@ -1029,6 +1072,14 @@ class FleetConfig:
             seen_ids[v.id] = i
             seen_sysids[v.sysid] = i
         self._check_links(p)
+        if self.zenoh.tls is not None:  # one certificate per identity: names must not collide
+            for i, s in enumerate(self.zenoh.tls.obstacle_sources):
+                if s in seen_ids:
+                    raise ConfigError(f"{p}zenoh.tls.obstacle_sources[{i}]", f"{s!r} is vessels[{seen_ids[s]}].id: "
+                                                                           "each certificate names one identity")
+            for i, v in enumerate(self.vessels):
+                if v.id in ("router", "operator"):
+                    raise ConfigError(f"{p}vessels[{i}].id", f"{v.id!r} is the name of the {v.id}'s bus certificate")
         f, followers = self.formation, len(self.vessels) - 1
         if f.slots is not None and len(f.slots) != followers:
             raise ConfigError(f"{p}formation.slots", f"{len(f.slots)} slots for {followers} followers "

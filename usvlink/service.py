@@ -488,6 +488,9 @@ def own_vessel_ids(cfg: FleetConfig, arg: str | None) -> list[str]:
 def main(args) -> int:
     cfg = load_fleet(args.config)
     own = own_vessel_ids(cfg, getattr(args, "vessels", None))
+    if cfg.zenoh.enabled and cfg.zenoh.tls is not None and len(own) != 1:
+        raise ConfigError("--vessels", f"a secured bus (zenoh.tls) gives each process one vessel's certificate: "
+                                       f"run one process per vessel (--vessels {own[0]}), not {', '.join(own)}")
     speedup = float(getattr(args, "speedup", 1.0) or 1.0)
     if speedup <= 0 or not math.isfinite(speedup):
         raise ConfigError("--speedup", "must be > 0")
@@ -512,10 +515,12 @@ def _serve(svc: FleetService, cfg: FleetConfig, own: list[str], args, out: Path)
     try:
         if cfg.zenoh.enabled:
             from usvlink.bus import FleetBus
+            from usvlink.bus.access import access_for
 
             svc.bus = FleetBus(cfg.zenoh, cfg.fleet, own_ids=own, listen=getattr(args, "zenoh_listen", None),
                                connect=getattr(args, "zenoh_connect", None),
-                               max_obstacle_radius_m=cfg.bus.max_obstacle_radius_m)
+                               max_obstacle_radius_m=cfg.bus.max_obstacle_radius_m,
+                               access=access_for(cfg, own[0]))
             svc.bus.view.judge = lambda o: bus_bridge.judge_obstacle(o, svc.frame, svc.members, svc.mission,
                                                                      cfg.boat)
             svc.bus.open()

@@ -36,6 +36,7 @@ from typing import Sequence
 import zenoh
 
 from usvlink.bus import keys
+from usvlink.bus.access import Access
 from usvlink.bus.schema import EventLog, Formation, Obstacle, Refusal, VesselState, VesselStatus, encode
 from usvlink.bus.session import open_session
 from usvlink.bus.view import MAX_OBSTACLE_RADIUS_M, BusSnapshot, BusView
@@ -53,9 +54,10 @@ class FleetBus:
     def __init__(self, cfg: ZenohConfig, fleet: str, own_ids: Sequence[str] = (), *,
                  listen: Sequence[str] | None = None, connect: Sequence[str] | None = None,
                  queue_max: int = QUEUE_MAX, max_obstacle_radius_m: float = MAX_OBSTACLE_RADIUS_M,
-                 read_only: bool = False):
+                 read_only: bool = False, access: Access | None = None):
         """``read_only`` (`usvlink view`): no vessels, no publisher, no token; the snapshots keep the
-        operator's picture (statuses, event logs)."""
+        operator's picture (statuses, event logs). ``access``: who this process is on a secured bus
+        (usvlink.bus.access.access_for)."""
         if read_only and own_ids:
             raise ValueError("a read-only bus participant drives no vessel")
         self.read_only = read_only
@@ -64,6 +66,7 @@ class FleetBus:
         self.own_ids = tuple(own_ids)
         for vid in self.own_ids:
             keys.state_key(fleet, vid)  # a bad id is a ValueError now, not at the first publication
+        self.access = access
         self._listen = list(listen) if listen else None
         self._connect = list(connect) if connect else None
         self.view = BusView(fleet, own_ids=self.own_ids, max_obstacle_radius_m=max_obstacle_radius_m,
@@ -90,7 +93,7 @@ class FleetBus:
         self.close()
 
     def open(self) -> None:
-        self.session = open_session(self.cfg, self._listen, self._connect)
+        self.session = open_session(self.cfg, self._listen, self._connect, access=self.access)
         try:
             s = self.session
             # other processes' samples only: our own publications would come straight back (a session

@@ -22,7 +22,8 @@ Who may withdraw: a fleet process honours a withdrawal (or a replacement) only
 from the Zenoh session that published the obstacle. The CLI's session id is
 derived from (fleet, source, id), so `remove` works from another process than
 the `add` it follows; so it does for anyone who runs it with the same names.
-Binding a source to a credential is for the bus's access control.
+On a secured bus (``zenoh.tls``) the command shows ``--source``'s certificate, and
+the access control lets it publish and withdraw only that source's obstacles.
 
 Reaching the fleet: by default it connects to the config's ``zenoh.connect``
 endpoints and to its fixed-port ``zenoh.listen`` endpoints (where the fleet's
@@ -45,7 +46,8 @@ from usvlink.bus import keys
 from usvlink.bus.fleet_bus import source_info_of
 from usvlink.bus.schema import Obstacle, Refusal, SchemaError, decode, encode
 from usvlink.bus.session import open_session
-from usvlink.config import ConfigError, ZenohConfig, load_fleet
+from usvlink.bus.access import Access, access_for
+from usvlink.config import ConfigError, FleetConfig, ZenohConfig, load_fleet
 
 REPEAT_PERIOD_S = 0.25
 REFUSAL_WAIT_S = 0.5  # a fleet process answers a refused obstacle within a control tick or two
@@ -116,6 +118,20 @@ def fleet_endpoints(cfg: ZenohConfig) -> list[str]:
     return out
 
 
+def own_protocol(cfg: ZenohConfig) -> str:
+    """The protocol of a helper command's own ephemeral endpoint: tls on a secured bus."""
+    return "tls" if cfg.tls is not None else "tcp"
+
+
+def source_access(fleet: FleetConfig, source: str) -> Access | None:
+    """The obstacle source's identity on a secured bus; a source without a certificate is a ConfigError."""
+    if fleet.zenoh.tls is not None and source not in fleet.zenoh.tls.obstacle_sources:
+        raise ConfigError("--source", f"{source!r} is not in zenoh.tls.obstacle_sources "
+                                      f"({', '.join(fleet.zenoh.tls.obstacle_sources) or 'none'}): it has no "
+                                      f"certificate on this secured bus")
+    return access_for(fleet, source)
+
+
 def _check_args(args) -> None:
     def need(ok: bool, arg: str, problem: str) -> None:
         if not ok:
@@ -155,10 +171,12 @@ def main(args) -> int:
     if not connect and not fleet.zenoh.multicast_scouting:
         raise ConfigError("zenoh", "no fixed endpoint to reach the fleet at: give --zenoh-connect "
                                    "or a fixed port in zenoh.listen")
-    zcfg = ZenohConfig(mode="peer", listen=tuple(args.zenoh_listen or ("tcp/127.0.0.1:0",)),
-                       connect=tuple(connect), multicast_scouting=fleet.zenoh.multicast_scouting)
+    zcfg = ZenohConfig(mode="peer", listen=tuple(args.zenoh_listen or (f"{own_protocol(fleet.zenoh)}/127.0.0.1:0",)),
+                       connect=tuple(connect), multicast_scouting=fleet.zenoh.multicast_scouting,
+                       tls=fleet.zenoh.tls)
     key = keys.obstacle_key(fleet.fleet, args.source, obstacle_id)
-    session = open_session(zcfg, zid=cli_session_id(fleet.fleet, args.source, obstacle_id))
+    session = open_session(zcfg, zid=cli_session_id(fleet.fleet, args.source, obstacle_id),
+                           access=source_access(fleet, args.source))
     refusals: list = []
     try:
         if args.obstacle_command == "add":

@@ -70,6 +70,17 @@ def alive_key(fleet: str, vessel_id: str) -> str:
     return f"{fleet_prefix(fleet)}/alive/{_seg(vessel_id, 'vessel id')}"
 
 
+def vessel_publications(fleet: str, vessel_id: str, leader_id: str) -> list[str]:
+    """Every key (or key expression) the process driving ``vessel_id`` puts on: what the secured bus's
+    access control lets that vessel's certificate publish (usvlink.bus.access). The formation is the
+    leader's (``leader_id``: the config's first vessel)."""
+    out = [state_key(fleet, vessel_id), status_key(fleet, vessel_id), events_key(fleet, vessel_id),
+           f"{fleet_prefix(fleet)}/refusals/*/*"]
+    if vessel_id == leader_id:
+        out.append(formation_key(fleet))
+    return out
+
+
 # selectors (key expressions with wildcards) for subscribers
 def fleet_selector(fleet: str) -> str:
     """Everything data-bearing in the fleet: states, obstacles, formation."""

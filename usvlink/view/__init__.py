@@ -62,7 +62,7 @@ def main(args) -> int:
         except (OSError, ValueError, KeyError, IndexError, TypeError) as e:
             raise ConfigError("--replay", f"{path} is not a readable run log: {e}") from None
     elif args.config:
-        from usvlink.bus.inject import fleet_endpoints
+        from usvlink.bus.inject import fleet_endpoints, own_protocol
         from usvlink.config import load_fleet
 
         cfg = load_fleet(args.config)
@@ -72,7 +72,7 @@ def main(args) -> int:
         if not connect and not cfg.zenoh.multicast_scouting:
             raise ConfigError("zenoh", "no fixed endpoint to reach the fleet at: give --zenoh-connect "
                                        "or a fixed port in zenoh.listen")
-        source = LiveSource(cfg, connect, args.zenoh_listen or ["tcp/127.0.0.1:0"])
+        source = LiveSource(cfg, connect, args.zenoh_listen or [f"{own_protocol(cfg.zenoh)}/127.0.0.1:0"])
     else:
         raise ConfigError("--config", "give a fleet config (live view) or a run to replay (--replay RUN)")
     if port:

@@ -32,12 +32,13 @@ class LiveSource:
 
     def __init__(self, cfg, connect, listen):
         from usvlink.bus import FleetBus
+        from usvlink.bus.access import OPERATOR, access_for
         from usvlink.config import ZenohConfig
 
         self.describe = f"live: fleet {cfg.fleet} over {', '.join(connect) or 'multicast scouting'}"
         zcfg = ZenohConfig(mode="peer", listen=tuple(listen), connect=tuple(connect),
-                           multicast_scouting=cfg.zenoh.multicast_scouting)
-        self.bus = FleetBus(zcfg, cfg.fleet, read_only=True)
+                           multicast_scouting=cfg.zenoh.multicast_scouting, tls=cfg.zenoh.tls)
+        self.bus = FleetBus(zcfg, cfg.fleet, read_only=True, access=access_for(cfg, OPERATOR))
         self.model = LivePage(cfg)
 
     def open(self) -> None:
