@@ -25,9 +25,10 @@ ENV PATH=/opt/usvlink/bin:$PATH \
     USVLINK_STATUS_FILE=/tmp/usvlink-status.json \
     MPLCONFIGDIR=/tmp/matplotlib
 COPY --from=build /opt/usvlink /opt/usvlink
-# a fixed non-root uid, so a mounted runs/ or config volume can be given to it
+# a fixed non-root uid, so a mounted runs/ or config volume can be given to it; in dialout, so that an
+# autopilot's serial device passed through (--device /dev/ttyACM0) opens for it
 RUN groupadd --system --gid 10001 usvlink \
-    && useradd --system --uid 10001 --gid usvlink --create-home --home-dir /home/usvlink usvlink \
+    && useradd --system --uid 10001 --gid usvlink --groups dialout --create-home --home-dir /home/usvlink usvlink \
     && mkdir -p /runs /config \
     && chown usvlink:usvlink /runs
 USER 10001:10001
@@ -35,7 +36,7 @@ WORKDIR /home/usvlink
 # the service rewrites its status file every control tick; stale for 5 s = unhealthy
 HEALTHCHECK --interval=10s --timeout=5s --start-period=60s --retries=3 \
     CMD ["python", "-m", "usvlink.health", "--max-age-s", "5"]
-# Zenoh (when zenoh.listen uses this port) and the default MAVLink GCS port
+# Zenoh (when zenoh.listen uses this port, tls/ on a secured bus) and the default MAVLink GCS port
 EXPOSE 7447/tcp 14550/udp
 # SIGINT and SIGTERM both make the service put every commanded vessel in HOLD and exit
 STOPSIGNAL SIGTERM

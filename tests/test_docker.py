@@ -1,5 +1,6 @@
-"""docker/: hadolint on the Dockerfile, the compose file against the compose specification, and what
-neither linter knows (non-root, healthcheck, no arch-specific bits, the mounted config is a valid fleet file)."""
+"""docker/: hadolint on the Dockerfile, the compose file against the compose specification, the systemd
+units through systemd-analyze and a parser, and what no linter knows (non-root in dialout, healthcheck,
+no arch-specific bits, one agent per boat with only its own certificate, the mounted config valid)."""
 from __future__ import annotations
 
 import re
@@ -8,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 
 from conftest import REPO
@@ -66,16 +68,94 @@ def test_image_is_slim_multi_arch_non_root_with_the_usvlink_healthcheck():
                 assert (REPO / src).exists(), src
 
 
-def test_compose_runs_the_emulator_and_a_fleet_service_on_the_shipped_config():
+def mounts(service: dict) -> dict[str, dict]:
+    """target -> the bind mount, for a service's long-form volumes."""
+    return {m["target"]: m for m in service["volumes"] if isinstance(m, dict)}
+
+
+def test_compose_runs_one_agent_per_boat_the_emulator_and_a_router_on_a_secured_bus():
     compose = yaml.safe_load((DOCKER / "compose.yaml").read_text())
     services = compose["services"]
-    assert services["emulator"]["command"][0] == "emulate" and services["fleet"]["command"][0] == "fleet"
-    for name in ("emulator", "fleet"):
-        mounts = [m for m in services[name]["volumes"] if isinstance(m, dict) and m.get("target") == "/config/fleet.yaml"]
-        assert mounts and mounts[0]["read_only"]
-        source = (DOCKER / mounts[0]["source"]).resolve()
-        cfg = load_fleet(source)  # the mounted file is a valid fleet config
-    # the fleet shares the emulator's network namespace, which is what loopback links need
-    assert services["fleet"]["network_mode"] == "service:emulator"
-    assert all("127.0.0.1" in v.link for v in cfg.vessels)
-    assert "test" in services["fleet"]["healthcheck"] and services["emulator"]["healthcheck"]["disable"]
+    assert services["emulator"]["command"][0] == "emulate" and services["router"]["command"][0] == "router"
+    cfg_mount = mounts(services["emulator"])["/config/fleet.yaml"]
+    assert cfg_mount["read_only"]
+    cfg = load_fleet((DOCKER / cfg_mount["source"]).resolve())  # the mounted file is a valid fleet config
+    assert cfg.zenoh.tls is not None and cfg.zenoh.mode == "client"
+    certs = cfg.zenoh.tls.certs_dir
+    agents = {name: svc for name, svc in services.items() if name.startswith("agent-")}
+    driven = []
+    for name, svc in agents.items():
+        cmd = svc["command"]
+        assert cmd[0] == "fleet" and cmd[cmd.index("--config") + 1] == "/config/fleet.yaml"
+        vid = cmd[cmd.index("--vessels") + 1]
+        driven.append(vid)
+        m = mounts(svc)
+        # its own certificate and key, the CA's certificate, and no other identity's key
+        assert {t for t in m if t.startswith(certs)} == {f"{certs}/ca.pem", f"{certs}/{vid}.pem", f"{certs}/{vid}.key"}
+        assert all(mt["read_only"] for t, mt in m.items() if t.startswith(certs))
+        assert m["/config/fleet.yaml"]["source"] == cfg_mount["source"]
+        assert "network_mode" not in svc and "test" in svc["healthcheck"]
+        assert {"emulator", "router"} <= set(svc["depends_on"])
+    assert sorted(driven) == sorted(v.id for v in cfg.vessels)  # one agent per boat, each boat once
+    # the emulator's boats on their own links: every vessel's link points at the emulator's container
+    from usvlink.mavlink.wire import parse_link_url
+
+    links = [parse_link_url(v.link) for v in cfg.vessels]
+    assert all(a.host == "emulator" for a in links) and len({a.port for a in links}) == len(links)
+    # the agents reach each other only through the router, which listens where they connect
+    router_cmd = services["router"]["command"]
+    listen = router_cmd[router_cmd.index("--listen") + 1]
+    assert all(ep.startswith("tls/router:") and ep.rsplit(":", 1)[1] == listen.rsplit(":", 1)[1]
+               for ep in cfg.zenoh.connect)
+    assert set(mounts(services["router"])) >= {f"{certs}/ca.pem", f"{certs}/router.pem", f"{certs}/router.key"}
+    assert services["emulator"]["healthcheck"]["disable"]
+
+
+def test_image_user_opens_serial_devices():
+    (run,) = [a for i, a in instructions() if i == "RUN" and "useradd" in a]
+    assert re.search(r"--groups\s+dialout\b", run), run
+
+
+def unit(name: str):
+    import configparser
+
+    parser = configparser.ConfigParser(strict=True, interpolation=None)
+    parser.optionxform = str  # systemd keys are case-sensitive
+    parser.read_string((DOCKER / name).read_text())
+    return parser
+
+
+SYSTEMD_SERVICE_KEYS = {"Type", "User", "Group", "SupplementaryGroups", "ExecStart", "KillSignal", "TimeoutStopSec",
+                        "Restart", "RestartSec", "StateDirectory", "RuntimeDirectory", "Environment",
+                        "NoNewPrivileges", "ProtectSystem", "ProtectHome", "PrivateTmp", "ReadWritePaths"}
+
+
+def test_systemd_units_parse_and_run_the_agent_and_the_router():
+    from usvlink.cli import build_parser
+
+    for name, command in (("usvlink@.service", "fleet"), ("usvlink-router.service", "router")):
+        u = unit(name)
+        assert set(u.sections()) == {"Unit", "Service", "Install"}
+        svc = u["Service"]
+        assert set(svc) <= SYSTEMD_SERVICE_KEYS, set(svc) - SYSTEMD_SERVICE_KEYS
+        assert svc["User"] not in ("root", "0") and svc["KillSignal"] == "SIGTERM"
+        argv = svc["ExecStart"].replace("%i", "usv1").split()
+        assert argv[0].endswith("/usvlink")
+        args = build_parser().parse_args(argv[1:])  # the command line is one our CLI takes
+        assert args.command == command
+        assert u["Install"]["WantedBy"] == "multi-user.target"
+    agent = unit("usvlink@.service")["Service"]
+    assert "dialout" in agent["SupplementaryGroups"].split()
+    assert build_parser().parse_args(agent["ExecStart"].replace("%i", "usv1").split()[1:]).vessels == "usv1"
+
+
+def test_systemd_analyze_verifies_the_units(tmp_path):
+    analyze = shutil.which("systemd-analyze")
+    if analyze is None:  # the parser test above still runs
+        pytest.skip("systemd-analyze not installed")
+    for src, dst in (("usvlink@.service", "usvlink@usv1.service"), ("usvlink-router.service", "usvlink-router.service")):
+        text = (DOCKER / src).read_text()
+        # the unit's binary is installed on a boat, not here: stand in an executable that exists
+        (tmp_path / dst).write_text(text.replace("/opt/usvlink/bin/usvlink", sys.executable))
+        r = subprocess.run([analyze, "verify", str(tmp_path / dst)], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0 and not (r.stdout + r.stderr).strip(), r.stdout + r.stderr
