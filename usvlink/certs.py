@@ -30,7 +30,11 @@ from typing import Sequence
 from usvlink.config import ConfigError, load_fleet
 
 CA_CERT, CA_KEY = "ca.pem", "ca.key"
-INSTALL_HINT = "usvlink certs needs the cryptography library: pip install 'usvlink[certs]' (or pip install cryptography)"
+INSTALL_HINT = "needs the cryptography library: pip install 'usvlink[certs]' (or pip install cryptography)"
+
+
+class MissingCryptography(RuntimeError):
+    pass
 
 
 def _crypto():
@@ -40,7 +44,7 @@ def _crypto():
         from cryptography.hazmat.primitives.asymmetric import ec
         from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
     except ImportError:
-        raise ConfigError("usvlink certs", INSTALL_HINT) from None
+        raise MissingCryptography(INSTALL_HINT) from None
     return x509, hashes, serialization, ec, ExtendedKeyUsageOID, NameOID
 
 
@@ -149,7 +153,11 @@ def main(args) -> int:
         if not 1 <= v <= hi:
             raise ConfigError(flag, f"must be between 1 and {hi}, got {v}")
     cfg = load_fleet(args.config)
-    _crypto()  # before anything is written: say how to install it
+    try:
+        _crypto()  # before anything is written: say how to install it
+    except MissingCryptography as e:
+        print(f"usvlink certs: {e}", file=sys.stderr)
+        return 2
     out = Path(args.dir)
     if out.exists() and not out.is_dir():
         raise ConfigError("DIR", f"{out} exists and is not a folder")
