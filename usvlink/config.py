@@ -843,6 +843,12 @@ class SteeringConfig:
     atc_str_ang_p: Optional[float] = checked(
         2.0, check=above(0, 20), doc="the boats' ATC_STR_ANG_P (turn rate per heading error, 1/s; ArduRover's "
                                  "default 2.0, AR_AttitudeControl); null: targets are the planned headings, not led")
+    rudder_response_per_s: Optional[float] = checked(
+        1.0, check=above(0, 20), doc="a rudder boat's turn rate under way per radian its velocity target points "
+                                     "off its heading (1/s), by which the service leads its velocity targets; "
+                                     "SITL's motorboat under ArduRover's stock tuning: 0.93 at 0.3-0.7 m/s, 1.3 "
+                                     "faster (benchmarks/heading_response.py measures it from run logs); null: "
+                                     "steering.atc_str_ang_p")
 
 
 @dataclass(frozen=True)

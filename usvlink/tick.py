@@ -22,7 +22,7 @@ import numpy as np
 
 from usvlink import planner as planner_pkg
 from usvlink import tracking
-from usvlink.hull import hull_circumradius
+from usvlink.hull import hull_circumradius, hull_obstacle_clearance
 from usvlink.planner.model import FleetState, Obstacles, PlannerParams
 from usvlink.planner.params import params_from_fleet
 from usvlink.steering import led_heading
@@ -38,6 +38,7 @@ HOLD_INSIDE_M = 0.5
 # creeping beside an obstacle for 270 s went 6 m into it); a position target makes it circle (7.5-7.7 m).
 CREEP_MPS = 0.01
 HOLD_AHEAD_M = 0.2           # past its hold point by more than this, it is stopped (it backs off); else it creeps
+HOLD_SAMPLE_M = 0.02         # the spacing of the poses checked ahead of a boat for its hold point
 MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: a heading (skid), its hold point (rudder)
 ROW = "row"
 UNKNOWN = "unknown"       # neither steered nor an obstacle (no position, or a peer we have not heard of)
@@ -54,13 +55,16 @@ class TickSetup:
     atc_str_ang_p: Optional[float]   # the boats' ATC_STR_ANG_P, for led headings (None: not led)
     brake_decel_mps2: float = 1.0    # how far a boat coasts before it stops (as the safety filter kept clear)
     hold_radius_m: float = 0.0       # a vessel held at its station wanders this far from it (boat.hold_radius_m)
+    rudder_response_per_s: Optional[float] = None  # a rudder boat's turn rate per rad its velocity target
+    #                                                points off its heading, for led velocity targets
 
     @classmethod
     def from_config(cls, cfg) -> "TickSetup":
         """From a FleetConfig: the planner's parameters at the control rate."""
         return cls(cfg.planner, params_from_fleet(cfg, 1.0 / cfg.control_rate_hz),
                    hull_radius(cfg.boat), cfg.steering.atc_str_ang_p,
-                   cfg.safety.brake_decel_mps2 or 1.0, cfg.boat.hold_wander_m)
+                   cfg.safety.brake_decel_mps2 or 1.0, cfg.boat.hold_wander_m,
+                   cfg.steering.rudder_response_per_s or cfg.steering.atc_str_ang_p)
 
     def run_out_m(self, speed: float) -> float:
         """How far a boat at ``speed`` goes on before it stops."""
@@ -181,14 +185,15 @@ def plan(setup: TickSetup, mission, memory: PlannerMemory, rows: list, obstacles
     return result, ms
 
 
-def steer(setup: TickSetup, m: FleetMember, result, k: int) -> tuple:
+def steer(setup: TickSetup, m: FleetMember, result, k: int, obstacles: Optional[Obstacles] = None) -> tuple:
     """Row k's planned motion: a velocity target, or, where the planner holds the boat still (turning on
     the spot or stopped), a heading-only target, led so that the autopilot's heading controller turns
     the boat as far as planned; a zero velocity would turn it north.
 
     A rudder boat (boat.steering: rudder) turns only under way, at its autopilot's pace: told the
     planned course, ArduRover turned SITL's boat at 2 deg/s where 32 were planned, so its velocity
-    targets are led too; held still, it could not turn to a heading, and a position target makes it
+    targets are led too, by the turn rate the boat really makes per radian of target error
+    (steering.rudder_response_per_s: under ArduRover's stock tuning half its ATC_STR_ANG_P); held still, it could not turn to a heading, and a position target makes it
     circle back to the point (it cannot stop on it): it is kept on its hold point along its own axis
     (:func:`hold_command`)."""
     vx, vy = (float(a) for a in result.velocities[k])
@@ -198,41 +203,43 @@ def steer(setup: TickSetup, m: FleetMember, result, k: int) -> tuple:
         m.hold_xy = None
         if rudder:
             course = led_heading(m.heading, math.atan2(vy, vx), float(result.wanted_headings[k]),
-                                 setup.atc_str_ang_p, setup.params.dt_s)
+                                 setup.rudder_response_per_s, setup.params.dt_s)
             return ("velocity", speed * math.cos(course), speed * math.sin(course))
         return ("velocity", vx, vy)
     if rudder:
-        return hold_command(setup, m)
+        return hold_command(setup, m, obstacles)
     return ("heading", led_heading(m.heading, float(result.state.headings[k]), float(result.wanted_headings[k]),
                                    setup.atc_str_ang_p, setup.params.dt_s))
 
 
-def hold_command(setup: TickSetup, m: FleetMember) -> tuple:
+def hold_command(setup: TickSetup, m: FleetMember, obstacles: Optional[Obstacles] = None) -> tuple:
     """The command that holds a vessel still, of its kind: a skid boat keeps its heading (it stops and
     pivots if need be); a rudder boat is kept on its hold point (where it would stop straight ahead when
     the hold began, the same until it is planned again) along its own axis: it creeps on at CREEP_MPS,
     which ArduRover keeps at 0-2 cm/s, until it is HOLD_AHEAD_M past the point; then it is stopped,
     which backs it off, until it is back within that. Neither asks a turn it cannot make; both are
-    streamed, as velocity targets expire."""
+    streamed, as velocity targets expire. ``obstacles``: the hold point is kept where creeping on to
+    HOLD_AHEAD_M past it keeps the hard margin (:func:`hold_point`)."""
     if not setup.params.rudder:
         return ("heading", float(m.heading))
     c, s = math.cos(m.heading), math.sin(m.heading)
-    hx, hy = hold_point(setup, m)
+    hx, hy = hold_point(setup, m, obstacles)
     past = (m.xy[0] - hx) * c + (m.xy[1] - hy) * s
     if past > HOLD_AHEAD_M:
         return ("stop",)
     return ("velocity", CREEP_MPS * c, CREEP_MPS * s)
 
 
-def station_keep(mode: str, rows: list, commands: dict, setup: Optional[TickSetup] = None) -> None:
+def station_keep(mode: str, rows: list, commands: dict, setup: Optional[TickSetup] = None,
+                 obstacles: Optional[Obstacles] = None) -> None:
     """Position targets at the stations (``mode`` "position": re-sent every STATION_RESEND_S of the
-    vessel's clock; a rudder boat, given ``setup``, is held where it is instead, :func:`hold_command`),
-    or the station mode ("loiter", "hold") once."""
+    vessel's clock; a rudder boat, given ``setup``, is held where it is instead, :func:`hold_command`,
+    off ``obstacles``), or the station mode ("loiter", "hold") once."""
     for m in rows:
         if not m.own or m.station_xy is None:
             continue
         if mode == "position" and setup is not None and setup.params.rudder:
-            commands[m.id] = hold_command(setup, m)
+            commands[m.id] = hold_command(setup, m, obstacles)
         elif mode == "position":
             if m.vessel_t_s >= m.next_station_vt:
                 m.next_station_vt = m.vessel_t_s + STATION_RESEND_S
@@ -283,7 +290,8 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
     rows = [m for m in members if m.status == ROW and m not in adrift]
     lost = [m for m in members if m.status != ROW and m.status != UNKNOWN]
     obstacles = fleet_obstacles(setup, external, lost, adrift)
-    commands: dict = {m.id: hold_at_stopping_point(setup, m) for m in adrift}
+    rocks = fleet_obstacles(setup, external, [])  # what a held boat keeps off (the planner keeps the boats apart)
+    commands: dict = {m.id: hold_at_stopping_point(setup, m, rocks) for m in adrift}
     result = None
     planner_ms = None
     planned: list = []
@@ -305,8 +313,8 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
                 events += mission.planned(bool(result.stalled), result.stall_reason)
                 for k, m in enumerate(planned):
                     if m.own:
-                        commands[m.id] = steer(setup, m, result, k)
-            station_keep("position", held, commands, setup)
+                        commands[m.id] = steer(setup, m, result, k, rocks)
+            station_keep("position", held, commands, setup, rocks)
         else:
             station_keep(mission.station_keeping, rows, commands)
     elif not rows or rows[0] is not leader:
@@ -326,7 +334,7 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
         events += mission.planned(bool(result.stalled), result.stall_reason)
         for k, m in enumerate(rows):
             if m.own:
-                commands[m.id] = steer(setup, m, result, k)
+                commands[m.id] = steer(setup, m, result, k, rocks)
                 # (a skid boat the planner gives no speed turns on the spot: it is not held)
                 held = setup.params.rudder and float(np.hypot(*result.velocities[k])) < MIN_VELOCITY_MPS
                 said = tracking.held_by_planner(m.tracking, m.id, m.vessel_t_s, held)
@@ -336,7 +344,7 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
             events += mission.leader_moved(leader.xy, bool(result.leader_at_goal), t_s, members, obstacles)
     for m in lost:
         if m.own and m.status == UNCERTAIN:  # in doubt where it is: held, not steered into the others
-            commands[m.id] = hold_command(setup, m)
+            commands[m.id] = hold_command(setup, m, rocks)
     for m in members:
         m.was_row = m.status == ROW
         if m.own:
@@ -374,18 +382,42 @@ def judge_tracking(members: list) -> list:
     return events
 
 
-def hold_point(setup: TickSetup, m: FleetMember) -> tuple:
+def hold_point(setup: TickSetup, m: FleetMember, obstacles: Optional[Obstacles] = None) -> tuple:
     """Where a vessel held still is held: where it stops straight ahead when the hold begins, the same
-    point until it is planned again."""
+    point until it is planned again; given ``obstacles``, far enough short of where its hull would come
+    within the hard margin of one that creeping on to HOLD_AHEAD_M past the point still leaves
+    HOLD_AHEAD_M to that margin (the point is behind the boat if it is that close already, and the boat
+    is backed off). A rudder boat held creeping with its bow at an obstacle's margin went on into it
+    (emulated clutter9: 0.85 m into a rock in 100 s)."""
     if m.hold_xy is None:
-        run_out = setup.run_out_m(m.speed)
-        m.hold_xy = (m.xy[0] + run_out * math.cos(m.heading), m.xy[1] + run_out * math.sin(m.heading))
+        ahead = setup.run_out_m(m.speed)
+        if obstacles is not None and len(obstacles.radii):
+            reach = ahead + 2.0 * HOLD_AHEAD_M
+            ahead = min(ahead, clear_ahead_m(setup, m.xy, m.heading, obstacles, reach) - 2.0 * HOLD_AHEAD_M)
+        m.hold_xy = (m.xy[0] + ahead * math.cos(m.heading), m.xy[1] + ahead * math.sin(m.heading))
     return m.hold_xy
 
 
-def hold_at_stopping_point(setup: TickSetup, m: FleetMember) -> tuple:
+def clear_ahead_m(setup: TickSetup, xy: tuple, heading: float, obstacles: Obstacles, reach_m: float) -> float:
+    """How far (up to ``reach_m``) a hull can go straight ahead from ``xy`` keeping the hard margin from
+    every obstacle (0 when it does not keep it here)."""
+    p = setup.params
+    margin = p.safety.hard_margin_m
+    centres, radii = obstacles.centres.reshape(-1, 2), obstacles.radii
+    near = np.hypot(*(centres - np.asarray(xy, float)).T) - radii <= reach_m + setup.hull_radius_m + margin
+    if not near.any():
+        return reach_m
+    s = np.arange(0.0, reach_m + HOLD_SAMPLE_M, HOLD_SAMPLE_M)
+    poses = np.asarray(xy, float) + s[:, None] * np.array([math.cos(heading), math.sin(heading)])
+    gap = hull_obstacle_clearance(poses, np.full(len(s), heading), p.boat_length_m, p.boat_width_m,
+                                  centres[near], radii[near]).min(axis=1)
+    bad = np.flatnonzero(gap < margin)
+    return reach_m if not len(bad) else float(s[bad[0] - 1]) if bad[0] > 0 else 0.0
+
+
+def hold_at_stopping_point(setup: TickSetup, m: FleetMember, obstacles: Optional[Obstacles] = None) -> tuple:
     """A position target at its hold point (a vessel that does not follow velocity targets)."""
-    x, y = hold_point(setup, m)
+    x, y = hold_point(setup, m, obstacles)
     return ("position", float(x), float(y))
 
 
