@@ -66,7 +66,7 @@ def _base(name: str) -> dict:
     data["zenoh"]["enabled"] = False
     data["startup"]["wait_timeout_s"] = 600.0  # SITL refuses GUIDED for ~43 s (sim time) after boot
     # real boats lag their commands and take corners wide: feed forward and a followable formation turn
-    # rate (README, "Real boats"); --safety overrides them
+    # rate (docs/planner.md, "Real boats"); --safety overrides them
     data["safety"].update(slot_time_constant_s=1.5, formation_turn_rate_dps=5.0)
     data.pop("emulator", None)
     return data

@@ -4,7 +4,7 @@ The emulated boat (usvlink_sim.vehicle.Boat, the same model and weather, SITL's 
 starts where and as the SITL boat was when the trace began (position, heading, velocity), armed, in
 GUIDED; it gets the trace's commands as the same SET_POSITION_TARGET_GLOBAL_INT messages at the same
 boat times and is sampled when SITL reported. ``metrics()`` reduces a run (SITL's or the emulator's) to
-the figures the tests compare (tests/test_emulator_sitl_traces.py; the README states the tolerances).
+the figures the tests compare (tests/test_emulator_sitl_traces.py; docs/emulator.md states the tolerances).
 
     python tests/sitl_replay.py     # every trace: SITL's figures, the emulator's, the differences
 """

@@ -2,7 +2,7 @@
 
 Each trace's commands go into an emulated boat of the same model (rudder = SITL motorboat, skid =
 motorboat-skid) and weather, with SITL's parameters; its response must match SITL's within the
-tolerances below, which the README's emulator section states with the errors measured
+tolerances below, which docs/emulator.md (Checked against ArduRover SITL) states with the errors measured
 (`python tests/sitl_replay.py` prints them). Re-record with benchmarks/sitl_traces.py.
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The benchmark script runs and prints what the README quotes (timings are not asserted)."""
+"""The benchmark script runs and prints what docs/benchmarks.md quotes (timings are not asserted)."""
 from __future__ import annotations
 
 import json

@@ -1,5 +1,5 @@
-"""The operator's rules and the reading of failsafes (usvlink.vessel_rules), one rule of the README's
-"How the service behaves" per test, on observations alone: no socket, no clock."""
+"""The operator's rules and the reading of failsafes (usvlink.vessel_rules), one rule of docs/service.md
+("How the service behaves") per test, on observations alone: no socket, no clock."""
 from __future__ import annotations
 
 from dataclasses import replace

@@ -786,7 +786,7 @@ class VesselConfig:
     id: str = checked(check=_vessel_id, doc="name used in logs and on the Zenoh bus")
     link: str = checked(doc="pymavlink URL: udpout:127.0.0.1:14551, udpin:0.0.0.0:14550, tcp:HOST:PORT, /dev/ttyUSB0,57600")
     sysid: int = checked(check=in_range(1, 254), doc="the autopilot's MAVLink system id")
-    start: Optional[PoseConfig] = checked(None, doc="emulator only: start pose in the local frame (default: a column astern of the origin, see README)")
+    start: Optional[PoseConfig] = checked(None, doc="emulator only: start pose in the local frame (default: a column astern of the origin, see docs/emulator.md)")
     autopilot_address: Optional[str] = checked(
         None, doc="udpin links: the HOST:PORT the autopilot sends from, the only one heard and answered "
                   "(null: the first endpoint heard speaking as the vessel's autopilot)")

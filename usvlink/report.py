@@ -14,7 +14,7 @@ seconds for fleet runs; boats named by their vessel ids where the log has them):
   nearest other hull over time, with the safe planner's margins;
 - ``compare_slot_errors.png`` (`usvlink sim --compare`): runs' slot errors overlaid.
 Titles say what a figure shows; which paper figure it matches is said here and in
-the README, not on the figure.
+docs/planner.md, not on the figure.
 """
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Is each boat following its targets? Commanded against achieved motion, per vessel, in vessel time.
 
-The safety filter's guarantee assumes the boats go where they are told (README, Guarantee per
-kind). A boat that does not (a rudder boat given no way on, a fouled propeller, an autopilot
+The safety filter's guarantee assumes the boats go where they are told (docs/guarantee.md, Guarantee per
+kind of boat). A boat that does not (a rudder boat given no way on, a fouled propeller, an autopilot
 that ignores the targets, a current stronger than the boat) is found here: while velocity
 targets of at least ``MIN_ASKED_MPS`` are sent, its speed along the asked course (its speed over
 ground along its heading, projected onto the course) stays under ``FOLLOWING_SHARE`` of the

@@ -5,7 +5,7 @@ It keeps the paper's method (ERRATA.md readings): APF attraction and repulsion
 (Eqs 6, 15), leader-follower (the leader moves first, followers update
 simultaneously, ERRATA 12), the turn limit (Eqs 12-13, 21-22) and speed
 limits (Eqs 14, 25). Each departure is marked ``DEPARTURE`` below with its reason;
-the README gives their measured effect (campaign table).
+docs/departures.md gives their measured effect.
 
 Per step: the leader's proposal, through the safety filter; the slots from the
 leader's new pose; the followers' proposals, through the filter (leader's
