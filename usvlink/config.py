@@ -786,7 +786,7 @@ class VesselConfig:
     id: str = checked(check=_vessel_id, doc="name used in logs and on the Zenoh bus")
     link: str = checked(doc="pymavlink URL: udpout:127.0.0.1:14551, udpin:0.0.0.0:14550, tcp:HOST:PORT, /dev/ttyUSB0,57600")
     sysid: int = checked(check=in_range(1, 254), doc="the autopilot's MAVLink system id")
-    start: Optional[PoseConfig] = checked(None, doc="emulator only: start pose in the local frame (default: a column astern of the origin, see README)")
+    start: Optional[PoseConfig] = checked(None, doc="emulator only: start pose in the local frame (default: a column astern of the origin, see docs/emulator.md)")
     autopilot_address: Optional[str] = checked(
         None, doc="udpin links: the HOST:PORT the autopilot sends from, the only one heard and answered "
                   "(null: the first endpoint heard speaking as the vessel's autopilot)")
@@ -843,6 +843,12 @@ class SteeringConfig:
     atc_str_ang_p: Optional[float] = checked(
         2.0, check=above(0, 20), doc="the boats' ATC_STR_ANG_P (turn rate per heading error, 1/s; ArduRover's "
                                  "default 2.0, AR_AttitudeControl); null: targets are the planned headings, not led")
+    rudder_response_per_s: Optional[float] = checked(
+        1.0, check=above(0, 20), doc="a rudder boat's turn rate under way per radian its velocity target points "
+                                     "off its heading (1/s), by which the service leads its velocity targets; "
+                                     "SITL's motorboat under ArduRover's stock tuning: 0.93 at 0.3-0.7 m/s, 1.3 "
+                                     "faster (benchmarks/heading_response.py measures it from run logs); null: "
+                                     "steering.atc_str_ang_p")
 
 
 @dataclass(frozen=True)
