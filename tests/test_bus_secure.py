@@ -146,6 +146,24 @@ def test_a_process_without_the_fleets_certificate_is_refused(secured, tmp_path):
     assert "usv0" not in snap.peers, snap.peers.keys()
 
 
+def test_the_operator_reads_and_a_taken_tls_port_is_reported(secured, tmp_path):
+    path, cfg, port = secured
+    zcfg = dataclasses.replace(cfg.zenoh, listen=("tls/127.0.0.1:0",), connect=(f"tls/127.0.0.1:{port}",))
+    with receiver(cfg, "usv0") as bus, FleetBus(zcfg, cfg.fleet, read_only=True,
+                                               access=access_for(cfg, "operator")) as view:
+        p = start_peer("--config", str(path), "--identity", "usv1", "--connect", f"tls/127.0.0.1:{port}",
+                       "--state", "usv1")
+        try:
+            wait_for(view, lambda s: "usv1" in s.peers, "the operator (usvlink view) never read usv1's state")
+            wait_for(bus, lambda s: "usv1" in s.peers, "usv1's state never reached usv0")
+        finally:
+            stop(p)
+        # the fleet's own session holds the tls/ port: a second `usvlink fleet` on it says so before it opens
+        r = subprocess.run(PY + ["fleet", "--config", str(path), "--vessels", "usv1", "--quiet",
+                                 "--out", str(tmp_path / "run")], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and "in use" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
 def test_missing_certificate_is_a_config_error(secured, tmp_path):
     path, cfg, port = secured
     (tmp_path / "certs" / "usv1.key").unlink()

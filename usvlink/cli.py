@@ -226,8 +226,8 @@ def _fleet_preflight(args, scratch: Path) -> None:
         for endpoint in args.zenoh_listen or cfg.zenoh.listen:
             protocol, _, address = endpoint.partition("/")
             host, _, port = address.rpartition(":")
-            if protocol in ("tcp", "udp") and port.isdigit() and int(port) and not host.startswith("["):
-                ensure_free(protocol, host, int(port))
+            if protocol in ("tcp", "udp", "tls") and port.isdigit() and int(port) and not host.startswith("["):
+                ensure_free("tcp" if protocol == "tls" else protocol, host, int(port))  # TLS runs over TCP
 
 
 def main(argv: list[str] | None = None) -> int:
