@@ -4,7 +4,6 @@ own keys, in a peer mesh and through `usvlink router`."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import signal
 import socket

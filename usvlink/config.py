@@ -862,6 +862,9 @@ class StartupConfig:
                                         "and rejoins; off, it is hands-off")
 
 
+BUS_ROUTER, BUS_OPERATOR = "router", "operator"  # the secured bus's identities beside vessels and obstacle sources
+
+
 @dataclass(frozen=True)
 class TlsConfig:
     """The secured bus: mutual TLS on every link and Zenoh's access control (usvlink/bus/access.py,
@@ -882,7 +885,7 @@ class TlsConfig:
             problem = _vessel_id(s)
             if problem:
                 raise ConfigError(f"{p}obstacle_sources[{i}]", problem)
-            if s in ("router", "operator"):
+            if s in (BUS_ROUTER, BUS_OPERATOR):
                 raise ConfigError(f"{p}obstacle_sources[{i}]", f"{s!r} is the name of the {s}'s own certificate")
             if s in self.obstacle_sources[:i]:
                 raise ConfigError(f"{p}obstacle_sources[{i}]", f"{s!r} is listed twice")
@@ -1084,7 +1087,7 @@ class FleetConfig:
                     raise ConfigError(f"{p}zenoh.tls.obstacle_sources[{i}]", f"{s!r} is vessels[{seen_ids[s]}].id: "
                                                                            "each certificate names one identity")
             for i, v in enumerate(self.vessels):
-                if v.id in ("router", "operator"):
+                if v.id in (BUS_ROUTER, BUS_OPERATOR):
                     raise ConfigError(f"{p}vessels[{i}].id", f"{v.id!r} is the name of the {v.id}'s bus certificate")
         f, followers = self.formation, len(self.vessels) - 1
         if f.slots is not None and len(f.slots) != followers:

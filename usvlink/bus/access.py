@@ -26,12 +26,12 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Optional
 
 from usvlink.bus import keys
+from usvlink.config import BUS_OPERATOR as OPERATOR
+from usvlink.config import BUS_ROUTER as ROUTER
 
 if TYPE_CHECKING:
     from usvlink.config import FleetConfig
 
-ROUTER, OPERATOR = "router", "operator"
-RESERVED = (ROUTER, OPERATOR)
 ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
 

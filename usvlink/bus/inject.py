@@ -43,10 +43,10 @@ from typing import Sequence
 import zenoh
 
 from usvlink.bus import keys
+from usvlink.bus.access import Access, access_for
 from usvlink.bus.fleet_bus import source_info_of
 from usvlink.bus.schema import Obstacle, Refusal, SchemaError, decode, encode
 from usvlink.bus.session import open_session
-from usvlink.bus.access import Access, access_for
 from usvlink.config import ConfigError, FleetConfig, ZenohConfig, load_fleet
 
 REPEAT_PERIOD_S = 0.25

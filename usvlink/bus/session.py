@@ -66,8 +66,9 @@ def tls_files(cfg: ZenohConfig, identity: str) -> dict[str, Path]:
     files = {"ca": d / CA_CERT, "certificate": d / f"{identity}.pem", "key": d / f"{identity}.key"}
     for what, path in files.items():
         if not path.is_file():
-            raise ConfigError("zenoh.tls.certs_dir", f"{path} not found ({'the CA certificate' if what == 'ca' else what + ' of ' + repr(identity)}; "
-                                                     f"`usvlink certs --config FLEET.yaml DIR` makes them)")
+            whose = "the CA certificate" if what == "ca" else f"the {what} of {identity!r}"
+            raise ConfigError("zenoh.tls.certs_dir", f"{path} not found ({whose}; `usvlink certs --config "
+                                                     f"FLEET.yaml DIR` makes them)")
     return files
 
 
