@@ -1,5 +1,6 @@
 """The peer spoof of issue 15 against a secured fleet, end to end over loopback with real processes:
-`usvlink emulate`, one `usvlink fleet` per boat on a mutual-TLS Zenoh mesh, and a second process
+`usvlink emulate`, one `usvlink fleet` per boat on a mutual-TLS Zenoh mesh (or as clients of
+`usvlink router`), and a second process
 holding a follower's valid certificate that republishes the leader's state 7 m ahead of it (on a
 plain bus this made followers ram the leader). The access control refuses every spoofed sample:
 no follower ever sees the leader jump, and the run ends at the goal without contact."""
@@ -13,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 
 from conftest import REPO, free_port
@@ -27,8 +29,9 @@ SPEEDUP = "10"
 JUMP_M = 2.0  # the leader moves ~0.15 m a control step; a spoofed state would be a 7 m jump
 
 
-def secured_config(tmp_path: Path) -> tuple[Path, list[int]]:
-    """The demo fleet's first three boats, a straight run east, a secured bus (one fixed port per process)."""
+def secured_config(tmp_path: Path, topology: str) -> tuple[Path, list[int]]:
+    """The demo fleet's first three boats, a straight run east, a secured bus: a peer mesh (one fixed port
+    per process) or clients through a router (the first port, the router's)."""
     path = demo_config(embedded_config_path("fleet.yaml"), tmp_path / "fleet.yaml")
     data = yaml.safe_load(path.read_text())
     data["vessels"] = data["vessels"][:3]
@@ -36,28 +39,37 @@ def secured_config(tmp_path: Path) -> tuple[Path, list[int]]:
     data["mission"] = {"goal": {"x_m": 40.0, "y_m": 0.0}, "arrival_radius_m": 2.0, "station_keeping": "position"}
     data["obstacles"] = []
     ports = [free_port(socket.SOCK_STREAM) for _ in range(3)]
-    data["zenoh"] = {"listen": [f"tls/127.0.0.1:{ports[0]}"],
-                     "tls": {"certs_dir": str(tmp_path / "certs"), "obstacle_sources": ["cli"]}}
+    tls = {"certs_dir": str(tmp_path / "certs"), "obstacle_sources": ["cli"]}
+    if topology == "mesh":
+        data["zenoh"] = {"listen": [f"tls/127.0.0.1:{ports[0]}"], "tls": tls}
+    else:
+        data["zenoh"] = {"mode": "client", "listen": [], "connect": [f"tls/127.0.0.1:{ports[0]}"], "tls": tls}
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     cfg = load_fleet(path)
     write_certs(identities(cfg), cfg.fleet, tmp_path / "certs")
     return path, ports
 
 
-def test_a_spoofed_leader_state_is_refused_and_the_fleet_reaches_the_goal(tmp_path):
-    path, ports = secured_config(tmp_path)
+@pytest.mark.parametrize("topology", ["mesh", "router"])
+def test_a_spoofed_leader_state_is_refused_and_the_fleet_reaches_the_goal(tmp_path, topology):
+    path, ports = secured_config(tmp_path, topology)
     eps = [f"tls/127.0.0.1:{p}" for p in ports]
     procs: list[subprocess.Popen] = []
     try:
         emu = subprocess.Popen(PY + ["emulate", "--config", str(path), "--speedup", SPEEDUP, "--quiet",
                                      "--out", str(tmp_path / "emu")], stderr=subprocess.DEVNULL)
         procs.append(emu)
+        if topology == "router":  # every agent a client of `usvlink router`, which enforces the policy too
+            router = subprocess.Popen(PY + ["router", "--config", str(path)], stderr=subprocess.PIPE, text=True)
+            procs.append(router)
+            assert "router listening on" in router.stderr.readline()
+            eps = eps[:1]
         fleet = []
         for k in range(3):
             args = ["fleet", "--config", str(path), "--vessels", f"usv{k}", "--speedup", SPEEDUP, "--quiet",
-                    "--exit-at-goal", "--out", str(tmp_path / f"usv{k}"), "--zenoh-listen", eps[k]]
-            for ep in eps[:k]:
-                args += ["--zenoh-connect", ep]
+                    "--exit-at-goal", "--out", str(tmp_path / f"usv{k}")]
+            if topology == "mesh":
+                args += ["--zenoh-listen", eps[k]] + [a for ep in eps[:k] for a in ("--zenoh-connect", ep)]
             fleet.append(subprocess.Popen(PY + args, stderr=open(tmp_path / f"usv{k}.err", "w")))
         procs += fleet
         spoof = subprocess.Popen([sys.executable, str(REPO / "tests" / "secure_peer.py"), "--config", str(path),
