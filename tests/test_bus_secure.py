@@ -119,6 +119,10 @@ def test_an_obstacle_source_publishes_only_its_own_obstacles(secured, tmp_path):
                             capture_output=True, text=True, timeout=60)
         assert ok.returncode == 0, ok.stderr
         wait_for(bus, lambda s: ("radar", "rock") in [a.key for a in s.obstacles], "the CLI's obstacle")
+        gone = subprocess.run(PY + ["obstacle", "remove", "--config", str(path), "--source", "radar", "--id", "rock",
+                                    "--repeat-s", "0.3", "--wait-s", "20"], capture_output=True, text=True, timeout=60)
+        assert gone.returncode == 0, gone.stderr
+        wait_for(bus, lambda s: ("radar", "rock") not in [a.key for a in s.obstacles], "the withdrawal")
         bad = subprocess.run(PY + ["obstacle", "add", "--source", "lidar"] + common,
                              capture_output=True, text=True, timeout=60)
         assert bad.returncode == 2 and "--source" in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
