@@ -38,6 +38,10 @@ HOLD_INSIDE_M = 0.5
 # creeping beside an obstacle for 270 s went 6 m into it); a position target makes it circle (7.5-7.7 m).
 CREEP_MPS = 0.01
 HOLD_AHEAD_M = 0.2           # past its hold point by more than this, it is stopped (it backs off); else it creeps
+# ... but only above ArduRover's ATC_STOP_SPEED (its default): slower, its stop controller cuts the throttle and
+# SITL's hull coasts on (from 0.09 m/s, 3 m in a minute, emulated clutter5: into a rock), where creeping is speed
+# control, which brakes it to 0-2 cm/s
+STOP_SPEED_MPS = 0.1
 HOLD_SAMPLE_M = 0.02         # the spacing of the poses checked ahead of a boat for its hold point
 MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: a heading (skid), its hold point (rudder)
 ROW = "row"
@@ -216,16 +220,16 @@ def hold_command(setup: TickSetup, m: FleetMember, obstacles: Optional[Obstacles
     """The command that holds a vessel still, of its kind: a skid boat keeps its heading (it stops and
     pivots if need be); a rudder boat is kept on its hold point (where it would stop straight ahead when
     the hold began, the same until it is planned again) along its own axis: it creeps on at CREEP_MPS,
-    which ArduRover keeps at 0-2 cm/s, until it is HOLD_AHEAD_M past the point; then it is stopped,
-    which backs it off, until it is back within that. Neither asks a turn it cannot make; both are
-    streamed, as velocity targets expire. ``obstacles``: the hold point is kept where creeping on to
+    which ArduRover keeps at 0-2 cm/s, until it is HOLD_AHEAD_M past the point; then, if it is faster
+    than STOP_SPEED_MPS, it is stopped, which backs it off, until it is back within that. Neither asks
+    a turn it cannot make; both are streamed, as velocity targets expire. ``obstacles``: the hold point is kept where creeping on to
     HOLD_AHEAD_M past it keeps the hard margin (:func:`hold_point`)."""
     if not setup.params.rudder:
         return ("heading", float(m.heading))
     c, s = math.cos(m.heading), math.sin(m.heading)
     hx, hy = hold_point(setup, m, obstacles)
     past = (m.xy[0] - hx) * c + (m.xy[1] - hy) * s
-    if past > HOLD_AHEAD_M:
+    if past > HOLD_AHEAD_M and m.speed > STOP_SPEED_MPS:
         return ("stop",)
     return ("velocity", CREEP_MPS * c, CREEP_MPS * s)
 
