@@ -86,7 +86,7 @@ def sitl_hold(cmd, v: float, dt: float, decel: float) -> float:
     return v - 0.25 * v * abs(v) * dt
 
 
-@pytest.mark.parametrize("bow_gap_m, speed", [(0.3, 0.09), (0.5, 0.5), (0.8, 1.0), (3.0, 0.3)])
+@pytest.mark.parametrize("bow_gap_m, speed", [(0.1, 0.09), (0.3, 0.09), (0.5, 0.5), (0.8, 1.0), (3.0, 0.3)])
 def test_a_held_rudder_boat_comes_no_faster_than_creeping_at_the_rock_ahead(bow_gap_m, speed):
     """Held by the planner with its bow at a rock: its hold point is kept short of the rock, and a boat
     slower than ATC_STOP_SPEED is not told to stop (it would coast on: from 9 cm/s into the rock within
