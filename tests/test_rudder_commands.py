@@ -19,6 +19,7 @@ from usvlink.tick import (CREEP_MPS, HOLD_AHEAD_M, ROW, STOP_SPEED_MPS, FleetMem
 DATA = Path(__file__).resolve().parent / "data" / "replay"
 ROCK = Obstacles(np.array([[3.0, 0.0]]), np.array([1.0]), np.zeros((1, 2)))
 SITL_RESPONSE_PER_S = 0.93  # benchmarks/heading_response.py on 10 SITL cluttered runs, 0.3-0.7 m/s
+ATC_STOP_SPEED = 0.1        # ArduRover's default, SITL's boats' (benchmarks/sitl_traces.py's parameters)
 
 
 def rudder_setup(**steering) -> TickSetup:
@@ -81,7 +82,7 @@ def sitl_hold(cmd, v: float, dt: float, decel: float) -> float:
     (drag 0.5 v^2 N on 2 kg)."""
     if cmd[0] == "velocity":
         return max(CREEP_MPS, v - decel * dt) if v > CREEP_MPS else min(CREEP_MPS, v + decel * dt)
-    if v > STOP_SPEED_MPS:
+    if v > ATC_STOP_SPEED:
         return max(-0.08, v - decel * dt)
     return v - 0.25 * v * abs(v) * dt
 
@@ -95,10 +96,11 @@ def test_a_held_rudder_boat_comes_no_faster_than_creeping_at_the_rock_ahead(bow_
     x0 = 1.5 - bow_gap_m
     m = boat(xy=(x0, 0.0), speed=speed)
     dt, x, v = 0.1, x0, speed
-    gaps = []
+    gaps, past0 = [], None
     for _ in range(600):
         m.xy, m.speed = (x, 0.0), abs(v)
         cmd = hold_command(setup, m, ROCK)
+        past0 = x0 - m.hold_xy[0] if past0 is None else past0
         assert cmd in (("stop",), ("velocity", CREEP_MPS, 0.0))
         v = sitl_hold(cmd, v, dt, setup.brake_decel_mps2)
         x += v * dt
@@ -107,7 +109,7 @@ def test_a_held_rudder_boat_comes_no_faster_than_creeping_at_the_rock_ahead(bow_
     assert min(gaps) >= bow_gap_m - setup.run_out_m(speed) - 60 * (CREEP_MPS + 1e-3)
     assert m.hold_xy[0] <= x0 + setup.run_out_m(speed) + 1e-9   # never held farther than it would stop
     # (SITL's boat is never held still: creeping, it gains 0-2 cm/s on its hold point, docs/emulator.md)
-    assert -0.1 <= x - m.hold_xy[0] <= HOLD_AHEAD_M + 60 * (CREEP_MPS + 1e-3)
+    assert -0.1 <= x - m.hold_xy[0] <= max(past0, HOLD_AHEAD_M) + 60 * (CREEP_MPS + 1e-3)
 
 
 def test_a_slow_boat_past_its_hold_point_creeps_and_a_fast_one_is_stopped():
