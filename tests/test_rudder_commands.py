@@ -127,3 +127,12 @@ def test_without_obstacles_the_hold_point_is_the_stopping_point():
     m = boat(speed=1.0)
     assert hold_command(setup, m, Obstacles.empty())[0] == "velocity"
     assert m.hold_xy == pytest.approx((setup.run_out_m(1.0), 0.0))
+
+
+def test_under_way_a_rudder_boats_target_leads_its_heading_by_at_most_35_deg():
+    """Led up to 90 deg at speed, followers of the demo fleet on SITL weaved (46-98 deg and back in 5 s)."""
+    from usvlink.tick import UNDERWAY_LEAD_RAD
+    setup = rudder_setup()
+    for speed, turn in ((2.0, math.radians(7.5)), (1.0, math.radians(6.0)), (0.5, math.radians(3.2))):
+        cmd = steer(setup, boat(speed=speed), Planned(speed, turn, math.pi), 0)
+        assert turn < abs(math.atan2(cmd[2], cmd[1])) <= UNDERWAY_LEAD_RAD + 1e-9

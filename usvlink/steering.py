@@ -37,10 +37,11 @@ def lead_gain(heading_p_per_s: float, dt_s: float) -> float:
 
 
 def led_heading(measured_rad: float, planned_rad: float, wanted_rad: float,
-                heading_p_per_s: Optional[float], dt_s: float) -> float:
+                heading_p_per_s: Optional[float], dt_s: float, max_lead_rad: float = MAX_LEAD_RAD) -> float:
     """The target heading for a boat at ``measured_rad`` that the planner turns to ``planned_rad`` this
     period, on its way to ``wanted_rad``; ``heading_p_per_s`` is the boat's ATC_STR_ANG_P (None: no
-    lead, the planned heading as it is)."""
+    lead, the planned heading as it is); the target is at most ``max_lead_rad`` off the measured
+    heading."""
     turn = wrap_pi(planned_rad - measured_rad)
     if heading_p_per_s is None or turn == 0.0 or abs(turn) >= MAX_LEAD_RAD:
         return planned_rad
@@ -48,7 +49,7 @@ def led_heading(measured_rad: float, planned_rad: float, wanted_rad: float,
     # how far the boat may be told to turn, the way the planner turns it: to the wanted heading (round
     # the long way when the planner keeps a turn that is under way), and never less than planned
     room = abs(to_want) if to_want * turn > 0 else (2.0 * math.pi - abs(to_want) if to_want != 0 else 0.0)
-    lead = min(abs(turn) * lead_gain(heading_p_per_s, dt_s), room, MAX_LEAD_RAD)
+    lead = min(abs(turn) * lead_gain(heading_p_per_s, dt_s), room, max_lead_rad)
     if lead <= abs(turn):
         return planned_rad
     return wrap_pi(measured_rad + math.copysign(lead, turn))

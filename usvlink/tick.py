@@ -42,6 +42,10 @@ HOLD_AHEAD_M = 0.2           # past its hold point by more than this, it is stop
 # SITL's hull coasts on (from 0.09 m/s, 3 m in a minute, emulated clutter5: into a rock), where creeping is speed
 # control, which brakes it to 0-2 cm/s
 STOP_SPEED_MPS = 0.1
+# a rudder boat's velocity target leads its heading by at most this: enough for the planned turn at steerage
+# speed (0.55 rad/s at 0.5 m/s and 0.93/s of response: 34 deg); led up to 90 deg, followers of the demo fleet on
+# SITL weaved at speed (heading swinging 46-98 deg and back in 5 s) and one was driven into an obstacle
+UNDERWAY_LEAD_RAD = math.radians(35.0)
 HOLD_SAMPLE_M = 0.02         # the spacing of the poses checked ahead of a boat for its hold point
 MIN_VELOCITY_MPS = 1e-3   # slower than this the planner holds a boat still: a heading (skid), its hold point (rudder)
 ROW = "row"
@@ -207,7 +211,7 @@ def steer(setup: TickSetup, m: FleetMember, result, k: int, obstacles: Optional[
         m.hold_xy = None
         if rudder:
             course = led_heading(m.heading, math.atan2(vy, vx), float(result.wanted_headings[k]),
-                                 setup.rudder_response_per_s, setup.params.dt_s)
+                                 setup.rudder_response_per_s, setup.params.dt_s, UNDERWAY_LEAD_RAD)
             return ("velocity", speed * math.cos(course), speed * math.sin(course))
         return ("velocity", vx, vy)
     if rudder:
