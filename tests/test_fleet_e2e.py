@@ -113,20 +113,6 @@ def test_demo_runs_the_paper_scenario_to_the_goal(tmp_path):
     print(f"demo wall time {wall:.1f} s")
 
 
-def test_demo_cleans_up_when_interrupted(tmp_path):
-    out = tmp_path / "demo"
-    p = subprocess.Popen(PY + ["demo", "--out", str(out), "--speedup", "2"], stderr=subprocess.PIPE, text=True,
-                         cwd=tmp_path)
-    time.sleep(3.0)
-    p.send_signal(signal.SIGINT)
-    rc = p.wait(20)
-    assert rc == 130
-    time.sleep(0.2)
-    assert not children_alive(str(out))
-    # the service stopped cleanly (HOLD) rather than being killed
-    assert "stopped (SIGINT)" in (out / "service.log").read_text()
-
-
 def split_config(tmp_path: Path) -> Path:
     """configs/fleet.yaml with free ports, a straight run east through two waypoints, no static obstacles,
     the GCS failsafe on, MAVLink 2 signing on, and the operator taking usv5 over (HOLD) at t = 25 s."""

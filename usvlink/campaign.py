@@ -239,12 +239,20 @@ def run_campaign(seeds: list[int], planners: list[str], size: str | GeneratorOpt
             bar.tick(rows[-1])
     else:
         ctx = mp.get_context("spawn" if sys.platform == "darwin" else "fork")
-        with ctx.Pool(jobs) as pool:
+        with ctx.Pool(jobs, initializer=_worker_ignores_ctrl_c) as pool:
             for row in pool.imap_unordered(run_one, tasks, chunksize=1):
                 rows.append(row)
                 bar.tick(row)
     out = {p: sorted((r for r in rows if r["planner"] == p), key=lambda r: r["seed"]) for p in planners}
     return out
+
+
+def _worker_ignores_ctrl_c() -> None:
+    """A terminal's Ctrl-C reaches the workers too: they leave it to the campaign, which ends the pool
+    (each worker would otherwise print its own KeyboardInterrupt traceback)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def write_worst_figures(rows: list[dict], size: str, out: Path, safety: dict | None = None,

@@ -15,9 +15,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from usvlink import __version__, logs
-from usvlink.config import ConfigError
-from usvlink.ports import AddressInUse
+import usvlink
 
 # subcommand -> "module:function"; the function takes the parsed args and returns an exit status
 COMMANDS = {
@@ -45,8 +43,10 @@ def _port(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from usvlink import logs
+
     parser = argparse.ArgumentParser(prog="usvlink", description="Formation control for ArduPilot boats")
-    parser.add_argument("--version", action="version", version=f"usvlink {__version__}")
+    parser.add_argument("--version", action="version", version=f"usvlink {usvlink.__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("sim", help="run the paper's kinematic experiment offline (default: the obstacle run)")
@@ -213,6 +213,30 @@ def _fleet_preflight(args, scratch: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except BaseException as e:  # Ctrl-C at any moment, imports included: exit 130, no traceback
+        if _interrupted(e):
+            return 130
+        raise
+
+
+def _interrupted(e: BaseException | None) -> bool:
+    """A KeyboardInterrupt, or an error it caused: one that lands in a class body being built (as
+    matplotlib's imports build them) comes out as a RuntimeError from ``__set_name__``."""
+    seen = 0
+    while e is not None and seen < 10:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        e, seen = e.__cause__ or e.__context__, seen + 1
+    return False
+
+
+def _main(argv: list[str] | None) -> int:
+    from usvlink import logs  # these (numpy, logging) inside main: a Ctrl-C while they load is caught
+    from usvlink.config import ConfigError
+    from usvlink.ports import AddressInUse
+
     args = build_parser().parse_args(argv)
     module_name, func_name = COMMANDS[args.command].split(":")
     if hasattr(args, "log_level"):
@@ -234,8 +258,6 @@ def main(argv: list[str] | None = None) -> int:
     except AddressInUse as e:
         print(f"usvlink {args.command}: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        return 130
     except BrokenPipeError:  # `usvlink config show fleet | head`: the reader left; say nothing more
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141

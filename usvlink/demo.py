@@ -53,6 +53,51 @@ class _Stop(Exception):
     pass
 
 
+class _Interrupts:
+    """SIGINT and SIGTERM as :class:`_Stop`, except while a child is being started.
+
+    A signal that lands inside ``subprocess.Popen`` leaves the child running with nobody holding
+    its handle (an orphan emulator runs on for good). Inside :meth:`spawning` a signal is only
+    noted, and raised as soon as the child is in hand."""
+
+    def __init__(self):
+        self.pending: int | None = None
+        self._holding = False
+        self._old = {}
+
+    def __enter__(self) -> "_Interrupts":
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+
+    def _on_signal(self, signum, frame) -> None:
+        self.pending = signum
+        if not self._holding:
+            raise _Stop()
+
+    def check(self) -> None:
+        if self.pending is not None:
+            raise _Stop()
+
+    def spawning(self):
+        interrupts = self
+
+        class _Holding:
+            def __enter__(self):
+                interrupts._holding = True
+
+            def __exit__(self, *exc):
+                interrupts._holding = False
+                if exc[0] is None:
+                    interrupts.check()
+
+        return _Holding()
+
+
 def _stop(proc: subprocess.Popen | None, sig=signal.SIGINT) -> int | None:
     """Ask a child to stop (it cleans up), then kill it if it does not."""
     if proc is None or proc.poll() is not None:
@@ -73,6 +118,16 @@ def _tail(path: Path, n: int = 15) -> str:
 
 
 def main(args) -> int:
+    with _Interrupts() as interrupts:
+        try:
+            return _run(args, interrupts)
+        except (KeyboardInterrupt, _Stop):
+            logs.end_status()
+            log.warning("interrupted; the service (boats to HOLD) and the emulator are stopped")
+            return 130
+
+
+def _run(args, interrupts: _Interrupts) -> int:
     out = Path(getattr(args, "out", None) or "runs/demo")
     speedup = float(getattr(args, "speedup", 5.0) or 5.0)
     quiet = getattr(args, "quiet", False) or not log.isEnabledFor(logging.INFO)
@@ -82,27 +137,22 @@ def main(args) -> int:
     cfg_path = demo_config(embedded_config_path("fleet.yaml"), out / "fleet.yaml")
     run_dir, emu_dir = fresh_run_dir(out / "run"), out / "emulator"  # an earlier demo's run log stays
     status = out / "status.json"
-    for p in (status,):
-        p.unlink(missing_ok=True)
+    status.unlink(missing_ok=True)
     py = [sys.executable, "-m", "usvlink.cli"]
     emu = svc = None
     t0 = time.monotonic()
-
-    def on_term(signum, frame):
-        raise _Stop()
-
-    old_term = signal.signal(signal.SIGTERM, on_term)
     emu_log = (out / "emulator.log").open("w")
     svc_log = (out / "service.log").open("w")
-    rc = 1
     try:
-        emu = subprocess.Popen(py + ["emulate", "--config", str(cfg_path), "--speedup", str(speedup),
-                                     "--out", str(emu_dir), "--quiet"] + log_args,
-                               stdout=emu_log, stderr=subprocess.STDOUT, start_new_session=True)
-        svc = subprocess.Popen(py + ["fleet", "--config", str(cfg_path), "--speedup", str(speedup),
-                                     "--out", str(run_dir), "--exit-at-goal", "--status-file", str(status)]
-                               + log_args,
-                               stdout=svc_log, stderr=subprocess.STDOUT, start_new_session=True)
+        with interrupts.spawning():
+            emu = subprocess.Popen(py + ["emulate", "--config", str(cfg_path), "--speedup", str(speedup),
+                                         "--out", str(emu_dir), "--quiet"] + log_args,
+                                   stdout=emu_log, stderr=subprocess.STDOUT, start_new_session=True)
+        with interrupts.spawning():
+            svc = subprocess.Popen(py + ["fleet", "--config", str(cfg_path), "--speedup", str(speedup),
+                                         "--out", str(run_dir), "--exit-at-goal", "--status-file", str(status)]
+                                   + log_args,
+                                   stdout=svc_log, stderr=subprocess.STDOUT, start_new_session=True)
         last = ""
         while svc.poll() is None:
             if emu.poll() is not None:
@@ -129,18 +179,15 @@ def main(args) -> int:
             print("\n".join(lines))
             log.info(f"report in {out} (metrics.json, figures); run log {run_dir / 'run.jsonl'}, "
                      f"tlogs in {run_dir / 'tlogs'}")
-        rc = 0 if metrics.get("reached_goal") else 1
-        return rc
-    except (KeyboardInterrupt, _Stop):
-        logs.end_status()
-        log.warning("interrupted; stopping the service (boats to HOLD) and the emulator")
-        return 130
+        return 0 if metrics.get("reached_goal") else 1
     finally:
-        _stop(svc)  # first the service: it puts the boats in HOLD
-        _stop(emu)
-        emu_log.close()
-        svc_log.close()
-        signal.signal(signal.SIGTERM, old_term)
+        with interrupts.spawning():  # a second Ctrl-C must not leave the emulator running
+            if svc is not None and svc.poll() is None or emu is not None and emu.poll() is None:
+                log.info("stopping the service (boats to HOLD) and the emulator")
+            _stop(svc)  # first the service: it puts the boats in HOLD
+            _stop(emu)
+            emu_log.close()
+            svc_log.close()
 
 
 def _show(line: str, end: bool = False) -> None:
