@@ -1,8 +1,10 @@
 """Shared test helpers: free loopback ports, repository paths, stopping a fleet run."""
 from __future__ import annotations
 
+import json
 import signal
 import socket
+import time
 from pathlib import Path
 
 import pytest
@@ -51,3 +53,25 @@ def stop_fleet_then_emulator(svc, emu, svc_stderr: Path) -> None:
     assert svc.wait(20) == 0, Path(svc_stderr).read_text()[-3000:]
     emu.send_signal(signal.SIGINT)
     emu.wait(20)
+
+
+def emulator_status(control_port: int, timeout: float = 5.0) -> dict:
+    """The `usvlink emulate --control-port` status: sim time, and per boat its mode and failsafes."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(timeout)
+        s.sendto(json.dumps({"cmd": "status"}).encode(), ("127.0.0.1", control_port))
+        return json.loads(s.recv(65536))
+
+
+def wait_for_emulator(control_port: int, cond, what: str, timeout: float = 90.0) -> dict:
+    """Poll the emulator's status until ``cond(status)``; a loaded machine gets ``timeout`` wall seconds."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            st = emulator_status(control_port)
+        except (OSError, ValueError):
+            st = None
+        if st is not None and cond(st):
+            return st
+        assert time.monotonic() < deadline, f"the emulator never showed {what}: {st}"
+        time.sleep(0.05)

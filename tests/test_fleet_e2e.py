@@ -15,7 +15,7 @@ from pathlib import Path
 
 import yaml
 
-from conftest import free_port, stop_fleet_then_emulator
+from conftest import free_port, stop_fleet_then_emulator, wait_for_emulator
 from usvlink.config import embedded_config_path, load_fleet
 from usvlink.demo import demo_config
 from usvlink.geo import LocalFrame
@@ -276,8 +276,10 @@ def test_gcs_failsafe_recovers_to_guided_and_a_takeover_is_never_undone(tmp_path
     hands-off for good."""
     cfg_path = failsafe_config(tmp_path)
     status = tmp_path / "svc.status"
+    control = free_port()
     emu = subprocess.Popen(PY + ["emulate", "--config", str(cfg_path), "--speedup", SPEEDUP, "--quiet",
-                                 "--out", str(tmp_path / "emu")], stderr=subprocess.DEVNULL)
+                                 "--out", str(tmp_path / "emu"), "--control-port", str(control)],
+                           stderr=subprocess.DEVNULL)
     svc = subprocess.Popen(PY + ["fleet", "--config", str(cfg_path), "--speedup", SPEEDUP, "--out",
                                  str(tmp_path / "run"), "--max-duration-s", "300", "--quiet",
                                  "--status-file", str(status)],
@@ -299,12 +301,19 @@ def test_gcs_failsafe_recovers_to_guided_and_a_takeover_is_never_undone(tmp_path
         wait_status(lambda st: st["phase"] == "at-goal", "at the goal")
         t_pause = time.time()
         svc.send_signal(signal.SIGSTOP)
-        time.sleep(0.8)  # 8 vessel seconds: FS_GCS_TIMEOUT + FS_TIMEOUT = 4.5 s
-        svc.send_signal(signal.SIGCONT)
-        wait_status(lambda st: st["time_unix"] > t_pause + 2.5 and all(
+        try:  # paused until every boat it steers is in its GCS failsafe (FS_GCS_TIMEOUT + FS_TIMEOUT = 4.5 s)
+            wait_for_emulator(control, lambda st: all(b["gcs_failsafe"] for b in st["boats"] if b["id"] != "usv4"),
+                              "every boat in its GCS failsafe")
+        finally:
+            svc.send_signal(signal.SIGCONT)
+        wait_for_emulator(control, lambda st: all(b["mode"] == "GUIDED" and not b["gcs_failsafe"]
+                                                  for b in st["boats"] if b["id"] != "usv4"),
+                          "every boat but usv4 back in GUIDED")
+        t_back = time.time()
+        back = wait_status(lambda st: st["time_unix"] > t_back and all(
             st["vessels"][v]["phase"] == "active" for v in ("usv0", "usv1", "usv2", "usv3", "usv5")),
-            "back in GUIDED after the pause")
-        time.sleep(1.0)  # 10 vessel seconds at the slots
+            "the service steering them again")
+        wait_status(lambda st: st["vessel_s"] >= back["vessel_s"] + 10.0, "10 vessel seconds at the slots")
         stop_fleet_then_emulator(svc, emu, tmp_path / "svc.err")
     finally:
         for p in (svc, emu):

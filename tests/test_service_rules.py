@@ -53,6 +53,13 @@ def wait_for(cond, timeout, what):
     raise AssertionError(f"timed out waiting for {what}")
 
 
+def wait_vessel_seconds(status, seconds: float, what: str) -> None:
+    """``seconds`` more on the boats' clock, as the service's status file counts them: under load the
+    emulator's clock runs slower than its speed-up, so wall seconds would be a guess."""
+    start = status()["vessel_s"]
+    wait_for(lambda: status().get("vessel_s", start) >= start + seconds, 120, what)
+
+
 def test_operator_rules_against_scripted_boats(tmp_path):
     base = free_port_block(3)
     cfg = fleet_yaml(tmp_path, base)
@@ -64,7 +71,8 @@ def test_operator_rules_against_scripted_boats(tmp_path):
                            stderr=err, stdout=subprocess.DEVNULL, cwd=REPO)
     boats = []
     try:
-        time.sleep(1.5)  # no boat yet: the start-up report names what is missing
+        # no boat yet: the start-up report names what is missing
+        wait_for(lambda: "usv0: no heartbeat" in (tmp_path / "stderr.txt").read_text(), 60, "the start-up report")
         # followers in their line-abreast slots, heading east (ATTITUDE yaw = 90 deg compass)
         boats = [ScriptedBoat(base, 1, 0, 0, refuse_arms=1, fix_after_s=3.0).start(),
                  ScriptedBoat(base + 1, 2, 0, 4, refuse_arms=0).start(),
@@ -72,7 +80,7 @@ def test_operator_rules_against_scripted_boats(tmp_path):
         boats[1].intruder = new_mav(7, 1)  # a system not in the config, on usv1's link
         for b in boats:
             b.garbage = True
-        wait_for(lambda: all(b.received("SET_POSITION_TARGET_GLOBAL_INT") for b in boats), 20, "velocity targets")
+        wait_for(lambda: all(b.received("SET_POSITION_TARGET_GLOBAL_INT") for b in boats), 60, "velocity targets")
         assert svc.poll() is None
 
         # the health status for Docker's HEALTHCHECK (usvlink.health)
@@ -176,7 +184,7 @@ def test_operator_rules_against_scripted_boats(tmp_path):
     assert all("usv2" not in s["commands"] for s in steps if s["status"]["usv2"] == "stale")
 
 
-def steer_until(cfg, out, boats: list, until, what: str, timeout: float = 30) -> None:
+def steer_until(cfg, out, boats: list, until, what: str, timeout: float = 90) -> None:
     """`usvlink fleet` on cfg against the scripted boats (started here) until ``until()``; then SIGTERM,
     which must end it with status 0; the boats are stopped, keeping what they received."""
     svc = subprocess.Popen([sys.executable, "-m", "usvlink.cli", "fleet", "--config", str(cfg), "--out", str(out),
@@ -409,9 +417,9 @@ def test_a_radio_failsafe_is_hands_off_naming_it_and_never_asked_for_guided_agai
     base = free_port_block(4)
     cfg = radio_failsafe_config(tmp_path, base)
     with emulate_and_fleet(cfg, tmp_path) as (emu, svc, st):
-        wait_for(lambda: st().get("vessels", {}).get("usv2", {}).get("phase") == "hands-off", 30, "usv2 hands-off")
+        wait_for(lambda: st().get("vessels", {}).get("usv2", {}).get("phase") == "hands-off", 90, "usv2 hands-off")
         t_clear = time.time()  # both rc-loss faults are over (sim 18 and 20 s) once usv2 is hands-off
-        time.sleep(1.0)  # 10 vessel seconds after the clearance
+        wait_vessel_seconds(st, 10.0, "10 vessel seconds after the clearance")
         assert svc.poll() is None and st()["vessels"]["usv0"]["phase"] == "active"
         stop_fleet_then_emulator(svc, emu, tmp_path / "svc.err")
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
@@ -491,8 +499,8 @@ def test_an_ekf_failsafe_is_hands_off_naming_it_an_obstacle_and_never_asked_for_
     cfg = tmp_path / "ekf.yaml"
     cfg.write_text(yaml.safe_dump(data))
     with emulate_and_fleet(cfg, tmp_path) as (emu, svc, st):
-        wait_for(lambda: st().get("vessels", {}).get("usv1", {}).get("phase") == "hands-off", 30, "usv1 hands-off")
-        time.sleep(1.0)  # 10 vessel seconds: the fault is over (sim 17 s) and the failsafe cleared (~18 s)
+        wait_for(lambda: st().get("vessels", {}).get("usv1", {}).get("phase") == "hands-off", 90, "usv1 hands-off")
+        wait_vessel_seconds(st, 10.0, "10 vessel seconds: the fault over (sim 17 s), the failsafe cleared (~18 s)")
         assert svc.poll() is None
         assert st()["vessels"]["usv0"]["phase"] == "active" and st()["vessels"]["usv2"]["phase"] == "active"
         stop_fleet_then_emulator(svc, emu, tmp_path / "svc.err")
