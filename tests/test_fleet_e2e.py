@@ -27,6 +27,7 @@ SPEEDUP = "10"
 DEMO_SPEEDUP = "5"
 # a position target is held within LOIT_RADIUS (2 m) by ArduRover and the emulator: near = inside it, plus GPS
 NEAR_SLOT_M = 3.0
+LOADED_S = 120.0  # wall seconds for a process to come up on a loaded machine
 
 
 def steps_of(run_dir: Path) -> list[dict]:
@@ -154,25 +155,39 @@ def test_two_processes_one_formation_with_injected_obstacle_and_takeover(tmp_pat
                                    "--zenoh-listen", port_b, "--zenoh-connect", port_a],
                              stderr=open(tmp_path / "b.err", "w"))
         procs.append(b)
-        # when the leader is ~5 m out, a rock is published 40 m ahead of it (the CLI takes ~1 s = 15 m to start),
-        # for 3 s (30 vessel s)
-        deadline = time.monotonic() + 60
-        while True:
-            assert time.monotonic() < deadline, "leader never got under way"
-            try:
-                st = json.loads((tmp_path / "a.status").read_text())
-            except (OSError, ValueError):
-                st = {}
-            if st.get("leader_to_goal_m") is not None and st["leader_to_goal_m"] < 85:
-                break
-            time.sleep(0.02)
         frame = LocalFrame.from_degrees(cfg.origin.lat_deg, cfg.origin.lon_deg)
-        lat, lon = frame.to_global(45.0, 0.0)
+
+        def obstacle_add(x_m, y_m, radius_m, ttl_s, oid):
+            lat, lon = frame.to_global(x_m, y_m)
+            return subprocess.run(PY + ["obstacle", "add", "--config", str(cfg_path), "--lat", f"{lat * 1e-7:.8f}",
+                                        "--lon", f"{lon * 1e-7:.8f}", "--radius-m", str(radius_m), "--ttl-s",
+                                        str(ttl_s), "--id", oid, "--zenoh-connect", port_a, "--zenoh-connect", port_b,
+                                        "--repeat-s", "0.3"], capture_output=True, text=True, timeout=60)
+
+        def leader_to_goal():
+            try:
+                return json.loads((tmp_path / "a.status").read_text()).get("leader_to_goal_m")
+            except (OSError, ValueError):
+                return None
+
+        deadline = time.monotonic() + LOADED_S
+        while not (tmp_path / "a.status").exists():  # A is up, its bus open
+            assert time.monotonic() < deadline and a.poll() is None, "process A never reported"
+            time.sleep(0.02)
+        # how long the CLI takes to publish on this machine now, with a small obstacle far off the route: the
+        # rock (40 m ahead of the leader when the CLI is quick) goes out early enough that it never lands on a
+        # boat (refused), however slow the CLI is to start; the leader drives 15 m a wall second
+        t0 = time.monotonic()
+        warm = obstacle_add(45.0, 300.0, 1, 1, "far")
+        assert warm.returncode == 0, warm.stderr
+        ahead_m = 15.0 * 1.5 * (time.monotonic() - t0) + 12.0
+        # the leader (x = 90 m - its distance to the goal) under way, at x 5 m, or sooner for a slow CLI
+        publish_at_m = min(85.0, 90.0 - max(0.5, 45.0 - ahead_m))
+        while (d := leader_to_goal()) is None or d > publish_at_m:
+            assert time.monotonic() < deadline and a.poll() is None, "leader never got under way"
+            time.sleep(0.02)
         t_cli = time.time()
-        inj = subprocess.run(PY + ["obstacle", "add", "--config", str(cfg_path), "--lat", f"{lat * 1e-7:.8f}",
-                                   "--lon", f"{lon * 1e-7:.8f}", "--radius-m", "3", "--ttl-s", "3", "--id", "rock",
-                                   "--zenoh-connect", port_a, "--zenoh-connect", port_b, "--repeat-s", "0.3"],
-                             capture_output=True, text=True, timeout=30)
+        inj = obstacle_add(45.0, 0.0, 3, 3, "rock")  # for 3 s (30 vessel s)
         t_cli_end = time.time()
         assert inj.returncode == 0, inj.stderr
         assert a.wait(120) == 0, (tmp_path / "a.err").read_text()[-3000:]

@@ -119,9 +119,10 @@ def test_the_live_page_shows_the_fleet_moving_and_replays_the_run(tmp_path):
             row = page.locator("tr[data-vessel-row=usv3]").inner_text()
             assert "steered" in row and "GUIDED" in row and re.search(r"\d\.\d\d s", row), row
             assert page.locator("#scale").get_attribute("data-metres")
-            # an obstacle from the bus, with its source, as any participant would see it
-            r = subprocess.run(PY + ["obstacle", "add", "--config", str(cfg), "--lat", "-35.36300",
-                                     "--lon", "149.16560", "--radius-m", "2", "--ttl-s", "300", "--source", "radar",
+            # an obstacle from the bus, with its source, as any participant would see it (40 m north of the
+            # start, off the route: on it, a loaded machine's slower fleet could be under it, and it is refused)
+            r = subprocess.run(PY + ["obstacle", "add", "--config", str(cfg), "--lat", "-35.36290",
+                                     "--lon", "149.16512", "--radius-m", "2", "--ttl-s", "300", "--source", "radar",
                                      "--id", "t1"], cwd=REPO, capture_output=True, text=True, timeout=120)
             assert r.returncode == 0, r.stderr
             page.wait_for_selector("g.obstacle[data-obstacle='radar/t1']", timeout=30_000)
