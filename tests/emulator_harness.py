@@ -210,13 +210,18 @@ def stop_emulator(proc: subprocess.Popen, sig=signal.SIGTERM) -> str:
 
 
 def timed_collect(clients: list[GcsClient], seconds: float) -> list[tuple[float, int, object]]:
-    """(arrival time.monotonic(), client index, message) of everything the clients' UDP sockets
-    receive for `seconds`, stamped as each datagram arrives (for telemetry timing, not content)."""
+    """(arrival time, client index, message) of everything the clients' UDP sockets receive for
+    `seconds`, for telemetry timing, not content. The time is the kernel's receive stamp
+    (SO_TIMESTAMPNS, wall clock): on loopback, when the boat sent it, however late this reader (on a
+    loaded machine, or waiting for the GIL beside an in-process emulator) gets to the socket."""
     import selectors
+    import struct
 
+    so_timestampns = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux's value where Python does not name it
     sel = selectors.DefaultSelector()
     for i, c in enumerate(clients):
         c.sock.setblocking(False)
+        c.sock.setsockopt(socket.SOL_SOCKET, so_timestampns, 1)
         sel.register(c.sock, selectors.EVENT_READ, i)
     out = []
     end = time.monotonic() + seconds
@@ -226,13 +231,18 @@ def timed_collect(clients: list[GcsClient], seconds: float) -> list[tuple[float,
                 c, i = clients[key.data], key.data
                 while True:
                     try:
-                        data = c.sock.recv(65536)
+                        data, anc, _, _ = c.sock.recvmsg(65536, socket.CMSG_SPACE(16))
                     except (BlockingIOError, InterruptedError):
                         break
-                    t = time.monotonic()
+                    t = time.time()
+                    for level, kind, value in anc:
+                        if level == socket.SOL_SOCKET and kind == so_timestampns:
+                            sec, nsec = struct.unpack("qq", value[:16])
+                            t = sec + nsec * 1e-9
                     out += [(t, i, m) for m in c.parser.parse_datagram(data)]
     finally:
         sel.close()
         for c in clients:
+            c.sock.setsockopt(socket.SOL_SOCKET, so_timestampns, 0)
             c.sock.settimeout(0.05)
     return out
