@@ -1,6 +1,6 @@
 """`usvlink campaign` refuses scenarios whose formation does not fit at load: counted, reported, not run
-(issue 13 item 1). The shipped generator makes none (its tightest slot gap is over 1.2 m); tight spacings
-or a larger hard margin do."""
+(issue 13 item 1). The classic generator makes none (its tightest slot gap is over 1.2 m); random slot
+layouts, tight spacings or a larger hard margin do."""
 from __future__ import annotations
 
 import json
@@ -13,10 +13,10 @@ from conftest import REPO
 from usvlink.campaign import aggregate, run_campaign, run_one, table, worst
 from usvlink.config import SafetyConfig
 from usvlink.planner.formation import formation_offsets, tightest_slot_pair
-from usvlink.scenarios import SMALL, GeneratorOptions, generate
+from usvlink.scenarios import CLASSIC, SMALL, GeneratorOptions, generate
 
 TIGHT = GeneratorOptions(boats=(3, 5), obstacles=(3, 4), radius_m=(0.5, 2.0), distance_m=(12.0, 15.0),
-                         spacing_m=(0.7, 2.0), shapes=("line-abreast", "column"))
+                         spacing_m=(0.7, 2.0), shapes=("line-abreast", "column"), layouts=("shape",))
 
 
 def gap(seed: int, options: GeneratorOptions, safety: SafetyConfig) -> float:
@@ -25,9 +25,9 @@ def gap(seed: int, options: GeneratorOptions, safety: SafetyConfig) -> float:
                               cfg.boat.width_m).clearance_m
 
 
-def test_the_shipped_generator_makes_formations_that_fit():
+def test_the_classic_generator_makes_formations_that_fit():
     safety = SafetyConfig()
-    for options in (GeneratorOptions(), SMALL):
+    for options in (CLASSIC, SMALL):
         assert min(gap(s, options, safety) for s in range(60)) > 1.0
 
 

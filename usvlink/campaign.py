@@ -27,9 +27,9 @@ from pathlib import Path
 from statistics import median
 
 from usvlink.config import ConfigError, SafetyConfig, formation_fit, load_dataclass, parse_yaml
-from usvlink.scenarios import SMALL, GeneratorOptions, generate
+from usvlink.scenarios import CLASSIC, LAYOUTS, SMALL, TIGHTNESS, GeneratorOptions, generate, generate_layout
 
-SIZES = {"full": GeneratorOptions(), "small": SMALL}
+SIZES = {"full": GeneratorOptions(), "small": SMALL, "classic": CLASSIC}
 WORST_RUNS = 3
 
 
@@ -68,11 +68,13 @@ def run_one(task: tuple) -> dict:
 
     seed, planner, size = task[:3]
     safety = safety_config(task[3] if len(task) > 3 else None)
-    cfg = generate(seed, _options(size), safety=safety, planner=planner)
+    made = generate_layout(seed, _options(size), safety=safety, planner=planner)
+    cfg, layout = made.config, made.layout
+    tags = {"layout": layout.kind, "tightness": layout.tightness, "slot_gap_m": layout.slot_gap_m}
     error, warning = formation_fit(cfg.formation, cfg.n_boats(), cfg.boat, cfg.safety, cfg.readings.slot_bearing)
     if error:
         return {"seed": seed, "planner": planner, "scenario": cfg.name, "boats": cfg.n_boats(),
-                "obstacles": len(cfg.obstacles), "refused": f"formation: {error}"}
+                "obstacles": len(cfg.obstacles), **tags, "refused": f"formation: {error}"}
     result = run_scenario(cfg)
     m = result.metrics
     traj = result.trajectory
@@ -87,6 +89,7 @@ def run_one(task: tuple) -> dict:
         "scenario": cfg.name,
         "boats": traj.n_boats,
         "obstacles": len(cfg.obstacles),
+        **tags,
         "iterations": m["iterations"],
         "complete": bool(complete),
         "leader_at_goal_s": None if m["leader_at_goal_iteration"] is None else m["leader_at_goal_iteration"] * dt,

@@ -63,8 +63,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--planners", default="paper,safe", help="comma-separated planners (default paper,safe)")
     p.add_argument("--jobs", type=int, default=0, help="worker processes (default: all cores)")
     p.add_argument("--out", default="runs/campaign")
-    p.add_argument("--size", choices=("full", "small"), default="full",
-                   help="scenario size: full (3-12 boats, 3-15 obstacles, 30-50 m) or small (quick, for tests)")
+    p.add_argument("--size", choices=("full", "small", "classic"), default="full",
+                   help="scenarios: full (3-12 boats in every layout kind: shapes, tight, random slots, columns, "
+                        "goals among obstacles; 3-15 obstacles, 30-50 m), classic (named shapes at 2.5-4 m only, "
+                        "as before the layout kinds) or small (quick, for tests)")
     p.add_argument("--no-figures", action="store_true", help="no figures of the worst runs")
     p.add_argument("--safety", metavar="FIELD=V,...",
                    help="override the safe planner's SafetyConfig, e.g. safety_filter=false,margin_m=0.2")
