@@ -147,7 +147,8 @@ class Stations:
 
 def resolve_stations(goal: np.ndarray, formation_heading: float, offsets: np.ndarray, *, spacing_m: float,
                      obstacle_centres: np.ndarray, obstacle_radii: np.ndarray, clearance_m: float,
-                     search_rings: int = 16, ring_points: int = 48) -> Stations:
+                     search_rings: int = 16, ring_points: int = 48, moved_spacing_m: float | None = None,
+                     search_step_m: float | None = None) -> Stations:
     """The stations at the goal: the slots round it at the formation heading (Eq 15), then spread so
     that any two are at least ``spacing_m`` apart and each is at least ``clearance_m`` from every
     obstacle's edge.
@@ -157,9 +158,15 @@ def resolve_stations(goal: np.ndarray, formation_heading: float, offsets: np.nda
     for room for two such discs plus the margin. First the whole formation is grown about the goal
     until its nearest stations are far enough apart (its shape kept); then, leader first, a station
     too near an obstacle or a station already placed moves to the nearest point that is not, searched
-    on rings round it (``search_rings`` of them, spacing_m / 8 apart: at most twice the spacing away, so
-    that a station does not leap over an obstacle out of a pocket). Where none is found the station stays
-    and ``kept`` says so."""
+    on rings round it (``search_rings`` of them, ``search_step_m`` apart, by default spacing_m / 8: at most
+    twice the spacing away, so that a station does not leap over an obstacle out of a pocket). Where none is
+    found the station stays and ``kept`` says so.
+
+    ``moved_spacing_m`` (default spacing_m): how far a moved station keeps from every other. A formation's
+    slots fit its hulls at the formation heading only; a station moved off its slot may sit in any
+    direction from its neighbours, so it keeps room for hulls at any heading, while the unmoved slots keep
+    the formation's own spacing (the planner's stations: spacing_m the formation's nearest slots, so that
+    a tight formation is not spread)."""
     goal = np.asarray(goal, float)
     pts = np.vstack([goal[None], world_slots(goal, formation_heading, np.asarray(offsets, float).reshape(-1, 2))])
     n = len(pts)
@@ -172,26 +179,31 @@ def resolve_stations(goal: np.ndarray, formation_heading: float, offsets: np.nda
             spread = spacing_m / nearest
             pts = goal + (pts - goal) * spread
 
-    def free(q: np.ndarray, placed: np.ndarray) -> np.ndarray:
+    moved_spacing = spacing_m if moved_spacing_m is None else moved_spacing_m
+    moved = np.zeros(n, bool)
+
+    def free(q: np.ndarray, k: int, moving: bool) -> np.ndarray:
         ok = np.ones(len(q), bool)
         if len(centres):
             ok &= (planar_norm(q[:, None, :] - centres[None]) >= keep_out[None] - 1e-9).all(axis=1)
-        if len(placed):
-            ok &= (planar_norm(q[:, None, :] - placed[None]) >= spacing_m - 1e-9).all(axis=1)
+        if k:
+            need = np.where(moved[:k] | moving, moved_spacing, spacing_m)
+            ok &= (planar_norm(q[:, None, :] - pts[None, :k]) >= need[None] - 1e-9).all(axis=1)
         return ok
 
-    step_m = spacing_m / 8.0
+    step_m = spacing_m / 8.0 if search_step_m is None else search_step_m
     angles = formation_heading + np.linspace(0.0, 2.0 * math.pi, ring_points, endpoint=False)
     ring = np.stack([np.cos(angles), np.sin(angles)], axis=-1)
     kept = True
     for k in range(n):
-        if free(pts[k:k + 1], pts[:k])[0]:
+        if free(pts[k:k + 1], k, False)[0]:
             continue
         for j in range(1, search_rings + 1):
             q = pts[k] + ring * (j * step_m)
-            ok = free(q, pts[:k])
+            ok = free(q, k, True)
             if ok.any():
                 pts[k] = q[int(np.argmax(ok))]
+                moved[k] = True
                 break
         else:
             kept = False

@@ -23,7 +23,7 @@ from usvlink.hull import (clip, einsum, hull_circumradius, planar_norm, planar_s
                           rect_rect_clearance, rect_rect_clearance_few)
 # Eq 4's law for pairs with a given rho (forces.py); the safe planner gives it the hull gap minus the margin
 from usvlink.planner.forces import _pair_forces, attraction, capped_attraction
-from usvlink.planner.formation import world_slots
+from usvlink.planner.formation import resolve_stations, world_slots
 from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult, in_slot_flags
 from usvlink.planner.neighbours import CellIndex, pairs_within, use_grid
 from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
@@ -47,6 +47,8 @@ TRAIL_BATCH = 12
 # on an obstacle, and on another boat (which may close as much itself in the same step).
 CAP_SHARE_OBSTACLE = 0.5
 CAP_SHARE_BOAT = 0.25
+# At the goal a follower this near its station, with it in sight, drives straight at it (final_approach).
+FINAL_APPROACH_M = 3.0
 
 
 # ---------------------------------------------------------------- derived settings
@@ -190,6 +192,7 @@ class SafeMemory:
     turn_sign: np.ndarray | None = None        # (N,) -1, 0, +1: the way each boat turned last step
     trail: np.ndarray | None = None            # (K, 2) the leader's recent track, oldest first
     straight: Progress = Progress()            # the leader's progress in straight-line distance to the goal
+    stations: np.ndarray | None = None         # (N, 2) the stations set when the leader arrived (own_stations)
 
     @classmethod
     def fresh(cls, n: int) -> "SafeMemory":
@@ -761,6 +764,8 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         mem = SafeMemory.fresh(n)
 
     paths = list(mem.paths)
+    # at the goal the followers' attractors: the caller's stations, else those set when the leader arrived
+    goal_stations = stations if stations is not None else mem.stations
     turn_sign = mem.turn_sign if mem.turn_sign is not None and len(mem.turn_sign) == n else np.zeros(n)
     tol = params.leader_goal_tolerance_m
     d_goal0 = float(np.hypot(*(goal - pos[0])))
@@ -841,7 +846,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     slots[0] = lead_new
     if n > 1:
         # Eq 15; at the goal the stations stay where they were set, whatever the leader does
-        slots[1:] = world_slots(lead_new, theta, offsets) if stations is None else stations[1:]
+        slots[1:] = world_slots(lead_new, theta, offsets) if goal_stations is None else goal_stations[1:]
         rows = np.arange(1, n)
         pf = pos[rows]
         d_slot = planar_norm(slots[rows] - pf)
@@ -873,7 +878,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             # follower aims at where its slot will be one time constant ahead: its velocity is the slot's
             # own (the leader's step and the formation's turn) plus its error over that time.
             # where the slots are at the step's start
-            slots_now = world_slots(pos[0], theta0, offsets) if stations is None else stations[1:]
+            slots_now = world_slots(pos[0], theta0, offsets) if goal_stations is None else goal_stations[1:]
             slot_v = (slots[rows] - slots_now) / dt
             aims = slots_now + slot_v * st.slot_tau_s
         targets = push_out(aims, caps_f, inflate)
@@ -922,6 +927,21 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                                                    scene.obstacle_index if use_grid(n - 1, n + len(caps)) else None),
                                      room_floor,
                                      n_real=len(caps), turn_sign=turn_sign[rows], lane_index=lane_index)
+        if goal_stations is not None and not params.rudder:
+            # (an escape sub-goal too: near a station in plain sight of the obstacles the escape is over; the boats
+            # round a tight formation's station would hide it from the escape's own sight test for good)
+            near = (reference[rows] != "trail") & (d_slot <= FINAL_APPROACH_M) & (d_slot > params.slot_tolerance_m)
+            if near.any():
+                ks = np.nonzero(near)[0]
+                ks = ks[line_of_sight(pf[ks], targets[ks], caps_apf, tight)]
+            if near.any() and len(ks):
+                room_obs = Room.of_parts(len(ks), obstacles.centres, scene.room_end, scene.room_reach,
+                                         st.hull_radius_m, np.zeros((0, 2)), None)
+                h[ks], v[ks], want_f[ks] = final_approach(params, st, pf[ks], heads0[rows[ks]], targets[ks],
+                                                          d_ref[ks], turn_sign[rows[ks]], room_obs, room_floor)
+                reference[rows[ks]] = "station"
+                for i in rows[ks].tolist():
+                    paths[i] = None
         settled = d_slot <= params.slot_tolerance_m                             # Algorithm 1 line 9
         if st.slot_tau_s is not None:  # in a slot that moves, a follower moves with it
             settled &= planar_norm(slot_v) * dt <= params.slot_tolerance_m
@@ -1035,11 +1055,60 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     if not len(trail) or np.hypot(*(new_pos[0] - trail[-1])) >= TRAIL_STEP_M:
         keep = int((float(planar_norm(offsets).max(initial=0.0)) + TRAIL_EXTRA_M) / TRAIL_STEP_M) + 1
         trail = np.concatenate([trail, new_pos[:1]])[-keep:]
-    new_mem = SafeMemory(tuple(progress), tuple(paths), tuple(esc), reason, arrived, new_sign, trail, straight)
+    own = mem.stations if leader_at_goal else None
+    if arrived == 1 and stations is None and n > 1:
+        own = own_stations(params, st, new_pos[0], theta, offsets, obstacles)
+    new_mem = SafeMemory(tuple(progress), tuple(paths), tuple(esc), reason, arrived, new_sign, trail, straight, own)
     if reason is not None:
         new_mem = replace(new_mem, escape_steps=(0,) * n)
     return _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_att, f_rep, repelled,
                    reference, new_mem, reason, slots=slots, wanted=wanted)
+
+
+def own_stations(params: PlannerParams, st: SafeSettings, leader: np.ndarray, formation_heading: float,
+                 offsets: np.ndarray, obstacles: Obstacles) -> np.ndarray:
+    """DEPARTURE (stations at the goal): when the leader arrives, each follower's attractor becomes a fixed
+    station, its slot there (Eq 15) unless that lies within the hull's circumradius plus the margin of an
+    obstacle's edge (or on a station moved before it), then the nearest point that does not and keeps room
+    for hulls at any heading from every other station (resolve_stations). A slot beside an obstacle is
+    an APF equilibrium off the slot (the repulsion there outweighs the attraction near it) and a slot
+    inside one cannot be reached at all: followers oscillated there until they gave up. The formation's
+    own spacing is kept (a tight formation is not spread); the leader's station is where it stopped.
+    Returns (N, 2)."""
+    offsets = np.asarray(offsets, float).reshape(-1, 2)
+    pts = np.vstack([np.zeros((1, 2)), offsets])
+    nearest = float(planar_norm(pts[:, None, :] - pts[None, :, :])[np.triu_indices(len(pts), 1)].min())
+    clearance = st.hull_radius_m + st.margin_m
+    step_m = 0.25
+    reach = 2.0 * float(np.max(obstacles.radii, initial=0.0)) + 2.0 * clearance + 2.0 * st.hull_radius_m
+    found = resolve_stations(leader, formation_heading, offsets, spacing_m=nearest,
+                             obstacle_centres=obstacles.centres, obstacle_radii=obstacles.radii,
+                             clearance_m=clearance, moved_spacing_m=2.0 * st.hull_radius_m + st.margin_m,
+                             search_step_m=step_m, search_rings=int(math.ceil(reach / step_m)))
+    out = found.points.copy()
+    out[0] = leader
+    out.flags.writeable = False
+    return out
+
+
+def final_approach(params: PlannerParams, st: SafeSettings, pos: np.ndarray, heads: np.ndarray, aims: np.ndarray,
+                   dist_for_speed: np.ndarray, turn_sign, room_obstacles: Room, room_floor: float):
+    """DEPARTURE (final approach): at the goal a follower near its station, with it in sight, drives straight
+    at it: heading to the station within the turn limit (Eqs 12-13, with the hysteresis), Eq 25's speed with
+    the fall-off of speed_factor, capped for room to turn from obstacles only. The potential field there has
+    its equilibrium off the station wherever a neighbour or an obstacle still repels (the cap of Eq 17 holds
+    the attraction at the repulsion's size however near the station) and the room to turn from a
+    neighbour's circle keeps a tight formation's stations out of reach; by speed_factor's argument every
+    moving step shortens the distance to the station, so the approach cannot dither. The filter still keeps
+    every hull clear. Returns (headings turned to, speeds, headings wanted)."""
+    to = aims - pos
+    want = np.arctan2(to[:, 1], to[:, 0])
+    v_top = follower_speed(dist_for_speed, params.follower_max_speed_mps, params.dt_s, "per-dt")    # Eq 25
+    turned = _hysteresis(heads, want, limit_turn(heads, want, params.max_turn_rad, "wrapped"),      # Eqs 12-13
+                         turn_sign, params.max_turn_rad)
+    v = v_top * speed_factor(wrap_angle(want - turned), st)
+    v = room_to_turn_cap(pos, turned, v, params.dt_s, room_obstacles, room_floor)
+    return turned, v, want
 
 
 def _trail_point(p: np.ndarray, pts: np.ndarray, behind: np.ndarray, want: float, caps: Capsules,
