@@ -9,10 +9,10 @@ kind "shape" gives exactly the scenario the generator gave that seed before
 the other kinds existed; CLASSIC draws only that kind):
 
 - shape: a named shape at 2.5-4 m spacing;
-- tight: a named shape whose neighbouring hulls at the slots are 0.05-1 m apart
-  (down to the fitting limit, safety.hard_margin_m);
+- tight: a named shape whose neighbouring hulls at the slots are 0.1-1 m apart
+  (down to the fitting limit, safety.hard_margin_m, plus the filter's sampling slack);
 - random: random slots behind and beside the leader (some overlap: refused at load);
-- column: in line astern, 3-12 boats, hulls 0.05-3 m apart;
+- column: in line astern, 3-12 boats, hulls 0.1-3 m apart;
 - goal-obstacles: a named shape whose goal lies among obstacles (slots beside or
   inside them once the leader is there).
 
@@ -67,9 +67,12 @@ class GeneratorOptions:
     corridor_cell_m: float = 0.5
     max_tries: int = 200
     layouts: tuple[str, ...] = LAYOUTS                   # drawn with equal weight per seed
-    tight_gap_m: tuple[float, float] = (0.05, 1.0)       # hull gap at the slots of a tight layout
+    # hull gap at the slots of a tight layout and of a column: from the fitting limit (safety.hard_margin_m,
+    # 0.05 m) plus the filter's sampling slack (SAMPLE_TOLERANCE_M): hulls closer than that cannot be moved
+    # alongside each other at all (the filter's sampled bound is conservative by half a sample step)
+    tight_gap_m: tuple[float, float] = (0.1, 1.0)
     column_boats: tuple[int, int] = (3, 12)
-    column_gap_m: tuple[float, float] = (0.05, 3.0)
+    column_gap_m: tuple[float, float] = (0.1, 3.0)
     goal_obstacles: tuple[int, int] = (2, 4)             # of the obstacles, this many round the goal
 
     def __post_init__(self) -> None:

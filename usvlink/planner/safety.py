@@ -555,6 +555,7 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
                 cand_h, cand_v = _candidates(h0_l[i], h1i, vi, max_turn_rad)
             score, soft_score, real_score, bmin, cp, ch, cm = evaluate(cand_h, cand_v)
             k = 0
+            evasive = False
             if not soft_score[0] >= -1e-12:
                 ok_soft = np.nonzero((soft_score >= -1e-12) & (cand_v > 0))[0]
                 ok = np.nonzero(score >= -1e-12)[0]
@@ -587,7 +588,23 @@ def motion_filter(positions: np.ndarray, headings: np.ndarray,
                         k = int(np.argmax(real_score))
                     unsafe[i] = len(ok_real) == 0
                     cand_h, cand_v = eh, ev
-                limited[i] = k != 0
+                    evasive = True
+                straight_on = False
+                if not evasive and k == len(cand_h) - 1 and vi > 0 and turn_radius_m <= 0:
+                    # DEPARTURE (straight on): every turn, even on the spot, is refused and the boat would stand
+                    # still for good: it goes straight on at its heading instead, as fast as keeps the hard
+                    # margin (checked like every candidate). A leader whose tight formation's hulls sit within
+                    # a hull's swing of its stern could turn neither way and never left the start (3 of 98
+                    # extended-generator seeds); going ahead opens the gap, and then it turns.
+                    sh = np.full(1 + len(SLOW_FRACTIONS), h0_l[i])
+                    sv = vi * np.array((1.0,) + SLOW_FRACTIONS)
+                    straight = evaluate(sh, sv)
+                    ok_s = np.nonzero(straight[0] >= -1e-12)[0]
+                    if len(ok_s):
+                        k = int(ok_s[0])
+                        cand_h, cand_v, straight_on = sh, sv, True
+                        bmin, cp, ch, cm = straight[3:]
+                limited[i] = k != 0 or straight_on
                 h1[i], v[i] = cand_h[k], cand_v[k]
             path_pos[i], path_head[i], moves[i] = cp[k], ch[k], cm[k]
             sweeps[i] = sweep(*pos_l[i], float(h1[i]), abs(float(v[i])) * dt_s, float(v[i]))
