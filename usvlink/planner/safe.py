@@ -23,6 +23,7 @@ from usvlink.hull import (clip, einsum, hull_circumradius, planar_norm, planar_s
                           rect_rect_clearance, rect_rect_clearance_few)
 # Eq 4's law for pairs with a given rho (forces.py); the safe planner gives it the hull gap minus the margin
 from usvlink.planner.forces import _pair_forces, attraction, capped_attraction
+from usvlink.planner.assignment import min_cost_assignment
 from usvlink.planner.formation import resolve_stations, world_slots
 from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult, in_slot_flags
 from usvlink.planner.neighbours import CellIndex, pairs_within, use_grid
@@ -1057,7 +1058,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         trail = np.concatenate([trail, new_pos[:1]])[-keep:]
     own = mem.stations if leader_at_goal else None
     if arrived == 1 and stations is None and n > 1:
-        own = own_stations(params, st, new_pos[0], theta, offsets, obstacles)
+        own = own_stations(params, st, new_pos, theta, offsets, obstacles)
     new_mem = SafeMemory(tuple(progress), tuple(paths), tuple(esc), reason, arrived, new_sign, trail, straight, own)
     if reason is not None:
         new_mem = replace(new_mem, escape_steps=(0,) * n)
@@ -1065,7 +1066,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                    reference, new_mem, reason, slots=slots, wanted=wanted)
 
 
-def own_stations(params: PlannerParams, st: SafeSettings, leader: np.ndarray, formation_heading: float,
+def own_stations(params: PlannerParams, st: SafeSettings, positions: np.ndarray, formation_heading: float,
                  offsets: np.ndarray, obstacles: Obstacles) -> np.ndarray:
     """DEPARTURE (stations at the goal): when the leader arrives, each follower's attractor becomes a fixed
     station, its slot there (Eq 15) unless that lies within the hull's circumradius plus the margin of an
@@ -1074,7 +1075,13 @@ def own_stations(params: PlannerParams, st: SafeSettings, leader: np.ndarray, fo
     an APF equilibrium off the slot (the repulsion there outweighs the attraction near it) and a slot
     inside one cannot be reached at all: followers oscillated there until they gave up. The formation's
     own spacing is kept (a tight formation is not spread); the leader's station is where it stopped.
-    Returns (N, 2)."""
+
+    DEPARTURE (followers to free stations): the followers' stations are then assigned to the followers
+    where they are, with the least total distance (the Hungarian method), not by slot number. Followers that
+    came round obstacles out of order drove through each other's way to their own slots and jammed hull to
+    hull; with the least total distance no two straight ways to the stations cross.
+    ``positions``: (N, 2), the leader first. Returns (N, 2), row k the station of boat k."""
+    leader = positions[0]
     offsets = np.asarray(offsets, float).reshape(-1, 2)
     pts = np.vstack([np.zeros((1, 2)), offsets])
     nearest = float(planar_norm(pts[:, None, :] - pts[None, :, :])[np.triu_indices(len(pts), 1)].min())
@@ -1087,6 +1094,9 @@ def own_stations(params: PlannerParams, st: SafeSettings, leader: np.ndarray, fo
                              search_step_m=step_m, search_rings=int(math.ceil(reach / step_m)))
     out = found.points.copy()
     out[0] = leader
+    follow = positions[1:]
+    cost = planar_norm(follow[:, None, :] - out[None, 1:]).tolist()
+    out[1:] = out[1:][np.array(min_cost_assignment(cost), dtype=np.int64)]
     out.flags.writeable = False
     return out
 
