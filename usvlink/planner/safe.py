@@ -936,6 +936,13 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                 ks = np.nonzero(near)[0]
                 ks = ks[line_of_sight(pf[ks], targets[ks], caps_apf, tight)]
             if near.any() and len(ks):
+                # ... and clear of the other boats (hulls abeam, the filter's margin between): a boat in the way
+                # is left to the field (its repulsion and sliding), or the approach would drive the hulls
+                # together and hold them there
+                beam = 0.5 * params.boat_width_m
+                boats = Capsules(others, others, np.full(len(others), beam))
+                ks = ks[line_of_sight_each(pf[ks], targets[ks], boats, beam + st.hard_margin_m, rows[ks])]
+            if near.any() and len(ks):
                 room_obs = Room.of_parts(len(ks), obstacles.centres, scene.room_end, scene.room_reach,
                                          st.hull_radius_m, np.zeros((0, 2)), None)
                 h[ks], v[ks], want_f[ks] = final_approach(params, st, pf[ks], heads0[rows[ks]], targets[ks],
