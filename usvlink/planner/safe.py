@@ -936,12 +936,8 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                 ks = np.nonzero(near)[0]
                 ks = ks[line_of_sight(pf[ks], targets[ks], caps_apf, tight)]
             if near.any() and len(ks):
-                # ... and clear of the other boats (hulls abeam, the filter's margin between): a boat in the way
-                # is left to the field (its repulsion and sliding), or the approach would drive the hulls
-                # together and hold them there
-                beam = 0.5 * params.boat_width_m
-                boats = Capsules(others, others, np.full(len(others), beam))
-                ks = ks[line_of_sight_each(pf[ks], targets[ks], boats, beam + st.hard_margin_m, rows[ks])]
+                ks = ks[_way_clear_of_boats(pf[ks], targets[ks], others, rows[ks],
+                                            st.hull_radius_m + 0.5 * params.boat_width_m + st.hard_margin_m)]
             if near.any() and len(ks):
                 room_obs = Room.of_parts(len(ks), obstacles.centres, scene.room_end, scene.room_reach,
                                          st.hull_radius_m, np.zeros((0, 2)), None)
@@ -1106,6 +1102,24 @@ def own_stations(params: PlannerParams, st: SafeSettings, positions: np.ndarray,
     out[1:] = out[1:][np.array(min_cost_assignment(cost), dtype=np.int64)]
     out.flags.writeable = False
     return out
+
+
+def _way_clear_of_boats(starts: np.ndarray, stations: np.ndarray, boats: np.ndarray, own: np.ndarray,
+                        reach_m: float) -> np.ndarray:
+    """(K,) bool: no other boat's centre within reach_m (a hull's circle, a beam and the margin: a hull passing
+    it clears its corners) of the straight way starts[k] -> stations[k], leaving out boat own[k] and the boats
+    that near the station itself (a tight formation's neighbours, which the way must end beside). A boat in
+    the way is left to the field (its repulsion and sliding): driven straight past it, a hull ends pinned
+    beside it, able neither to turn nor to go on."""
+    ab = stations - starts                                                    # (K, 2)
+    w = boats[None, :, :] - starts[:, None, :]                                # (K, N, 2)
+    den = np.maximum(einsum("ki,ki->k", ab, ab), 1e-12)
+    t = clip(einsum("kni,ki->kn", w, ab) / den[:, None], 0.0, 1.0)
+    off = planar_norm(w - t[..., None] * ab[:, None, :])
+    at_station = planar_norm(boats[None, :, :] - stations[:, None, :]) < reach_m
+    blocking = (off < reach_m) & ~at_station
+    blocking[np.arange(len(own)), own] = False
+    return ~blocking.any(axis=1)
 
 
 def final_approach(params: PlannerParams, st: SafeSettings, pos: np.ndarray, heads: np.ndarray, aims: np.ndarray,
