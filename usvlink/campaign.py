@@ -10,7 +10,9 @@ in steps, hull-obstacle and hull-hull separately. Output in ``--out``:
 - ``<planner>/campaign.json``: the aggregate and every run;
 - ``<planner>/worst/seed-<N>/``: figures and metrics of the worst runs (re-run
   in this process, deterministic);
-- ``summary.json`` and the table printed on stdout.
+- ``<planner>/by_layout.png``: completion and median times per layout kind and
+  tightness (the second table);
+- ``summary.json`` and the tables printed on stdout.
 """
 from __future__ import annotations
 
@@ -27,7 +29,8 @@ from pathlib import Path
 from statistics import median
 
 from usvlink.config import ConfigError, SafetyConfig, formation_fit, load_dataclass, parse_yaml
-from usvlink.scenarios import CLASSIC, LAYOUTS, SMALL, TIGHTNESS, GeneratorOptions, generate, generate_layout
+from usvlink.scenarios import (CLASSIC, LAYOUTS, SMALL, TIGHTNESS, TIGHTNESS_BOUNDS_M, GeneratorOptions, generate,
+                               generate_layout)
 
 SIZES = {"full": GeneratorOptions(), "small": SMALL, "classic": CLASSIC}
 WORST_RUNS = 3
@@ -94,6 +97,7 @@ def run_one(task: tuple) -> dict:
         "complete": bool(complete),
         "leader_at_goal_s": None if m["leader_at_goal_iteration"] is None else m["leader_at_goal_iteration"] * dt,
         "all_in_slot_s": None if m["all_in_slot_iteration"] is None else m["all_in_slot_iteration"] * dt,
+        "complete_s": m["iterations"] * dt if complete else None,     # the leader at the goal, every follower settled
         "contacts_obstacle": int((obs_c[1:] <= 0).sum()),
         "contacts_boat": int((boat_c[1:] <= 0).sum()),
         "min_clearance_obstacle_m": _finite(float(obs_c.min())),
@@ -148,7 +152,83 @@ def aggregate(rows: list[dict]) -> dict:
                                       if r["min_clearance_boats_m"] is not None), default=None),
         "refused": len(refused),
         "refused_seeds": [r["seed"] for r in refused],
+        "by_layout": by_layout(rows + refused),
     }
+
+
+def by_layout(rows: list[dict]) -> list[dict]:
+    """Completion and times per (layout kind, tightness), in LAYOUTS and TIGHTNESS order: runs, complete,
+    their rate, stalled, timed out, median times to goal and to completion (every follower settled) of the
+    complete ones, refused."""
+    out = []
+    for kind in LAYOUTS:
+        for tight in TIGHTNESS:
+            group = [r for r in rows if r.get("layout") == kind and r.get("tightness") == tight]
+            if not group:
+                continue
+            ran = [r for r in group if not r.get("refused")]
+            done = [r for r in ran if r["complete"]]
+            out.append({
+                "layout": kind, "tightness": tight, "runs": len(ran), "complete": len(done),
+                "completion_rate": len(done) / len(ran) if ran else None,
+                "stalled": sum(1 for r in ran if r["stalled"]), "timed_out": sum(1 for r in ran if r["timed_out"]),
+                "median_time_to_goal_s": median([r["leader_at_goal_s"] for r in done]) if done else None,
+                "median_time_complete_s": median([r["complete_s"] for r in done]) if done else None,
+                "slot_gap_m": [min(r["slot_gap_m"] for r in group), max(r["slot_gap_m"] for r in group)],
+                "refused": len(group) - len(ran),
+                "failed_seeds": [r["seed"] for r in ran if not r["complete"]],
+            })
+    return out
+
+
+def layout_table(aggs: dict[str, dict]) -> str:
+    """The second table: per planner, layout kind and tightness (the hull gap at the slots)."""
+    head = ("planner", "layout", "tightness", "slot gap (m)", "runs", "complete", "stalled", "timed out",
+            "median t goal (s)", "median t complete (s)", "refused", "failed seeds")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, a in aggs.items():
+        for g in a.get("by_layout", []):
+            seeds = g["failed_seeds"]
+            lines.append("| " + " | ".join([
+                name, g["layout"], g["tightness"], f"{g['slot_gap_m'][0]:.2f}-{g['slot_gap_m'][1]:.2f}",
+                str(g["runs"]),
+                f"{g['complete']} ({100 * g['completion_rate']:.1f} %)" if g["runs"] else "-",
+                str(g["stalled"]), str(g["timed_out"]), _fmt(g["median_time_to_goal_s"]),
+                _fmt(g["median_time_complete_s"]), str(g["refused"]),
+                ", ".join(map(str, seeds[:8])) + (", ..." if len(seeds) > 8 else "") or "-"]) + " |")
+    return "\n".join(lines)
+
+
+def layout_figure(agg: dict, planner: str, path: Path) -> Path:
+    """Completion (bars, with complete/runs) and median time to completion (dots) per layout kind and
+    tightness."""
+    from usvlink.report import _plt
+
+    plt = _plt()
+    groups = [g for g in agg.get("by_layout", []) if g["runs"]]
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.0 * len(groups) + 2.0), 4.5))
+    x = list(range(len(groups)))
+    colours = {t: c for t, c in zip(TIGHTNESS, ("#999999", "#d62728", "#ff7f0e", "#2ca02c"))}
+    rates = [100.0 * g["completion_rate"] for g in groups]
+    ax.bar(x, rates, color=[colours[g["tightness"]] for g in groups])
+    for xi, g, r in zip(x, groups, rates):
+        ax.text(xi, r + 1.0, f"{g['complete']}/{g['runs']}", ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(x)
+    ax.set_xticklabels([f"{g['layout']}\n{g['tightness']}" for g in groups], fontsize=7)
+    ax.set_ylim(0, 112)
+    ax.set_ylabel("complete (%)")
+    t_ax = ax.twinx()
+    t_ax.plot(x, [g["median_time_complete_s"] if g["median_time_complete_s"] is not None else float("nan")
+                  for g in groups], "ko", ms=4)
+    t_ax.set_ylabel("median time to completion (s), dots")
+    t_ax.set_ylim(bottom=0)
+    ax.set_title(f"campaign, planner {planner}: completion by layout kind and tightness "
+                 f"(hull gap at the slots: tight < {TIGHTNESS_BOUNDS_M[0]:g} m, close < {TIGHTNESS_BOUNDS_M[1]:g} m)",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def paired(rows_a: list[dict], rows_b: list[dict]) -> dict:
@@ -317,8 +397,11 @@ def main(args: argparse.Namespace) -> int:
                                                   "paper_vs_safe": pair, "wall_time_s": round(wall, 1)},
                                                  indent=1) + "\n")
     print(table(aggs, pair))
+    print()
+    print(layout_table(aggs))
     if not getattr(args, "no_figures", False):
         for p, rows in results.items():
+            layout_figure(aggs[p], p, out / p / "by_layout.png")
             write_worst_figures(rows, size, out / p / "worst", safety, progress=not args.quiet)
     print(f"wrote {out}/summary.json and <planner>/campaign.json ({wall:.0f} s)")
     return 0
