@@ -547,7 +547,9 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
     drives a boat pushed by a neighbour straight up to an obstacle, where its hull may end up with
     no room to turn either way and without reverse it is wedged for good (the campaign's follower
     stalls, and leaders pinned by a follower they drove up to). Circles already closer (a moving
-    obstacle came nearer by itself) are left to the filter. ``clear``: room.gaps(pos, floor_m) if the
+    obstacle came nearer by itself) are left to the filter; one at the floor or below it (a tight
+    formation's neighbour abeam) is kept no nearer at the step's end, so a boat may pass it by: held to the
+    near root alone, a leader abeam of its tight line's neighbours heading a hair towards one never moved. ``clear``: room.gaps(pos, floor_m) if the
     caller has it already. Returns the capped speeds (n,).
     """
     if len(pos) == 0 or len(room.reach) == 0:
@@ -573,6 +575,9 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
     if not limit.any():
         return np.minimum(speeds, math.inf)
     root = -b - np.sqrt(np.maximum(disc, 0.0))
+    # a circle at or below the floor already (h <= 0: the cap keeps it where it is) is passed by: a step that
+    # ends beyond the far root (-b + sqrt(disc)) ends no nearer than it starts
+    limit &= ~((h <= 0) & (speeds[:, None] * dt >= -b + np.sqrt(np.maximum(disc, 0.0))))
     s_cap = np.where(limit, np.maximum(root, 0.0), np.inf).min(axis=1)
     return np.minimum(speeds, s_cap / dt)
 
@@ -623,6 +628,7 @@ def _room_to_turn_cap_pairs(pos: np.ndarray, u: np.ndarray, speeds: np.ndarray, 
     c = einsum("ki,ki->k", w, w) - want ** 2
     disc = b * b - c
     limit &= (disc > 0) & (c >= -1e-9 * np.maximum(want, 1.0) ** 2)
+    limit &= ~((h <= 0) & (speeds[qi] * dt >= -b + np.sqrt(np.maximum(disc, 0.0))))    # (passed by: as above)
     if not limit.any():
         return np.minimum(speeds, math.inf)
     root = -b[limit] - np.sqrt(np.maximum(disc[limit], 0.0))
