@@ -819,6 +819,15 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             h, v, a, r, rep0, want0 = lead(float(heads0[0]), slow)
             if rep0[0] and slow is not None:
                 h, v, a, r, rep0, want0 = lead(float(heads0[0]))
+        if (rep0[0] and d_goal0 <= FINAL_APPROACH_M and line_of_sight(pos[0], goal[None], caps_apf, tight)[0]
+                and _way_clear_of_boats(pos[:1], goal[None], pos, np.array([0]),
+                                        st.hull_radius_m + 0.5 * params.boat_width_m + st.hard_margin_m)[0]):
+            # the leader's own final approach: an obstacle beside the goal holds the field's equilibrium off it
+            # (the leader hovered 0.2-0.5 m from a goal 1.6 m from an obstacle's edge for 1000 s: seeds 60, 98)
+            h, v, want0 = final_approach(params, st, pos[:1], heads0[:1], goal[None], np.array([d_goal0]),
+                                         turn_sign[:1], lead_room, room_floor, params.leader_speed_mps)
+            paths[0] = None
+            reference[0] = "goal"
         new_head[0], speeds[0], wanted[0] = h[0], v[0], want0[0]
         f_att[0], f_rep[0], repelled[0] = a[0], r[0], rep0[0]
     if st.filter_on:
@@ -1129,9 +1138,10 @@ def _way_clear_of_boats(starts: np.ndarray, stations: np.ndarray, boats: np.ndar
 
 
 def final_approach(params: PlannerParams, st: SafeSettings, pos: np.ndarray, heads: np.ndarray, aims: np.ndarray,
-                   dist_for_speed: np.ndarray, turn_sign, room_obstacles: Room, room_floor: float):
+                   dist_for_speed: np.ndarray, turn_sign, room_obstacles: Room, room_floor: float,
+                   max_speed: float | None = None):
     """DEPARTURE (final approach): at the goal a follower near its station, with it in sight, drives straight
-    at it: heading to the station within the turn limit (Eqs 12-13, with the hysteresis), Eq 25's speed with
+    at it (and so does a leader repelled near the goal, at ``max_speed``): heading to the station within the turn limit (Eqs 12-13, with the hysteresis), Eq 25's speed with
     the fall-off of speed_factor, capped for room to turn from obstacles only. The potential field there has
     its equilibrium off the station wherever a neighbour or an obstacle still repels (the cap of Eq 17 holds
     the attraction at the repulsion's size however near the station) and the room to turn from a
@@ -1140,7 +1150,8 @@ def final_approach(params: PlannerParams, st: SafeSettings, pos: np.ndarray, hea
     every hull clear. Returns (headings turned to, speeds, headings wanted)."""
     to = aims - pos
     want = np.arctan2(to[:, 1], to[:, 0])
-    v_top = follower_speed(dist_for_speed, params.follower_max_speed_mps, params.dt_s, "per-dt")    # Eq 25
+    v_top = follower_speed(dist_for_speed, params.follower_max_speed_mps if max_speed is None else max_speed,
+                           params.dt_s, "per-dt")                                                   # Eq 25
     turned = _hysteresis(heads, want, limit_turn(heads, want, params.max_turn_rad, "wrapped"),      # Eqs 12-13
                          turn_sign, params.max_turn_rad)
     v = v_top * speed_factor(wrap_angle(want - turned), st)
