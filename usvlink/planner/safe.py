@@ -951,8 +951,10 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                 ks = np.nonzero(near)[0]
                 ks = ks[line_of_sight(pf[ks], targets[ks], caps_apf, tight)]
             if near.any() and len(ks):
+                # (the leader, at its station, and followers within a step of theirs count as settled)
+                at_own = np.concatenate([[True], d_slot <= params.follower_max_speed_mps * dt])
                 ks = ks[_way_clear_of_boats(pf[ks], targets[ks], others, rows[ks],
-                                            st.hull_radius_m + 0.5 * params.boat_width_m + st.hard_margin_m)]
+                                            st.hull_radius_m + 0.5 * params.boat_width_m + st.hard_margin_m, at_own)]
             if near.any() and len(ks):
                 room_obs = Room.of_parts(len(ks), obstacles.centres, scene.room_end, scene.room_reach,
                                          st.hull_radius_m, np.zeros((0, 2)), None)
@@ -1120,18 +1122,20 @@ def own_stations(params: PlannerParams, st: SafeSettings, positions: np.ndarray,
 
 
 def _way_clear_of_boats(starts: np.ndarray, stations: np.ndarray, boats: np.ndarray, own: np.ndarray,
-                        reach_m: float) -> np.ndarray:
+                        reach_m: float, settled: np.ndarray | None = None) -> np.ndarray:
     """(K,) bool: no other boat's centre within reach_m (a hull's circle, a beam and the margin: a hull passing
     it clears its corners) of the straight way starts[k] -> stations[k], leaving out boat own[k] and the boats
-    that near the station itself (a tight formation's neighbours, which the way must end beside). A boat in
-    the way is left to the field (its repulsion and sliding): driven straight past it, a hull ends pinned
-    beside it, able neither to turn nor to go on."""
+    ``settled`` (N,) at their own stations that near the station itself (a tight formation's neighbours, which
+    the way must end beside). A boat in the way is left to the field (its repulsion and sliding): driven
+    straight past it, a hull ends pinned beside it, able neither to turn nor to go on."""
     ab = stations - starts                                                    # (K, 2)
     w = boats[None, :, :] - starts[:, None, :]                                # (K, N, 2)
     den = np.maximum(einsum("ki,ki->k", ab, ab), 1e-12)
     t = clip(einsum("kni,ki->kn", w, ab) / den[:, None], 0.0, 1.0)
     off = planar_norm(w - t[..., None] * ab[:, None, :])
     at_station = planar_norm(boats[None, :, :] - stations[:, None, :]) < reach_m
+    if settled is not None:
+        at_station &= settled[None, :]
     blocking = (off < reach_m) & ~at_station
     blocking[np.arange(len(own)), own] = False
     return ~blocking.any(axis=1)
