@@ -37,6 +37,10 @@ def test_cli_writes_campaign_json_and_table(tmp_path):
             assert key in data
         worst = list((out / p / "worst").iterdir())
         assert worst and (worst[0] / "trajectories.png").is_file()
+        assert (out / p / "by_layout.png").is_file()
+        assert sum(g["runs"] for g in data["by_layout"]) == 4
+        assert {r["layout"] for r in data["runs_detail"]} == {"shape"}          # --size small: named shapes
+    assert "| safe | shape | " in r.stdout                                       # the table by layout kind
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["planners"]) == {"paper", "safe"}
 
@@ -79,3 +83,27 @@ def test_safety_overrides_are_checked_and_used(tmp_path):
     b = run_one((0, "safe", "small", {"margin_m": 0.0}))
     assert b["min_clearance_boats_m"] != a["min_clearance_boats_m"] or \
         b["min_clearance_obstacle_m"] != a["min_clearance_obstacle_m"]
+
+
+def test_by_layout_counts_each_kind_and_tightness_by_hand():
+    from usvlink.campaign import by_layout, layout_table
+
+    def row(seed, layout, tight, gap, complete, t=None, refused=False):
+        if refused:
+            return {"seed": seed, "layout": layout, "tightness": tight, "slot_gap_m": gap, "refused": "formation: x"}
+        return {"seed": seed, "layout": layout, "tightness": tight, "slot_gap_m": gap, "complete": complete,
+                "leader_at_goal_s": t, "complete_s": None if t is None else t + 50, "stalled": not complete,
+                "timed_out": False}
+    rows = [row(0, "tight", "tight", 0.2, True, 100), row(1, "tight", "tight", 0.3, False),
+            row(2, "tight", "close", 0.7, True, 300), row(3, "random", "no fit", -0.1, False, refused=True),
+            row(4, "shape", "open", 2.0, True, 200), row(5, "tight", "tight", 0.4, True, 140)]
+    groups = {(g["layout"], g["tightness"]): g for g in by_layout(rows)}
+    assert list(groups) == [("shape", "open"), ("tight", "tight"), ("tight", "close"), ("random", "no fit")]
+    tt = groups[("tight", "tight")]
+    assert (tt["runs"], tt["complete"], tt["stalled"], tt["failed_seeds"]) == (3, 2, 1, [1])
+    assert tt["median_time_to_goal_s"] == 120 and tt["median_time_complete_s"] == 170
+    assert tt["slot_gap_m"] == [0.2, 0.4]
+    nf = groups[("random", "no fit")]
+    assert nf["runs"] == 0 and nf["refused"] == 1 and nf["completion_rate"] is None
+    text = layout_table({"safe": {"by_layout": by_layout(rows)}})
+    assert "| safe | tight | tight | 0.20-0.40 | 3 | 2 (66.7 %) | 1 | 0 | 120.0 | 170.0 | 0 | 1 |" in text
