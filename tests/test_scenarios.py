@@ -9,6 +9,7 @@ import pytest
 from usvlink.config import ScenarioConfig, SafetyConfig
 from usvlink.hull import hull_circumradius
 from usvlink.planner.params import params_from_scenario, scenario_boats
+from usvlink.planner.safety import SAMPLE_TOLERANCE_M
 from usvlink.scenarios import (CLASSIC, LAYOUTS, SMALL, GeneratorOptions, corridor_exists, generate, generate_layout,
                                 layout_kind)
 
@@ -80,7 +81,8 @@ def test_layout_tags_say_the_kind_and_the_gap_at_the_slots(made):
         pair = tightest_slot_pair(formation_offsets(cfg.formation, cfg.n_boats()), 1.0, 0.8)
         assert g.layout.slot_gap_m == pytest.approx(pair.clearance_m, abs=1e-4)
         if g.layout.kind in ("tight", "column"):
-            assert g.layout.slot_gap_m >= hard                 # down to the fitting limit, not below
+            # down to the fitting limit plus the filter's sampling slack, not below
+            assert g.layout.slot_gap_m >= hard + SAMPLE_TOLERANCE_M - 1e-9
         if g.layout.kind == "tight":
             assert g.layout.slot_gap_m <= 1.0 + 0.01 and g.layout.tightness in ("tight", "close")
         if g.layout.kind == "random":
