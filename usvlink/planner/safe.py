@@ -547,10 +547,11 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
     drives a boat pushed by a neighbour straight up to an obstacle, where its hull may end up with
     no room to turn either way and without reverse it is wedged for good (the campaign's follower
     stalls, and leaders pinned by a follower they drove up to). Circles already closer (a moving
-    obstacle came nearer by itself) are left to the filter; one at the floor or below it (a tight
-    formation's neighbour abeam) is kept no nearer at the step's end, so a boat may pass it by: held to the
-    near root alone, a leader abeam of its tight line's neighbours heading a hair towards one never moved. ``clear``: room.gaps(pos, floor_m) if the
-    caller has it already. Returns the capped speeds (n,).
+    obstacle came nearer by itself) are left to the filter. DEPARTURE (room to pass): a circle at the floor
+    or below it (a tight formation's neighbour abeam) is kept no nearer at the step's end, so a boat may pass
+    it by: held to the near root alone, a leader abeam of its tight line's neighbours heading a hair towards
+    one never moved. ``clear``: room.gaps(pos, floor_m) if the caller has it already. Returns the capped
+    speeds (n,).
     """
     if len(pos) == 0 or len(room.reach) == 0:
         return speeds
@@ -1144,14 +1145,15 @@ def _way_clear_of_boats(starts: np.ndarray, stations: np.ndarray, boats: np.ndar
 def final_approach(params: PlannerParams, st: SafeSettings, pos: np.ndarray, heads: np.ndarray, aims: np.ndarray,
                    dist_for_speed: np.ndarray, turn_sign, room_obstacles: Room, room_floor: float,
                    max_speed: float | None = None):
-    """DEPARTURE (final approach): at the goal a follower near its station, with it in sight, drives straight
-    at it (and so does a leader repelled near the goal, at ``max_speed``): heading to the station within the turn limit (Eqs 12-13, with the hysteresis), Eq 25's speed with
-    the fall-off of speed_factor, capped for room to turn from obstacles only. The potential field there has
-    its equilibrium off the station wherever a neighbour or an obstacle still repels (the cap of Eq 17 holds
-    the attraction at the repulsion's size however near the station) and the room to turn from a
-    neighbour's circle keeps a tight formation's stations out of reach; by speed_factor's argument every
-    moving step shortens the distance to the station, so the approach cannot dither. The filter still keeps
-    every hull clear. Returns (headings turned to, speeds, headings wanted)."""
+    """DEPARTURE (final approach): at the goal a follower near its station, the station in sight and the way
+    clear of other boats (_way_clear_of_boats), drives straight at it (and so does a leader repelled near the
+    goal, at ``max_speed``): heading to the station within the turn limit (Eqs 12-13, with the hysteresis),
+    Eq 25's speed with the fall-off of speed_factor, capped for room to turn from ``room_obstacles``. The
+    potential field there has its equilibrium off the station wherever a neighbour or an obstacle still
+    repels (the cap of Eq 17 holds the attraction at the repulsion's size however near the station), and
+    the room to turn from a neighbour's circle keeps a tight formation's stations out of reach; by
+    speed_factor's argument every moving step shortens the distance to the station, so the approach cannot
+    dither. The filter still keeps every hull clear. Returns (headings turned to, speeds, headings wanted)."""
     to = aims - pos
     want = np.arctan2(to[:, 1], to[:, 0])
     v_top = follower_speed(dist_for_speed, params.follower_max_speed_mps if max_speed is None else max_speed,
