@@ -774,6 +774,10 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     paths = list(mem.paths)
     # at the goal the followers' attractors: the caller's stations, else those set when the leader arrived
     goal_stations = stations if stations is not None else mem.stations
+    # the final approaches land a boat with Eq 25's one-step speed: for the kinematic model only (a skid boat that
+    # stops at once, brake_decel_mps2 unset); a rudder boat or one with way on is held by the service's own
+    # station keeping (hold discs, position targets), and its commands stay as they were
+    kinematic = not params.rudder and st.brake_decel_mps2 is None
     turn_sign = mem.turn_sign if mem.turn_sign is not None and len(mem.turn_sign) == n else np.zeros(n)
     tol = params.leader_goal_tolerance_m
     d_goal0 = float(np.hypot(*(goal - pos[0])))
@@ -820,7 +824,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             h, v, a, r, rep0, want0 = lead(float(heads0[0]), slow)
             if rep0[0] and slow is not None:
                 h, v, a, r, rep0, want0 = lead(float(heads0[0]))
-        if (rep0[0] and d_goal0 <= FINAL_APPROACH_M and line_of_sight(pos[0], goal[None], caps_apf, tight)[0]
+        if (kinematic and rep0[0] and d_goal0 <= FINAL_APPROACH_M and line_of_sight(pos[0], goal[None], caps_apf, tight)[0]
                 and _way_clear_of_boats(pos[:1], goal[None], pos, np.array([0]),
                                         st.hull_radius_m + 0.5 * params.boat_width_m + st.hard_margin_m)[0]):
             # the leader's own final approach: an obstacle beside the goal holds the field's equilibrium off it
@@ -944,7 +948,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                                                    scene.obstacle_index if use_grid(n - 1, n + len(caps)) else None),
                                      room_floor,
                                      n_real=len(caps), turn_sign=turn_sign[rows], lane_index=lane_index)
-        if goal_stations is not None and not params.rudder:
+        if goal_stations is not None and kinematic:
             # (an escape sub-goal too: near a station in plain sight of the obstacles the escape is over; the boats
             # round a tight formation's station would hide it from the escape's own sight test for good)
             near = (reference[rows] != "trail") & (d_slot <= FINAL_APPROACH_M) & (d_slot > params.slot_tolerance_m)
