@@ -16,9 +16,11 @@ the autopilot converges at its own pace) and stays within MAX_LEAD_RAD of the
 measured heading, because the autopilot takes any target the short way round.
 
 The service leads the heading-only targets of boats the planner turns on the
-spot. Velocity targets under way are not led: led, they made the followers'
-tracks weave (16.5 deg of turning per metre against 7.1 in one demo run
-each), where the autopilot's slower turn smooths them.
+spot, and a rudder boat's velocity targets under way (usvlink.tick.steer), by
+the turn rate it really makes per radian of target error and at most 35 deg
+ahead: led further, the followers' tracks weaved. A skid boat's velocity
+targets under way are not led (16.5 deg of turning per metre against 7.1 in
+one demo run each, led), where the autopilot's slower turn smooths them.
 Everything here is in the local ENU frame (radians counter-clockwise from east).
 """
 from __future__ import annotations

@@ -201,9 +201,10 @@ def steer(setup: TickSetup, m: FleetMember, result, k: int, obstacles: Optional[
     A rudder boat (boat.steering: rudder) turns only under way, at its autopilot's pace: told the
     planned course, ArduRover turned SITL's boat at 2 deg/s where 32 were planned, so its velocity
     targets are led too, by the turn rate the boat really makes per radian of target error
-    (steering.rudder_response_per_s: under ArduRover's stock tuning half its ATC_STR_ANG_P); held still, it could not turn to a heading, and a position target makes it
-    circle back to the point (it cannot stop on it): it is kept on its hold point along its own axis
-    (:func:`hold_command`)."""
+    (steering.rudder_response_per_s: under ArduRover's stock tuning half its ATC_STR_ANG_P), at most
+    UNDERWAY_LEAD_RAD ahead; held still, it could not turn to a heading, and a position target makes
+    it circle back to the point (it cannot stop on it): it is kept on its hold point along its own
+    axis (:func:`hold_command`)."""
     vx, vy = (float(a) for a in result.velocities[k])
     speed = math.hypot(vx, vy)
     rudder = setup.params.rudder
@@ -226,8 +227,8 @@ def hold_command(setup: TickSetup, m: FleetMember, obstacles: Optional[Obstacles
     the hold began, the same until it is planned again) along its own axis: it creeps on at CREEP_MPS,
     which ArduRover keeps at 0-2 cm/s, until it is HOLD_AHEAD_M past the point; then, if it is faster
     than STOP_SPEED_MPS, it is stopped, which backs it off, until it is back within that. Neither asks
-    a turn it cannot make; both are streamed, as velocity targets expire. ``obstacles``: the hold point is kept where creeping on to
-    HOLD_AHEAD_M past it keeps the hard margin (:func:`hold_point`)."""
+    a turn it cannot make; both are streamed, as velocity targets expire. ``obstacles``: the hold
+    point is kept where creeping on to HOLD_AHEAD_M past it keeps the hard margin (:func:`hold_point`)."""
     if not setup.params.rudder:
         return ("heading", float(m.heading))
     c, s = math.cos(m.heading), math.sin(m.heading)
