@@ -15,9 +15,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from usvlink import __version__, logs
-from usvlink.config import ConfigError
-from usvlink.ports import AddressInUse
+import usvlink
 
 # subcommand -> "module:function"; the function takes the parsed args and returns an exit status
 COMMANDS = {
@@ -30,6 +28,8 @@ COMMANDS = {
     "obstacle": "usvlink.bus.inject:main",
     "config": "usvlink.bundled:main",
     "keygen": "usvlink.keygen:main",
+    "certs": "usvlink.certs:main",
+    "router": "usvlink.router:main",
     "view": "usvlink.view:main",
 }
 
@@ -45,8 +45,10 @@ def _port(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from usvlink import logs
+
     parser = argparse.ArgumentParser(prog="usvlink", description="Formation control for ArduPilot boats")
-    parser.add_argument("--version", action="version", version=f"usvlink {__version__}")
+    parser.add_argument("--version", action="version", version=f"usvlink {usvlink.__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("sim", help="run the paper's kinematic experiment offline (default: the obstacle run)")
@@ -63,8 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--planners", default="paper,safe", help="comma-separated planners (default paper,safe)")
     p.add_argument("--jobs", type=int, default=0, help="worker processes (default: all cores)")
     p.add_argument("--out", default="runs/campaign")
-    p.add_argument("--size", choices=("full", "small"), default="full",
-                   help="scenario size: full (3-12 boats, 3-15 obstacles, 30-50 m) or small (quick, for tests)")
+    p.add_argument("--size", choices=("full", "small", "classic"), default="full",
+                   help="scenarios: full (3-12 boats in every layout kind: shapes, tight, random slots, columns, "
+                        "goals among obstacles; 3-15 obstacles, 30-50 m), classic (named shapes at 2.5-4 m only, "
+                        "as before the layout kinds) or small (quick, for tests)")
     p.add_argument("--no-figures", action="store_true", help="no figures of the worst runs")
     p.add_argument("--safety", metavar="FIELD=V,...",
                    help="override the safe planner's SafetyConfig, e.g. safety_filter=false,margin_m=0.2")
@@ -150,6 +154,22 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("keygen", help="write a new MAVLink 2 signing key (64 hex digits, mode 0600) to FILE")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--force", action="store_true", help="replace FILE if it exists")
+    p = sub.add_parser("certs", help="make the secured bus's CA and a certificate per vessel, obstacle source, "
+                                     "router and operator in DIR (needs: pip install 'usvlink[certs]')")
+    p.add_argument("--config", required=True, help="fleet YAML (its vessels and zenoh.tls.obstacle_sources)")
+    p.add_argument("dir", metavar="DIR")
+    p.add_argument("--days", type=int, default=1825, help="validity of each certificate (default 1825)")
+    p.add_argument("--ca-days", type=int, default=3650, help="validity of a new CA (default 3650)")
+    p.add_argument("--host", action="append", metavar="NAME",
+                   help="an extra DNS name or IP address in every certificate (repeatable)")
+    p.add_argument("--force", action="store_true", help="a new CA and new certificates, replacing DIR's")
+    p = sub.add_parser("router", help="a Zenoh router for the fleet's bus (for boats in zenoh.mode: client)")
+    p.add_argument("--config", required=True, help="fleet YAML (fleet name, zenoh.tls)")
+    p.add_argument("--listen", action="append", metavar="EP",
+                   help="where to listen, e.g. tls/0.0.0.0:7447 (repeatable; default: a client config's zenoh.connect)")
+    p.add_argument("--connect", action="append", metavar="EP", help="another router to connect to (repeatable)")
+    p.add_argument("--quiet", action="store_true", help="no events (as --log-level warning)")
+    logs.add_arguments(p)
     p = sub.add_parser("view", help="a live page of the fleet in the browser (from its bus), or a run's replay")
     p.add_argument("run", nargs="?", metavar="RUN", help="a run folder or run.jsonl to replay (as --replay)")
     p.add_argument("--config", help="fleet YAML: the live fleet (its name, Zenoh endpoints, obstacles, mission)")
@@ -208,11 +228,35 @@ def _fleet_preflight(args, scratch: Path) -> None:
         for endpoint in args.zenoh_listen or cfg.zenoh.listen:
             protocol, _, address = endpoint.partition("/")
             host, _, port = address.rpartition(":")
-            if protocol in ("tcp", "udp") and port.isdigit() and int(port) and not host.startswith("["):
-                ensure_free(protocol, host, int(port))
+            if protocol in ("tcp", "udp", "tls") and port.isdigit() and int(port) and not host.startswith("["):
+                ensure_free("tcp" if protocol == "tls" else protocol, host, int(port))  # TLS runs over TCP
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except BaseException as e:  # Ctrl-C at any moment, imports included: exit 130, no traceback
+        if _interrupted(e):
+            return 130
+        raise
+
+
+def _interrupted(e: BaseException | None) -> bool:
+    """A KeyboardInterrupt, or an error it caused: one that lands in a class body being built (as
+    matplotlib's imports build them) comes out as a RuntimeError from ``__set_name__``."""
+    seen = 0
+    while e is not None and seen < 10:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        e, seen = e.__cause__ or e.__context__, seen + 1
+    return False
+
+
+def _main(argv: list[str] | None) -> int:
+    from usvlink import logs  # these (numpy, logging) inside main: a Ctrl-C while they load is caught
+    from usvlink.config import ConfigError
+    from usvlink.ports import AddressInUse
+
     args = build_parser().parse_args(argv)
     module_name, func_name = COMMANDS[args.command].split(":")
     if hasattr(args, "log_level"):
@@ -234,8 +278,6 @@ def main(argv: list[str] | None = None) -> int:
     except AddressInUse as e:
         print(f"usvlink {args.command}: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        return 130
     except BrokenPipeError:  # `usvlink config show fleet | head`: the reader left; say nothing more
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141

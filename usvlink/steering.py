@@ -16,9 +16,11 @@ the autopilot converges at its own pace) and stays within MAX_LEAD_RAD of the
 measured heading, because the autopilot takes any target the short way round.
 
 The service leads the heading-only targets of boats the planner turns on the
-spot. Velocity targets under way are not led: led, they made the followers'
-tracks weave (16.5 deg of turning per metre against 7.1 in one demo run
-each), where the autopilot's slower turn smooths them.
+spot, and a rudder boat's velocity targets under way (usvlink.tick.steer), by
+the turn rate it really makes per radian of target error and at most 35 deg
+ahead: led further, the followers' tracks weaved. A skid boat's velocity
+targets under way are not led (16.5 deg of turning per metre against 7.1 in
+one demo run each, led), where the autopilot's slower turn smooths them.
 Everything here is in the local ENU frame (radians counter-clockwise from east).
 """
 from __future__ import annotations
@@ -37,10 +39,11 @@ def lead_gain(heading_p_per_s: float, dt_s: float) -> float:
 
 
 def led_heading(measured_rad: float, planned_rad: float, wanted_rad: float,
-                heading_p_per_s: Optional[float], dt_s: float) -> float:
+                heading_p_per_s: Optional[float], dt_s: float, max_lead_rad: float = MAX_LEAD_RAD) -> float:
     """The target heading for a boat at ``measured_rad`` that the planner turns to ``planned_rad`` this
     period, on its way to ``wanted_rad``; ``heading_p_per_s`` is the boat's ATC_STR_ANG_P (None: no
-    lead, the planned heading as it is)."""
+    lead, the planned heading as it is); the target is at most ``max_lead_rad`` off the measured
+    heading."""
     turn = wrap_pi(planned_rad - measured_rad)
     if heading_p_per_s is None or turn == 0.0 or abs(turn) >= MAX_LEAD_RAD:
         return planned_rad
@@ -48,7 +51,7 @@ def led_heading(measured_rad: float, planned_rad: float, wanted_rad: float,
     # how far the boat may be told to turn, the way the planner turns it: to the wanted heading (round
     # the long way when the planner keeps a turn that is under way), and never less than planned
     room = abs(to_want) if to_want * turn > 0 else (2.0 * math.pi - abs(to_want) if to_want != 0 else 0.0)
-    lead = min(abs(turn) * lead_gain(heading_p_per_s, dt_s), room, MAX_LEAD_RAD)
+    lead = min(abs(turn) * lead_gain(heading_p_per_s, dt_s), room, max_lead_rad)
     if lead <= abs(turn):
         return planned_rad
     return wrap_pi(measured_rad + math.copysign(lead, turn))

@@ -5,7 +5,7 @@ It keeps the paper's method (ERRATA.md readings): APF attraction and repulsion
 (Eqs 6, 15), leader-follower (the leader moves first, followers update
 simultaneously, ERRATA 12), the turn limit (Eqs 12-13, 21-22) and speed
 limits (Eqs 14, 25). Each departure is marked ``DEPARTURE`` below with its reason;
-the README gives their measured effect (campaign table).
+docs/departures.md gives their measured effect.
 
 Per step: the leader's proposal, through the safety filter; the slots from the
 leader's new pose; the followers' proposals, through the filter (leader's
@@ -23,7 +23,8 @@ from usvlink.hull import (clip, einsum, hull_circumradius, planar_norm, planar_s
                           rect_rect_clearance, rect_rect_clearance_few)
 # Eq 4's law for pairs with a given rho (forces.py); the safe planner gives it the hull gap minus the margin
 from usvlink.planner.forces import _pair_forces, attraction, capped_attraction
-from usvlink.planner.formation import world_slots
+from usvlink.planner.assignment import min_cost_assignment
+from usvlink.planner.formation import resolve_stations, world_slots
 from usvlink.planner.model import FleetState, Obstacles, PlannerParams, StepResult, in_slot_flags
 from usvlink.planner.neighbours import CellIndex, pairs_within, use_grid
 from usvlink.planner.paper import advance, desired_heading, follower_speed, limit_turn, wrap_angle
@@ -47,6 +48,8 @@ TRAIL_BATCH = 12
 # on an obstacle, and on another boat (which may close as much itself in the same step).
 CAP_SHARE_OBSTACLE = 0.5
 CAP_SHARE_BOAT = 0.25
+# At the goal a follower this near its station, with it in sight, drives straight at it (final_approach).
+FINAL_APPROACH_M = 3.0
 
 
 # ---------------------------------------------------------------- derived settings
@@ -190,6 +193,7 @@ class SafeMemory:
     turn_sign: np.ndarray | None = None        # (N,) -1, 0, +1: the way each boat turned last step
     trail: np.ndarray | None = None            # (K, 2) the leader's recent track, oldest first
     straight: Progress = Progress()            # the leader's progress in straight-line distance to the goal
+    stations: np.ndarray | None = None         # (N, 2) the stations set when the leader arrived (own_stations)
 
     @classmethod
     def fresh(cls, n: int) -> "SafeMemory":
@@ -543,8 +547,11 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
     drives a boat pushed by a neighbour straight up to an obstacle, where its hull may end up with
     no room to turn either way and without reverse it is wedged for good (the campaign's follower
     stalls, and leaders pinned by a follower they drove up to). Circles already closer (a moving
-    obstacle came nearer by itself) are left to the filter. ``clear``: room.gaps(pos, floor_m) if the
-    caller has it already. Returns the capped speeds (n,).
+    obstacle came nearer by itself) are left to the filter. DEPARTURE (room to pass): a circle at the floor
+    or below it (a tight formation's neighbour abeam) is kept no nearer at the step's end, so a boat may pass
+    it by: held to the near root alone, a leader abeam of its tight line's neighbours heading a hair towards
+    one never moved. ``clear``: room.gaps(pos, floor_m) if the caller has it already. Returns the capped
+    speeds (n,).
     """
     if len(pos) == 0 or len(room.reach) == 0:
         return speeds
@@ -569,6 +576,9 @@ def room_to_turn_cap(pos: np.ndarray, heads: np.ndarray, speeds: np.ndarray, dt:
     if not limit.any():
         return np.minimum(speeds, math.inf)
     root = -b - np.sqrt(np.maximum(disc, 0.0))
+    # a circle at or below the floor already (h <= 0: the cap keeps it where it is) is passed by: a step that
+    # ends beyond the far root (-b + sqrt(disc)) ends no nearer than it starts
+    limit &= ~((h <= 0) & (speeds[:, None] * dt >= -b + np.sqrt(np.maximum(disc, 0.0))))
     s_cap = np.where(limit, np.maximum(root, 0.0), np.inf).min(axis=1)
     return np.minimum(speeds, s_cap / dt)
 
@@ -619,6 +629,7 @@ def _room_to_turn_cap_pairs(pos: np.ndarray, u: np.ndarray, speeds: np.ndarray, 
     c = einsum("ki,ki->k", w, w) - want ** 2
     disc = b * b - c
     limit &= (disc > 0) & (c >= -1e-9 * np.maximum(want, 1.0) ** 2)
+    limit &= ~((h <= 0) & (speeds[qi] * dt >= -b + np.sqrt(np.maximum(disc, 0.0))))    # (passed by: as above)
     if not limit.any():
         return np.minimum(speeds, math.inf)
     root = -b[limit] - np.sqrt(np.maximum(disc[limit], 0.0))
@@ -761,6 +772,12 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
         mem = SafeMemory.fresh(n)
 
     paths = list(mem.paths)
+    # at the goal the followers' attractors: the caller's stations, else those set when the leader arrived
+    goal_stations = stations if stations is not None else mem.stations
+    # the final approaches land a boat with Eq 25's one-step speed: for the kinematic model only (a skid boat that
+    # stops at once, brake_decel_mps2 unset); a rudder boat or one with way on is held by the service's own
+    # station keeping (hold discs, position targets), and its commands stay as they were
+    kinematic = not params.rudder and st.brake_decel_mps2 is None
     turn_sign = mem.turn_sign if mem.turn_sign is not None and len(mem.turn_sign) == n else np.zeros(n)
     tol = params.leader_goal_tolerance_m
     d_goal0 = float(np.hypot(*(goal - pos[0])))
@@ -807,6 +824,15 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             h, v, a, r, rep0, want0 = lead(float(heads0[0]), slow)
             if rep0[0] and slow is not None:
                 h, v, a, r, rep0, want0 = lead(float(heads0[0]))
+        if (kinematic and rep0[0] and d_goal0 <= FINAL_APPROACH_M and line_of_sight(pos[0], goal[None], caps_apf, tight)[0]
+                and _way_clear_of_boats(pos[:1], goal[None], pos, np.array([0]),
+                                        st.hull_radius_m + 0.5 * params.boat_width_m + st.hard_margin_m)[0]):
+            # the leader's own final approach: an obstacle beside the goal holds the field's equilibrium off it
+            # (the leader hovered 0.2-0.5 m from a goal 1.6 m from an obstacle's edge for 1000 s: seeds 60, 98)
+            h, v, want0 = final_approach(params, st, pos[:1], heads0[:1], goal[None], np.array([d_goal0]),
+                                         turn_sign[:1], lead_room, room_floor, params.leader_speed_mps)
+            paths[0] = None
+            reference[0] = "goal"
         new_head[0], speeds[0], wanted[0] = h[0], v[0], want0[0]
         f_att[0], f_rep[0], repelled[0] = a[0], r[0], rep0[0]
     if st.filter_on:
@@ -841,7 +867,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     slots[0] = lead_new
     if n > 1:
         # Eq 15; at the goal the stations stay where they were set, whatever the leader does
-        slots[1:] = world_slots(lead_new, theta, offsets) if stations is None else stations[1:]
+        slots[1:] = world_slots(lead_new, theta, offsets) if goal_stations is None else goal_stations[1:]
         rows = np.arange(1, n)
         pf = pos[rows]
         d_slot = planar_norm(slots[rows] - pf)
@@ -873,7 +899,7 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
             # follower aims at where its slot will be one time constant ahead: its velocity is the slot's
             # own (the leader's step and the formation's turn) plus its error over that time.
             # where the slots are at the step's start
-            slots_now = world_slots(pos[0], theta0, offsets) if stations is None else stations[1:]
+            slots_now = world_slots(pos[0], theta0, offsets) if goal_stations is None else goal_stations[1:]
             slot_v = (slots[rows] - slots_now) / dt
             aims = slots_now + slot_v * st.slot_tau_s
         targets = push_out(aims, caps_f, inflate)
@@ -922,6 +948,26 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
                                                    scene.obstacle_index if use_grid(n - 1, n + len(caps)) else None),
                                      room_floor,
                                      n_real=len(caps), turn_sign=turn_sign[rows], lane_index=lane_index)
+        if goal_stations is not None and kinematic:
+            # (an escape sub-goal too: near a station in plain sight of the obstacles the escape is over; the boats
+            # round a tight formation's station would hide it from the escape's own sight test for good)
+            near = (reference[rows] != "trail") & (d_slot <= FINAL_APPROACH_M) & (d_slot > params.slot_tolerance_m)
+            if near.any():
+                ks = np.nonzero(near)[0]
+                ks = ks[line_of_sight(pf[ks], targets[ks], caps_apf, tight)]
+            if near.any() and len(ks):
+                # (the leader, at its station, and followers within a step of theirs count as settled)
+                at_own = np.concatenate([[True], d_slot <= params.follower_max_speed_mps * dt])
+                ks = ks[_way_clear_of_boats(pf[ks], targets[ks], others, rows[ks],
+                                            st.hull_radius_m + 0.5 * params.boat_width_m + st.hard_margin_m, at_own)]
+            if near.any() and len(ks):
+                room_obs = Room.of_parts(len(ks), obstacles.centres, scene.room_end, scene.room_reach,
+                                         st.hull_radius_m, np.zeros((0, 2)), None)
+                h[ks], v[ks], want_f[ks] = final_approach(params, st, pf[ks], heads0[rows[ks]], targets[ks],
+                                                          d_ref[ks], turn_sign[rows[ks]], room_obs, room_floor)
+                reference[rows[ks]] = "station"
+                for i in rows[ks].tolist():
+                    paths[i] = None
         settled = d_slot <= params.slot_tolerance_m                             # Algorithm 1 line 9
         if st.slot_tau_s is not None:  # in a slot that moves, a follower moves with it
             settled &= planar_norm(slot_v) * dt <= params.slot_tolerance_m
@@ -1035,11 +1081,92 @@ def step(params: PlannerParams, state: FleetState, goal: np.ndarray, obstacles: 
     if not len(trail) or np.hypot(*(new_pos[0] - trail[-1])) >= TRAIL_STEP_M:
         keep = int((float(planar_norm(offsets).max(initial=0.0)) + TRAIL_EXTRA_M) / TRAIL_STEP_M) + 1
         trail = np.concatenate([trail, new_pos[:1]])[-keep:]
-    new_mem = SafeMemory(tuple(progress), tuple(paths), tuple(esc), reason, arrived, new_sign, trail, straight)
+    own = mem.stations if leader_at_goal else None
+    if arrived == 1 and stations is None and n > 1:
+        own = own_stations(params, st, new_pos, theta, offsets, obstacles)
+    new_mem = SafeMemory(tuple(progress), tuple(paths), tuple(esc), reason, arrived, new_sign, trail, straight, own)
     if reason is not None:
         new_mem = replace(new_mem, escape_steps=(0,) * n)
     return _result(params, state, new_pos, new_head, speeds, theta, goal, offsets, f_att, f_rep, repelled,
                    reference, new_mem, reason, slots=slots, wanted=wanted)
+
+
+def own_stations(params: PlannerParams, st: SafeSettings, positions: np.ndarray, formation_heading: float,
+                 offsets: np.ndarray, obstacles: Obstacles) -> np.ndarray:
+    """DEPARTURE (stations at the goal): when the leader arrives, each follower's attractor becomes a fixed
+    station, its slot there (Eq 15) unless that lies within the hull's circumradius plus the margin of an
+    obstacle's edge (or on a station moved before it), then the nearest point that does not and keeps room
+    for hulls at any heading from every other station (resolve_stations). A slot beside an obstacle is
+    an APF equilibrium off the slot (the repulsion there outweighs the attraction near it) and a slot
+    inside one cannot be reached at all: followers oscillated there until they gave up. The formation's
+    own spacing is kept (a tight formation is not spread); the leader's station is where it stopped.
+
+    DEPARTURE (followers to free stations): the followers' stations are then assigned to the followers
+    where they are, with the least total distance (the Hungarian method), not by slot number. Followers that
+    came round obstacles out of order drove through each other's way to their own slots and jammed hull to
+    hull; with the least total distance no two straight ways to the stations cross.
+    ``positions``: (N, 2), the leader first. Returns (N, 2), row k the station of boat k."""
+    leader = positions[0]
+    offsets = np.asarray(offsets, float).reshape(-1, 2)
+    pts = np.vstack([np.zeros((1, 2)), offsets])
+    nearest = float(planar_norm(pts[:, None, :] - pts[None, :, :])[np.triu_indices(len(pts), 1)].min())
+    clearance = st.hull_radius_m + st.margin_m
+    step_m = 0.25
+    reach = 2.0 * float(np.max(obstacles.radii, initial=0.0)) + 2.0 * clearance + 2.0 * st.hull_radius_m
+    found = resolve_stations(leader, formation_heading, offsets, spacing_m=nearest,
+                             obstacle_centres=obstacles.centres, obstacle_radii=obstacles.radii,
+                             clearance_m=clearance, moved_spacing_m=2.0 * st.hull_radius_m + st.margin_m,
+                             search_step_m=step_m, search_rings=int(math.ceil(reach / step_m)))
+    out = found.points.copy()
+    out[0] = leader
+    follow = positions[1:]
+    cost = planar_norm(follow[:, None, :] - out[None, 1:]).tolist()
+    out[1:] = out[1:][np.array(min_cost_assignment(cost), dtype=np.int64)]
+    out.flags.writeable = False
+    return out
+
+
+def _way_clear_of_boats(starts: np.ndarray, stations: np.ndarray, boats: np.ndarray, own: np.ndarray,
+                        reach_m: float, settled: np.ndarray | None = None) -> np.ndarray:
+    """(K,) bool: no other boat's centre within reach_m (a hull's circle, a beam and the margin: a hull passing
+    it clears its corners) of the straight way starts[k] -> stations[k], leaving out boat own[k] and the boats
+    ``settled`` (N,) at their own stations that near the station itself (a tight formation's neighbours, which
+    the way must end beside). A boat in the way is left to the field (its repulsion and sliding): driven
+    straight past it, a hull ends pinned beside it, able neither to turn nor to go on."""
+    ab = stations - starts                                                    # (K, 2)
+    w = boats[None, :, :] - starts[:, None, :]                                # (K, N, 2)
+    den = np.maximum(einsum("ki,ki->k", ab, ab), 1e-12)
+    t = clip(einsum("kni,ki->kn", w, ab) / den[:, None], 0.0, 1.0)
+    off = planar_norm(w - t[..., None] * ab[:, None, :])
+    at_station = planar_norm(boats[None, :, :] - stations[:, None, :]) < reach_m
+    if settled is not None:
+        at_station &= settled[None, :]
+    blocking = (off < reach_m) & ~at_station
+    blocking[np.arange(len(own)), own] = False
+    return ~blocking.any(axis=1)
+
+
+def final_approach(params: PlannerParams, st: SafeSettings, pos: np.ndarray, heads: np.ndarray, aims: np.ndarray,
+                   dist_for_speed: np.ndarray, turn_sign, room_obstacles: Room, room_floor: float,
+                   max_speed: float | None = None):
+    """DEPARTURE (final approach): at the goal a follower near its station, the station in sight and the way
+    clear of other boats (_way_clear_of_boats), drives straight at it (and so does a leader repelled near the
+    goal, at ``max_speed``): heading to the station within the turn limit (Eqs 12-13, with the hysteresis),
+    Eq 25's speed with the fall-off of speed_factor, capped for room to turn from ``room_obstacles``. The
+    potential field there has its equilibrium off the station wherever a neighbour or an obstacle still
+    repels (the cap of Eq 17 holds the attraction at the repulsion's size however near the station), and
+    the room to turn from a neighbour's circle keeps a tight formation's stations out of reach; by
+    speed_factor's argument every moving step shortens the distance to the station, so the approach cannot
+    dither. The filter still keeps every hull clear. Returns (headings turned to, speeds, headings wanted)."""
+    to = aims - pos
+    want = np.arctan2(to[:, 1], to[:, 0])
+    v_top = follower_speed(dist_for_speed, params.follower_max_speed_mps if max_speed is None else max_speed,
+                           params.dt_s, "per-dt")                                                   # Eq 25
+    turned = _hysteresis(heads, want, limit_turn(heads, want, params.max_turn_rad, "wrapped"),      # Eqs 12-13
+                         turn_sign, params.max_turn_rad)
+    v = v_top * speed_factor(wrap_angle(want - turned), st)
+    v = room_to_turn_cap(pos, turned, v, params.dt_s, room_obstacles, room_floor)
+    return turned, v, want
 
 
 def _trail_point(p: np.ndarray, pts: np.ndarray, behind: np.ndarray, want: float, caps: Capsules,
