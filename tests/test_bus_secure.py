@@ -217,8 +217,9 @@ def test_policy_generated_from_the_key_space(secured):
     for v in ("usv0", "usv1", "usv2"):
         assert rules[f"publish {v}"]["key_exprs"] == keys.vessel_publications("sec", v, "usv0")
         assert rules[f"token {v}"]["key_exprs"] == [keys.alive_key("sec", v)]
-    assert keys.formation_key("sec") in rules["publish usv0"]["key_exprs"]  # the leader's
-    assert keys.formation_key("sec") not in rules["publish usv1"]["key_exprs"]
+    # any vessel may come to lead (failover): each may put the formation, and only its own state
+    assert all(keys.formation_key("sec") in rules[f"publish {v}"]["key_exprs"] for v in ("usv0", "usv1", "usv2"))
+    assert keys.state_key("sec", "usv0") not in rules["publish usv1"]["key_exprs"]
     assert rules["obstacles radar"]["key_exprs"] == ["usvlink/sec/obstacles/radar/*"]
     assert {s["id"] for s in p["subjects"]} == {"usv0", "usv1", "usv2", "cli", "radar", "router", "operator"}
     # every ingress rule is an allow inside the fleet's key space

@@ -73,12 +73,11 @@ def alive_key(fleet: str, vessel_id: str) -> str:
 def vessel_publications(fleet: str, vessel_id: str, leader_id: str) -> list[str]:
     """Every key (or key expression) the process driving ``vessel_id`` puts on: what the secured bus's
     access control lets that vessel's certificate publish (usvlink.bus.access). The formation is the
-    leader's (``leader_id``: the config's first vessel)."""
-    out = [state_key(fleet, vessel_id), status_key(fleet, vessel_id), events_key(fleet, vessel_id),
-           f"{fleet_prefix(fleet)}/refusals/*/*"]
-    if vessel_id == leader_id:
-        out.append(formation_key(fleet))
-    return out
+    current leader's, and with failover (usvlink.leadership) any vessel may come to lead, so every
+    vessel may put it; who is followed is the leadership rules' (terms, succession), not the key's.
+    ``leader_id`` (the config's first vessel) leads term 1."""
+    return [state_key(fleet, vessel_id), status_key(fleet, vessel_id), events_key(fleet, vessel_id),
+            f"{fleet_prefix(fleet)}/refusals/*/*", formation_key(fleet)]
 
 
 # selectors (key expressions with wildcards) for subscribers
