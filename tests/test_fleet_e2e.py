@@ -328,7 +328,18 @@ def test_gcs_failsafe_recovers_to_guided_and_a_takeover_is_never_undone(tmp_path
         back = wait_status(lambda st: st["time_unix"] > t_back and all(
             st["vessels"][v]["phase"] == "active" for v in ("usv0", "usv1", "usv2", "usv3", "usv5")),
             "the service steering them again")
-        wait_status(lambda st: st["vessel_s"] >= back["vessel_s"] + 10.0, "10 vessel seconds at the slots")
+        steered = ("usv0", "usv1", "usv2", "usv3", "usv5")
+
+        def at_their_slots() -> bool:  # in the run log's newest step (written line by line)
+            last = steps_of(tmp_path / "run")[-1]
+            return all(math.dist(last["positions"][int(v[3])], last["slots"][int(v[3])]) < NEAR_SLOT_M - 0.5
+                       for v in steered)
+
+        # back at their slots (a boat coming back from its failsafe takes a loaded machine a while), then
+        # 10 vessel seconds there
+        at = wait_status(lambda st: st["vessel_s"] >= back["vessel_s"] + 10.0 and at_their_slots(),
+                         "every boat steered back within 2.5 m of its slot", timeout=240)
+        wait_status(lambda st: st["vessel_s"] >= at["vessel_s"] + 10.0, "10 vessel seconds at the slots")
         stop_fleet_then_emulator(svc, emu, tmp_path / "svc.err")
     finally:
         for p in (svc, emu):
