@@ -150,8 +150,9 @@ def test_without_a_configured_origin_the_frame_comes_from_the_leaders_process():
     v.apply_sample(keys.formation_key(F), b"", True, 0.0)  # dropped: a formation is never withdrawn
     snap = BusView(F, picture=True).snapshot(0.0)
     assert not model.page(snap, 0.0)["frame"]
+    # the leader's next reference (a later seq: one of the same seq is a replay, dropped)
     put(v, Formation(leader_id="usv0", heading_deg=0.0, origin_lat_deg=CFG.origin.lat_deg,
-                     origin_lon_deg=CFG.origin.lon_deg), keys.formation_key(F), 0.0)
+                     origin_lon_deg=CFG.origin.lon_deg, seq=1), keys.formation_key(F), 0.0)
     page = model.page(v.snapshot(0.0), 0.0)
     assert page["frame"] and by_id(page)["usv2"]["xy"] == pytest.approx([4.0, 2.0], abs=0.02)
 
