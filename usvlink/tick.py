@@ -315,7 +315,10 @@ def control_tick(setup: TickSetup, mission, memory: PlannerMemory, members: list
         rows.insert(0, leader)
     lost = [m for m in members if m.status != ROW and m.status != UNKNOWN]
     obstacles = fleet_obstacles(setup, external, lost + unslotted, adrift)
-    rocks = fleet_obstacles(setup, external, [])  # what a held boat keeps off (the planner keeps the boats apart)
+    # what a held boat keeps off, the config's and the bus's obstacles (the planner keeps the boats apart):
+    # fleet_obstacles puts them first
+    n_rocks = len(external[1])
+    rocks = Obstacles(obstacles.centres[:n_rocks], obstacles.radii[:n_rocks], obstacles.velocities[:n_rocks])
     commands: dict = {m.id: hold_at_stopping_point(setup, m, rocks) for m in adrift}
     for m in unslotted:
         if m.own:
